@@ -1,0 +1,34 @@
+"""storm_airspace: a vectorised numpy simulator of aircraft rerouting around moving storm cells.
+
+Imports no torch. See docs/environment.md for units, conventions, the reward and the mask.
+"""
+
+from .config import OUTCOMES, PRESETS, AirspaceConfig, preset_config
+from .scenario import Scenario, generate_scenario, load_scenario
+from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim, obs_layout
+
+__all__ = [
+    "AirspaceConfig",
+    "AirspaceSim",
+    "OUTCOMES",
+    "PRESETS",
+    "Scenario",
+    "generate_scenario",
+    "load_scenario",
+    "obs_layout",
+    "preset_config",
+    "parallel_env",
+    "FLYING",
+    "REACHED",
+    "AIRCRAFT_LOS",
+    "STORM_LOS",
+    "LEFT",
+    "TIMEOUT",
+]
+
+
+def parallel_env(**kwargs):
+    """The PettingZoo ParallelEnv (imported lazily so the core stays light)."""
+    from .pettingzoo_env import parallel_env as _pe
+
+    return _pe(**kwargs)

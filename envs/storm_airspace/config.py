@@ -1,0 +1,261 @@
+"""Configuration of the storm airspace: one validated dataclass, units in every name.
+
+Conventions used everywhere in the simulator:
+
+* Positions in nautical miles (NM), x east, y north, origin at the south-west corner.
+* Headings in degrees, compass convention: 0 = north, 90 = east, clockwise.
+* Speeds in knots (kt); one step lasts ``dt_s`` seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["AirspaceConfig", "PRESETS", "preset_config", "OUTCOMES"]
+
+#: Outcome codes of an aircraft, as published in ``("agents", "outcome")``.
+OUTCOMES = {
+    0: "flying",  # or waiting for its entry step
+    1: "reached",
+    2: "aircraft_los",
+    3: "storm_los",
+    4: "left_airspace",
+    5: "timeout",
+}
+
+
+def _err(name: str, value: Any, allowed: str) -> ValueError:
+    return ValueError(f"AirspaceConfig.{name}={value!r} is invalid: {allowed}")
+
+
+@dataclass(frozen=True)
+class AirspaceConfig:
+    """Every parameter of a storm-airspace scenario family.
+
+    Attributes:
+        size_nm: airspace width and height (NM), x east / y north.
+        n_aircraft: aircraft per scenario (agents).
+        speed_kt: ground speed of every aircraft (kt), constant.
+        dt_s: decision interval (s); one heading change per aircraft per step.
+        max_steps: episode cap in steps; ``None`` scales the paper's 150 steps for a 200 NM box
+            with the larger side of the box (``150 * max(size_nm) / 200``).
+        max_turn_deg: largest heading change per step (deg); action 1 means ``+max_turn_deg``
+            (clockwise, to the right).
+        separation_nm: minimum aircraft-aircraft separation (NM); closer is a loss of
+            separation (LOS).
+        storm_buffer_nm: minimum distance between an aircraft and a storm ellipse (NM).
+        n_storms: storm cells per scenario.
+        storm_semi_major_nm: range of the ellipse's major-axis radius (NM).
+        storm_axis_ratio: range of semi-minor / semi-major.
+        storm_speed_kt: range of storm cell speeds (kt).
+        storm_update_steps: storm positions are updated every this many steps (they jump by
+            their velocity times the elapsed time).
+        n_probes: probes (and mask bins) around each aircraft, evenly spaced in absolute
+            heading; bin k covers ``[k, k+1) * 360 / n_probes`` deg.
+        probe_range_nm: probe detection radius (NM); also the mask look-ahead distance.
+        mask_samples_per_bin: headings tested per mask bin (bin edges and interior, evenly).
+        mask_margin_nm: extra distance (NM) added to separation and storm buffer in the mask's
+            look-ahead, so the look-ahead errs on the safe side.
+        desired_buffer_deg: a safe bin is desired when its centre lies within this angle of
+            the bearing to the exit.
+        sigma: position noise; each step's displacement is multiplied by ``1 + u``,
+            ``u ~ N(0, sigma**2)`` (paper Eq. 6).
+        entry_spread_steps: aircraft entry steps are drawn from ``[0, entry_spread_steps]``.
+        exit_radius_nm: an aircraft within this distance of its exit has reached it.
+        route_length_frac: range of entry-to-exit straight distance, as a fraction of the
+            larger box side.
+        conflict_fraction: fraction of aircraft whose entry step is set so that, flown
+            straight, they meet an earlier aircraft at their routes' crossing point.
+        storm_on_route_fraction: fraction of storms placed so that, flown straight, an
+            aircraft meets them mid-route.
+        n_obs_storms: nearest storm cells described in each observation.
+        n_obs_aircraft: nearest other aircraft described in each observation.
+        reward_weights: (dist, heading, sepa, cell, exit) weights of paper Eq. 12/13.
+        terminate_on_violation: True (paper protocol): an aircraft's first LOS ends its flight.
+            False: it flies on, and every step in violation costs 1.
+    """
+
+    size_nm: tuple[float, float] = (200.0, 200.0)
+    n_aircraft: int = 8
+    speed_kt: float = 400.0
+    dt_s: float = 12.0
+    max_steps: int | None = None
+    max_turn_deg: float = 30.0
+    separation_nm: float = 5.0
+    storm_buffer_nm: float = 5.0
+    n_storms: int = 3
+    storm_semi_major_nm: tuple[float, float] = (10.0, 25.0)
+    storm_axis_ratio: tuple[float, float] = (0.4, 0.8)
+    storm_speed_kt: tuple[float, float] = (50.0, 90.0)
+    storm_update_steps: int = 5
+    n_probes: int = 12
+    probe_range_nm: float = 30.0
+    mask_samples_per_bin: int = 3
+    mask_margin_nm: float = 1.0
+    desired_buffer_deg: float = 30.0
+    sigma: float = 0.0
+    entry_spread_steps: int = 40
+    exit_radius_nm: float = 5.0
+    route_length_frac: tuple[float, float] = (0.45, 0.7)
+    conflict_fraction: float = 0.3
+    storm_on_route_fraction: float = 1 / 3
+    n_obs_storms: int = 3
+    n_obs_aircraft: int = 3
+    reward_weights: tuple[float, float, float, float, float] = (-0.5, -1.0, -10.0, -8.0, 10.0)
+    terminate_on_violation: bool = True
+
+    def __post_init__(self) -> None:
+        # tuples from yaml/hydra arrive as lists: normalise so the dataclass stays hashable
+        for f in ("size_nm", "storm_semi_major_nm", "storm_axis_ratio", "storm_speed_kt",
+                  "route_length_frac", "reward_weights"):
+            v = getattr(self, f)
+            if isinstance(v, (int, float)) and f == "size_nm":
+                v = (float(v), float(v))
+            if not isinstance(v, Sequence) or isinstance(v, str):
+                raise _err(f, v, "expected a sequence of numbers")
+            try:
+                v = tuple(float(x) for x in v)
+            except (TypeError, ValueError):
+                raise _err(f, v, "expected a sequence of numbers") from None
+            object.__setattr__(self, f, v)
+        self._validate()
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self) -> None:
+        def positive(name, integer=False):
+            v = getattr(self, name)
+            if integer and (not isinstance(v, int) or isinstance(v, bool)):
+                raise _err(name, v, "expected a positive integer")
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+                raise _err(name, v, "expected a finite number > 0")
+
+        def rng(name, lo, hi, n=2):
+            v = getattr(self, name)
+            if len(v) != n or not all(math.isfinite(x) for x in v):
+                raise _err(name, v, f"expected {n} finite numbers")
+            if n == 2 and not (lo <= v[0] <= v[1] <= hi):
+                raise _err(name, v, f"expected (low, high) with {lo} <= low <= high <= {hi}")
+
+        rng("size_nm", 0, math.inf)
+        if min(self.size_nm) < 20:
+            raise _err("size_nm", self.size_nm, "both sides must be at least 20 NM")
+        positive("n_aircraft", integer=True)
+        positive("speed_kt")
+        positive("dt_s")
+        if self.max_steps is not None:
+            positive("max_steps", integer=True)
+        if not (0 < self.max_turn_deg <= 180):
+            raise _err("max_turn_deg", self.max_turn_deg, "expected 0 < max_turn_deg <= 180")
+        positive("separation_nm")
+        if not (isinstance(self.storm_buffer_nm, (int, float)) and self.storm_buffer_nm >= 0):
+            raise _err("storm_buffer_nm", self.storm_buffer_nm, "expected a number >= 0")
+        if not isinstance(self.n_storms, int) or isinstance(self.n_storms, bool) or self.n_storms < 0:
+            raise _err("n_storms", self.n_storms, "expected an integer >= 0")
+        rng("storm_semi_major_nm", 0.1, math.inf)
+        rng("storm_axis_ratio", 0.05, 1.0)
+        rng("storm_speed_kt", 0.0, math.inf)
+        positive("storm_update_steps", integer=True)
+        positive("n_probes", integer=True)
+        if self.n_probes < 4:
+            raise _err("n_probes", self.n_probes, "expected at least 4 probes")
+        positive("probe_range_nm")
+        positive("mask_samples_per_bin", integer=True)
+        if self.mask_margin_nm < 0:
+            raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
+        if not (0 <= self.desired_buffer_deg <= 180):
+            raise _err("desired_buffer_deg", self.desired_buffer_deg, "expected 0..180 deg")
+        if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma >= 0):
+            raise _err("sigma", self.sigma, "expected a finite number >= 0")
+        if not isinstance(self.entry_spread_steps, int) or self.entry_spread_steps < 0:
+            raise _err("entry_spread_steps", self.entry_spread_steps, "expected an integer >= 0")
+        positive("exit_radius_nm")
+        rng("route_length_frac", 0.05, 1.4)
+        for name in ("conflict_fraction", "storm_on_route_fraction"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise _err(name, v, "expected a fraction in [0, 1]")
+        for name in ("n_obs_storms", "n_obs_aircraft"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise _err(name, v, "expected an integer >= 0")
+        rng("reward_weights", 0, 0, n=5)
+        if not isinstance(self.terminate_on_violation, bool):
+            raise _err("terminate_on_violation", self.terminate_on_violation, "expected True or False")
+        if self.entry_spread_steps >= self.episode_steps:
+            raise _err("entry_spread_steps", self.entry_spread_steps,
+                       f"must be below the episode cap of {self.episode_steps} steps")
+        longest = self.route_length_frac[1] * max(self.size_nm)
+        if longest > self.step_nm * (self.episode_steps - self.entry_spread_steps):
+            raise _err("route_length_frac", self.route_length_frac,
+                       f"the longest route ({longest:.0f} NM) cannot be flown in the "
+                       f"{self.episode_steps - self.entry_spread_steps} steps left after the "
+                       "last entry; lower it, or raise max_steps")
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def step_nm(self) -> float:
+        """Distance flown in one step (NM)."""
+        return self.speed_kt * self.dt_s / 3600.0
+
+    @property
+    def episode_steps(self) -> int:
+        """The episode cap in steps (``max_steps`` or its scaled default)."""
+        if self.max_steps is not None:
+            return int(self.max_steps)
+        return int(math.ceil(150 * max(self.size_nm) / 200.0))
+
+    @property
+    def bin_width_deg(self) -> float:
+        return 360.0 / self.n_probes
+
+    def replace(self, **overrides: Any) -> AirspaceConfig:
+        """A copy with some fields changed; unknown names raise."""
+        names = {f.name for f in dataclasses.fields(self) if not f.name.startswith("_")}
+        bad = sorted(set(overrides) - names)
+        if bad:
+            raise ValueError(
+                f"unknown AirspaceConfig field(s) {bad}; allowed: {sorted(names)}"
+            )
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if not f.name.startswith("_")}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> AirspaceConfig:
+        return cls().replace(**dict(d))
+
+
+def _scale_preset(size: float, n: int, n_storms: int) -> dict:
+    return dict(size_nm=(size, size), n_aircraft=n, n_storms=n_storms,
+                entry_spread_steps=int(40 * size / 200))
+
+
+#: Named scenario families: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper.
+PRESETS: dict[str, dict] = {
+    "paper-n4": dict(n_aircraft=4),
+    "paper-n6": dict(n_aircraft=6),
+    "paper-n8": dict(n_aircraft=8),
+    "scale-200": _scale_preset(200, 5, 3),
+    "scale-300": _scale_preset(300, 12, 7),
+    "scale-400": _scale_preset(400, 20, 12),
+    "scale-500": _scale_preset(500, 30, 19),
+    "scale-600": _scale_preset(600, 45, 27),
+}
+
+
+def preset_config(name: str, **overrides: Any) -> AirspaceConfig:
+    """The config of a named preset, with optional field overrides.
+
+    Example:
+        >>> preset_config("paper-n8").n_aircraft
+        8
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; allowed: {sorted(PRESETS)}")
+    return AirspaceConfig().replace(**{**PRESETS[name], **overrides})

@@ -1,0 +1,367 @@
+"""Scenarios: the routes, entry steps and storm tracks of one episode.
+
+A :class:`Scenario` fixes everything an episode needs, so it can be replayed exactly or built
+from real data (ADS-B routes, tracked storm cells). Random scenarios come from
+:func:`generate_scenario`, which places conflicts and storm encounters on purpose so that
+flying straight is not enough.
+
+File format (YAML or JSON), coordinates in NM, x east, y north, origin south-west::
+
+    size_nm: [200, 200]
+    aircraft:
+      - {entry: [0, 50], exit: [150, 200], entry_step: 0}
+    storms:
+      - {center: [100, 100], velocity_kt: [-60, 0], semi_major_nm: 20,
+         semi_minor_nm: 12, angle_deg: 30}
+
+``angle_deg`` is the compass bearing of the storm's major axis (0 = north-south, 90 =
+east-west), ``center`` its position at step 0.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import AirspaceConfig
+
+__all__ = ["Scenario", "load_scenario", "generate_scenario"]
+
+
+def _vec(x: Any, where: str, n: int = 2) -> np.ndarray:
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"scenario {where}: expected {n} numbers, got {x!r}") from None
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"scenario {where}: expected {n} finite numbers, got {x!r}")
+    return arr
+
+
+def _num(x: Any, where: str, positive: bool = False) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise ValueError(f"scenario {where}: expected a finite number, got {x!r}")
+    if positive and x <= 0:
+        raise ValueError(f"scenario {where}: expected a number > 0, got {x!r}")
+    return float(x)
+
+
+@dataclass
+class Scenario:
+    """One fully specified episode.
+
+    Attributes:
+        size_nm: (width, height) of the airspace (NM).
+        entry: [N, 2] entry waypoints (NM).
+        exit: [N, 2] exit waypoints (NM).
+        entry_step: [N] step at which each aircraft appears at its entry, heading for its exit.
+        storm_center: [S, 2] storm centres at step 0 (NM).
+        storm_velocity_kt: [S, 2] storm velocities (kt, x east / y north).
+        storm_semi_major_nm: [S] major-axis radii (NM).
+        storm_semi_minor_nm: [S] minor-axis radii (NM).
+        storm_angle_deg: [S] compass bearing of each major axis (deg).
+
+    Example:
+        >>> s = Scenario.from_dict({"size_nm": [100, 100],
+        ...     "aircraft": [{"entry": [0, 50], "exit": [100, 50], "entry_step": 0}],
+        ...     "storms": []})
+        >>> s.n_aircraft, s.n_storms
+        (1, 0)
+    """
+
+    size_nm: tuple[float, float]
+    entry: np.ndarray
+    exit: np.ndarray
+    entry_step: np.ndarray
+    storm_center: np.ndarray
+    storm_velocity_kt: np.ndarray
+    storm_semi_major_nm: np.ndarray
+    storm_semi_minor_nm: np.ndarray
+    storm_angle_deg: np.ndarray
+
+    @property
+    def n_aircraft(self) -> int:
+        return int(self.entry.shape[0])
+
+    @property
+    def n_storms(self) -> int:
+        return int(self.storm_center.shape[0])
+
+    # ------------------------------------------------------------------ (de)serialisation
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Scenario:
+        """Build and validate a scenario from the file format's dict; errors name the entry."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"scenario: expected a mapping at top level, got {type(d).__name__}")
+        unknown = sorted(set(d) - {"size_nm", "aircraft", "storms"})
+        if unknown:
+            raise ValueError(f"scenario: unknown top-level keys {unknown}; allowed: "
+                             "['aircraft', 'size_nm', 'storms']")
+        if "size_nm" not in d or "aircraft" not in d:
+            raise ValueError("scenario: 'size_nm' and 'aircraft' are required")
+        size = _vec(d["size_nm"], "size_nm")
+        if np.any(size <= 0):
+            raise ValueError(f"scenario size_nm: expected positive sides, got {d['size_nm']!r}")
+        ac = d["aircraft"]
+        if not isinstance(ac, list) or len(ac) == 0:
+            raise ValueError("scenario aircraft: expected a non-empty list")
+        entry, exit_, steps = [], [], []
+        for i, a in enumerate(ac):
+            where = f"aircraft[{i}]"
+            if not isinstance(a, Mapping):
+                raise ValueError(f"scenario {where}: expected a mapping, got {a!r}")
+            missing = {"entry", "exit"} - set(a)
+            if missing:
+                raise ValueError(f"scenario {where}: missing {sorted(missing)}")
+            e = _vec(a["entry"], f"{where}.entry")
+            x = _vec(a["exit"], f"{where}.exit")
+            for name, p in (("entry", e), ("exit", x)):
+                if np.any(p < -1e-9) or np.any(p > size + 1e-9):
+                    raise ValueError(f"scenario {where}.{name}={p.tolist()} lies outside the "
+                                     f"airspace [0, {size[0]:g}] x [0, {size[1]:g}] NM")
+            if np.hypot(*(x - e)) < 1e-6:
+                raise ValueError(f"scenario {where}: entry and exit coincide")
+            st = a.get("entry_step", 0)
+            if isinstance(st, bool) or not isinstance(st, int) or st < 0:
+                raise ValueError(f"scenario {where}.entry_step={st!r}: expected an integer >= 0")
+            entry.append(e)
+            exit_.append(x)
+            steps.append(st)
+        storms = d.get("storms", []) or []
+        if not isinstance(storms, list):
+            raise ValueError("scenario storms: expected a list")
+        sc, sv, sa, sb, sang = [], [], [], [], []
+        for k, s in enumerate(storms):
+            where = f"storms[{k}]"
+            if not isinstance(s, Mapping):
+                raise ValueError(f"scenario {where}: expected a mapping, got {s!r}")
+            missing = {"center", "semi_major_nm", "semi_minor_nm"} - set(s)
+            if missing:
+                raise ValueError(f"scenario {where}: missing {sorted(missing)}")
+            sc.append(_vec(s["center"], f"{where}.center"))
+            sv.append(_vec(s.get("velocity_kt", [0.0, 0.0]), f"{where}.velocity_kt"))
+            a_ = _num(s["semi_major_nm"], f"{where}.semi_major_nm", positive=True)
+            b_ = _num(s["semi_minor_nm"], f"{where}.semi_minor_nm", positive=True)
+            if b_ > a_:
+                raise ValueError(f"scenario {where}: semi_minor_nm={b_} exceeds semi_major_nm={a_}")
+            sa.append(a_)
+            sb.append(b_)
+            sang.append(_num(s.get("angle_deg", 0.0), f"{where}.angle_deg"))
+        return cls(
+            size_nm=(float(size[0]), float(size[1])),
+            entry=np.array(entry), exit=np.array(exit_), entry_step=np.array(steps, dtype=np.int64),
+            storm_center=np.array(sc).reshape(-1, 2), storm_velocity_kt=np.array(sv).reshape(-1, 2),
+            storm_semi_major_nm=np.array(sa), storm_semi_minor_nm=np.array(sb),
+            storm_angle_deg=np.array(sang),
+        )
+
+    def to_dict(self) -> dict:
+        """The file-format dict (round-trips through :meth:`from_dict`)."""
+        return {
+            "size_nm": [float(v) for v in self.size_nm],
+            "aircraft": [
+                {"entry": self.entry[i].tolist(), "exit": self.exit[i].tolist(),
+                 "entry_step": int(self.entry_step[i])}
+                for i in range(self.n_aircraft)
+            ],
+            "storms": [
+                {"center": self.storm_center[k].tolist(),
+                 "velocity_kt": self.storm_velocity_kt[k].tolist(),
+                 "semi_major_nm": float(self.storm_semi_major_nm[k]),
+                 "semi_minor_nm": float(self.storm_semi_minor_nm[k]),
+                 "angle_deg": float(self.storm_angle_deg[k])}
+                for k in range(self.n_storms)
+            ],
+        }
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        text = (_yaml_dump(self.to_dict()) if path.suffix in (".yaml", ".yml")
+                else json.dumps(self.to_dict(), indent=2))
+        path.write_text(text)
+
+    def config(self, base: AirspaceConfig | None = None) -> AirspaceConfig:
+        """``base`` with size, aircraft and storm counts taken from this scenario."""
+        base = base or AirspaceConfig()
+        steps = base.max_steps
+        if steps is None:
+            steps = max(base.replace(size_nm=self.size_nm).episode_steps,
+                        int(self.entry_step.max()) + 1)
+        return base.replace(size_nm=self.size_nm, n_aircraft=self.n_aircraft,
+                            n_storms=self.n_storms, max_steps=steps,
+                            entry_spread_steps=min(int(self.entry_step.max()), steps - 1),
+                            route_length_frac=(0.05, 0.05))
+
+
+def _yaml_dump(d: dict) -> str:
+    import yaml
+
+    return yaml.safe_dump(d, sort_keys=False)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a YAML or JSON scenario file (see the module docstring for the format)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"scenario file {str(path)!r} does not exist")
+    text = path.read_text()
+    try:
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            d = yaml.safe_load(text)
+        elif path.suffix == ".json":
+            d = json.loads(text)
+        else:
+            raise ValueError(f"scenario file {str(path)!r}: expected a .yaml, .yml or .json file")
+    except (json.JSONDecodeError, Exception) as err:  # yaml.YAMLError and friends
+        if isinstance(err, ValueError) and "expected a .yaml" in str(err):
+            raise
+        raise ValueError(f"scenario file {str(path)!r} could not be parsed: {err}") from err
+    try:
+        return Scenario.from_dict(d)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+# ---------------------------------------------------------------------------- generation
+def _boundary_point(u: np.ndarray, w: float, h: float) -> np.ndarray:
+    """Points on the box boundary at perimeter fraction u in [0, 1)."""
+    s = (u % 1.0) * 2 * (w + h)
+    out = np.empty(s.shape + (2,))
+    # bottom (y=0, x from 0..w), right, top (x from w..0), left
+    c1, c2, c3 = w, w + h, 2 * w + h
+    m = s < c1
+    out[m] = np.stack([s[m], np.zeros(m.sum())], -1)
+    m = (s >= c1) & (s < c2)
+    out[m] = np.stack([np.full(m.sum(), w), s[m] - c1], -1)
+    m = (s >= c2) & (s < c3)
+    out[m] = np.stack([w - (s[m] - c2), np.full(m.sum(), h)], -1)
+    m = s >= c3
+    out[m] = np.stack([np.zeros(m.sum()), h - (s[m] - c3)], -1)
+    return out
+
+
+def _side(p: np.ndarray, w: float, h: float) -> np.ndarray:
+    d = np.stack([p[..., 1], w - p[..., 0], h - p[..., 1], p[..., 0]], -1)
+    return d.argmin(-1)
+
+
+def _segment_cross(p1, p2, q1, q2):
+    """Intersection parameters (s, t) of segments p1->p2 and q1->q2, or None."""
+    r = p2 - p1
+    s = q2 - q1
+    den = r[0] * s[1] - r[1] * s[0]
+    if abs(den) < 1e-9:
+        return None
+    qp = q1 - p1
+    t_p = (qp[0] * s[1] - qp[1] * s[0]) / den
+    t_q = (qp[0] * r[1] - qp[1] * r[0]) / den
+    if 0.05 < t_p < 0.95 and 0.05 < t_q < 0.95:
+        return t_p, t_q
+    return None
+
+
+def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario:
+    """Draw one random scenario of ``cfg`` with built-in conflicts and storm encounters.
+
+    Routes join two points on different sides of the box, with straight length in
+    ``cfg.route_length_frac`` of the larger side. Entry steps are uniform in
+    ``[0, entry_spread_steps]``, then a ``conflict_fraction`` of the aircraft get the entry
+    step that makes them reach a route crossing at the same time as an earlier aircraft.
+    A ``storm_on_route_fraction`` of the storms are placed so that they sit on an aircraft's
+    straight route when it gets there; the others start anywhere. Entries and exits are kept
+    clear of storms at the times they are used. The paper does not publish its generator:
+    this is the project's, documented in docs/environment.md.
+    """
+    w, h = cfg.size_nm
+    n, n_s = cfg.n_aircraft, cfg.n_storms
+    big = max(w, h)
+    lo, hi = cfg.route_length_frac[0] * big, cfg.route_length_frac[1] * big
+    step = cfg.step_nm
+    entry = np.empty((n, 2))
+    exit_ = np.empty((n, 2))
+    for i in range(n):
+        for _ in range(200):
+            e = _boundary_point(rng.random(1), w, h)[0]
+            cand = _boundary_point(rng.random(64), w, h)
+            d = np.hypot(*(cand - e).T)
+            ok = (d >= lo) & (d <= hi) & (_side(cand, w, h) != _side(e[None], w, h)[0])
+            if ok.any():
+                entry[i], exit_[i] = e, cand[np.flatnonzero(ok)[0]]
+                break
+        else:  # pragma: no cover - only for extreme configs
+            raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
+    length = np.hypot(*(exit_ - entry).T)
+    spread = cfg.entry_spread_steps
+    t_entry = rng.integers(0, spread + 1, size=n)
+    # conflicts: make some aircraft meet an earlier one at their routes' crossing
+    order = rng.permutation(n)
+    for i in order:
+        if rng.random() >= cfg.conflict_fraction:
+            continue
+        for j in rng.permutation(n):
+            if j == i:
+                continue
+            hit = _segment_cross(entry[i], exit_[i], entry[j], exit_[j])
+            if hit is None:
+                continue
+            ti = t_entry[j] + (hit[1] * length[j] - hit[0] * length[i]) / step
+            ti = int(round(ti + rng.uniform(-1.0, 1.0)))
+            if 0 <= ti <= spread:
+                t_entry[i] = ti
+                break
+    # in-trail spacing at shared entries: nobody enters on top of another aircraft
+    gap = int(math.ceil(2 * cfg.separation_nm / step))
+    for _ in range(n):
+        moved = False
+        for i in range(n):
+            for j in range(i):
+                if (np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
+                        and abs(int(t_entry[i]) - int(t_entry[j])) < gap):
+                    t_entry[i] = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
+                    moved = True
+        if not moved:
+            break
+    t_exit = t_entry + length / step
+
+    # storms
+    sa = rng.uniform(*cfg.storm_semi_major_nm, size=n_s)
+    sb = sa * rng.uniform(*cfg.storm_axis_ratio, size=n_s)
+    ang = rng.uniform(0.0, 180.0, size=n_s)
+    centers = np.empty((n_s, 2))
+    vel = np.empty((n_s, 2))
+    targets = rng.permutation(max(n, 1))
+    hours_per_step = cfg.dt_s / 3600.0
+    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
+    for k in range(n_s):
+        for _tries in range(50):
+            speed = rng.uniform(*cfg.storm_speed_kt)
+            course = rng.uniform(0, 2 * np.pi)
+            v = speed * np.array([np.sin(course), np.cos(course)])
+            if rng.random() < cfg.storm_on_route_fraction:
+                a_i = targets[k % n]
+                f = rng.uniform(0.35, 0.65)
+                meet = entry[a_i] + f * (exit_[a_i] - entry[a_i])
+                t_meet = t_entry[a_i] + f * length[a_i] / step
+                c0 = meet - v * t_meet * hours_per_step
+            else:
+                c0 = rng.uniform([0, 0], [w, h])
+            # entries and exits clear of this storm at the time they are used
+            ce = c0 + v * (t_entry[:, None] * hours_per_step)
+            cx = c0 + v * (t_exit[:, None] * hours_per_step)
+            if (np.hypot(*(ce - entry).T).min() > clear[k]
+                    and np.hypot(*(cx - exit_).T).min() > clear[k]):
+                break
+        centers[k], vel[k] = c0, v
+    return Scenario(
+        size_nm=(float(w), float(h)), entry=entry, exit=exit_,
+        entry_step=t_entry.astype(np.int64), storm_center=centers, storm_velocity_kt=vel,
+        storm_semi_major_nm=sa, storm_semi_minor_nm=sb, storm_angle_deg=ang,
+    )

@@ -1,0 +1,212 @@
+"""StormAirspaceEnv: the TorchRL EnvBase over the numpy storm-airspace simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from storm_airspace import AirspaceConfig, AirspaceSim, Scenario, load_scenario, preset_config
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+__all__ = ["StormAirspaceEnv", "make_config"]
+
+GROUP = "agents"
+
+
+def make_config(
+    config: AirspaceConfig | dict | None = None, *, preset: str | None = None, **overrides: Any
+) -> AirspaceConfig:
+    """One AirspaceConfig from a config object or dict, a preset name and field overrides."""
+    if preset is not None:
+        base = preset_config(preset)
+    else:
+        base = AirspaceConfig()
+    if isinstance(config, AirspaceConfig):
+        base = config
+    elif config is not None:
+        base = base.replace(**dict(config))
+    return base.replace(**overrides) if overrides else base
+
+
+class StormAirspaceEnv(EnvBase):
+    """Many aircraft rerouting around moving storm cells, as a batched multi-agent EnvBase.
+
+    The batch is ``[num_envs]`` independent scenarios; the aircraft form the group
+    ``"agents"`` with batch ``[num_envs, n_aircraft]``. Keys:
+
+    * ``("agents", "observation")`` [E, N, obs]: local observation (docs/environment.md).
+    * ``("agents", "action")`` [E, N, 1]: heading change in [-1, 1] (times ``max_turn_deg``,
+      positive to the right). Values outside are clipped; NaN or Inf raise ``ValueError``.
+    * ``("agents", "action_mask")`` [E, N, 12]: 0 unsafe, 0.5 undesired, 1 desired heading bin.
+    * ``("agents", "active")`` [E, N, 1] bool: the aircraft has entered and not finished.
+    * ``("agents", "reward")``, ``("agents", "cost")`` [E, N, 1]: Eq. 12 reward; 1 in a step
+      with loss of separation.
+    * ``("agents", "outcome")`` [E, N, 1] int64: 0 flying or waiting, 1 reached, 2 aircraft
+      LOS, 3 storm LOS, 4 left airspace, 5 timeout.
+    * ``("agents", "done" | "terminated" | "truncated")`` [E, N, 1]: per-aircraft flags, kept
+      True once the aircraft has finished. They are observations, not done keys, so that a
+      finished aircraft does not trigger a reset of the scenario it belongs to.
+    * ``"state"`` [E, state]: global state for centralised critics.
+    * ``"done" | "terminated" | "truncated"`` [E, 1]: the whole scenario finished (truncated
+      when the step cap ended it).
+
+    Args:
+        config: an :class:`storm_airspace.AirspaceConfig` or a dict of its fields.
+        num_envs: scenarios run side by side (the batch size).
+        scenario: replay this scenario on every reset (a path to a YAML/JSON file, a dict in
+            the file format, or a :class:`storm_airspace.Scenario`).
+        preset: a named scenario family (``storm_airspace.PRESETS``) used as the base config.
+        device: torch device of the produced tensors (the simulator runs on the CPU).
+        seed: seed of scenario generation and position noise.
+        **config_overrides: AirspaceConfig fields, e.g. ``n_aircraft=4``.
+
+    Example:
+        >>> env = StormAirspaceEnv(num_envs=4, n_aircraft=3, seed=0)
+        >>> td = env.rollout(5)
+        >>> td["agents", "observation"].shape[:3]
+        torch.Size([4, 5, 3])
+    """
+
+    def __init__(
+        self,
+        config: AirspaceConfig | dict | None = None,
+        *,
+        num_envs: int = 1,
+        scenario: str | Path | dict | Scenario | None = None,
+        preset: str | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+        **config_overrides: Any,
+    ) -> None:
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+            raise ValueError(f"num_envs={num_envs!r} is invalid: expected an integer >= 1")
+        cfg = make_config(config, preset=preset, **config_overrides)
+        if isinstance(scenario, (str, Path)):
+            scenario = load_scenario(scenario)
+        elif isinstance(scenario, dict):
+            scenario = Scenario.from_dict(scenario)
+        elif scenario is not None and not isinstance(scenario, Scenario):
+            raise TypeError(
+                f"scenario={scenario!r}: expected a path, a dict or a storm_airspace.Scenario"
+            )
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.sim = AirspaceSim(cfg, num_envs=num_envs, scenario=scenario, seed=seed)
+        self.config = self.sim.cfg
+        self.n_agents = self.sim.N
+        self.num_envs = num_envs
+        self._make_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        E, N, B = self.num_envs, self.sim.N, self.sim.B
+        dev = self.device
+        flag = lambda shape: Categorical(2, shape=shape, dtype=torch.bool, device=dev)  # noqa: E731
+        agents_obs = Composite(
+            observation=Unbounded((E, N, self.sim.obs_dim), dtype=torch.float32, device=dev),
+            action_mask=Bounded(0.0, 1.0, (E, N, B), dtype=torch.float32, device=dev),
+            active=flag((E, N, 1)),
+            cost=Bounded(0.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
+            outcome=Categorical(6, shape=(E, N, 1), dtype=torch.int64, device=dev),
+            done=flag((E, N, 1)),
+            terminated=flag((E, N, 1)),
+            truncated=flag((E, N, 1)),
+            shape=(E, N),
+            device=dev,
+        )
+        self.observation_spec = Composite(
+            {GROUP: agents_obs,
+             "state": Unbounded((E, self.sim.state_dim), dtype=torch.float32, device=dev)},
+            shape=(E,), device=dev,
+        )
+        self.action_spec = Composite(
+            {GROUP: Composite(
+                action=Bounded(-1.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
+                shape=(E, N), device=dev)},
+            shape=(E,), device=dev,
+        )
+        self.reward_spec = Composite(
+            {GROUP: Composite(
+                reward=Unbounded((E, N, 1), dtype=torch.float32, device=dev),
+                shape=(E, N), device=dev)},
+            shape=(E,), device=dev,
+        )
+        self.done_spec = Composite(
+            done=flag((E, 1)), terminated=flag((E, 1)), truncated=flag((E, 1)),
+            shape=(E,), device=dev,
+        )
+
+    # ------------------------------------------------------------------ core
+    def _t(self, x: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(np.ascontiguousarray(x))
+        return t if self.device == torch.device("cpu") else t.to(self.device)
+
+    def _output(self, reward: np.ndarray | None = None, cost: np.ndarray | None = None) -> TensorDict:
+        sim = self.sim
+        E, N = self.num_envs, sim.N
+        o = sim.observe()
+        oc = sim.outcome
+        a_done = oc != 0
+        a_trunc = oc == 5
+        if cost is None:
+            cost = np.zeros((E, N), np.float32)
+        agents = {
+            "observation": self._t(o["observation"]),
+            "action_mask": self._t(o["action_mask"]),
+            "active": self._t(o["active"][..., None]),
+            "cost": self._t(cost.astype(np.float32)[..., None]),
+            "outcome": self._t(oc[..., None]),
+            "done": self._t(a_done[..., None]),
+            "terminated": self._t((a_done & ~a_trunc)[..., None]),
+            "truncated": self._t(a_trunc[..., None]),
+        }
+        if reward is not None:
+            agents["reward"] = self._t(reward.astype(np.float32)[..., None])
+        done = a_done.all(-1)
+        trunc = done & (sim.t >= sim.cfg.episode_steps)
+        out = TensorDict(
+            {
+                GROUP: TensorDict(agents, batch_size=(E, N), device=self.device),
+                "state": self._t(o["state"]),
+                "done": self._t(done[:, None]),
+                "terminated": self._t((done & ~trunc)[:, None]),
+                "truncated": self._t(trunc[:, None]),
+            },
+            batch_size=(E,),
+            device=self.device,
+        )
+        return out
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None:
+            r = tensordict.get("_reset", None)
+            if r is not None:
+                mask = r.reshape(self.num_envs, -1).any(-1).cpu().numpy()
+        self.sim.reset(mask)
+        return self._output()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get((GROUP, "action"))
+        expected = (self.num_envs, self.sim.N, 1)
+        if tuple(action.shape) != expected:
+            raise ValueError(
+                f"('agents', 'action') has shape {tuple(action.shape)}; expected {expected}"
+            )
+        a = action.detach().to("cpu", torch.float64).numpy()[..., 0]
+        if not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(
+                f"('agents', 'action') contains {a[tuple(bad)]} at (env, aircraft) "
+                f"{tuple(int(x) for x in bad)}; actions must be finite numbers in [-1, 1]"
+            )
+        reward, cost = self.sim.step(a)
+        return self._output(reward, cost)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.sim.seed(seed)
