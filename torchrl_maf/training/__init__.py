@@ -1,0 +1,1 @@
+"""Training infrastructure: checkpoints, logging, the training loop pieces the recipes wire."""
