@@ -95,7 +95,7 @@ class AirspaceConfig:
     n_probes: int = 12
     probe_range_nm: float = 30.0
     mask_samples_per_bin: int = 3
-    mask_margin_nm: float = 1.0
+    mask_margin_nm: float = 2.0
     desired_buffer_deg: float = 30.0
     sigma: float = 0.0
     entry_spread_steps: int = 40
