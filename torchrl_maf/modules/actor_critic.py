@@ -1,0 +1,186 @@
+"""Actor and critic builders on TorchRL's MultiAgentMLP.
+
+The actor is decentralised: each aircraft maps its own local observation to a heading change
+in [-1, 1] (tanh). Critics come in two forms:
+
+* centralised (CTDE): each aircraft's Q value sees its own observation and action, the global
+  ``"state"`` and every aircraft's action. The network is shared across aircraft (the aircraft
+  are interchangeable), and the own observation tells it whose value it is computing.
+* local: each aircraft's Q value sees only its own observation and action (independent
+  learners, the paper's DDPG baseline uses these with no parameter sharing).
+
+Actions of inactive aircraft (waiting or finished) are zeroed in a centralised critic's input:
+the environment ignores them, so they would only be noise to the critic.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MultiAgentMLP
+
+__all__ = ["make_actor", "make_critic", "CentralCriticInput", "LocalCriticInput"]
+
+GROUP = "agents"
+OBS = (GROUP, "observation")
+ACTION = (GROUP, "action")
+ACTIVE = (GROUP, "active")
+
+
+def _check_positive(name: str, value: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{name}={value!r} is invalid: expected an integer >= 1")
+
+
+class LocalCriticInput(nn.Module):
+    """Concatenate an aircraft's observation and action: [..., N, obs + 1]."""
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.cat([obs, action], -1)
+
+
+class CentralCriticInput(nn.Module):
+    """Per-aircraft input of a centralised critic: own obs, own action, state, all actions.
+
+    Shapes: obs [..., N, O], action [..., N, 1], active [..., N, 1], state [..., S]; output
+    [..., N, O + 1 + S + N].
+    """
+
+    def forward(
+        self, obs: torch.Tensor, action: torch.Tensor, active: torch.Tensor, state: torch.Tensor
+    ) -> torch.Tensor:
+        n = obs.shape[-2]
+        action = action * active.to(action.dtype)  # inactive aircraft's actions carry no signal
+        joint = action.squeeze(-1).unsqueeze(-2).expand(*action.shape[:-2], n, n)
+        state = state.unsqueeze(-2).expand(*state.shape[:-1], n, state.shape[-1])
+        return torch.cat([obs, action, state, joint], -1)
+
+
+def make_actor(
+    *,
+    obs_dim: int,
+    n_agents: int,
+    share_params: bool = True,
+    num_cells: int = 256,
+    depth: int = 2,
+    device: str | torch.device = "cpu",
+    action_key=ACTION,
+) -> TensorDictModule:
+    """The deterministic actor: local observation -> tanh-bounded heading change.
+
+    Args:
+        obs_dim: length of ``("agents", "observation")``.
+        n_agents: aircraft per scenario.
+        share_params: one network for all aircraft (IDDPG) or one each (DDPG).
+        num_cells: hidden width.
+        depth: hidden layers.
+        device: parameter device.
+        action_key: where the action is written.
+
+    Example:
+        >>> actor = make_actor(obs_dim=5, n_agents=3)
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("agents", "observation"): torch.zeros(2, 3, 5)}, [2])
+        >>> actor(td)["agents", "action"].shape
+        torch.Size([2, 3, 1])
+    """
+    for name, v in (
+        ("obs_dim", obs_dim),
+        ("n_agents", n_agents),
+        ("num_cells", num_cells),
+        ("depth", depth),
+    ):
+        _check_positive(name, v)
+    mlp = MultiAgentMLP(
+        n_agent_inputs=obs_dim,
+        n_agent_outputs=1,
+        n_agents=n_agents,
+        centralized=False,
+        share_params=share_params,
+        depth=depth,
+        num_cells=num_cells,
+        activation_class=nn.ReLU,
+        device=device,
+    )
+    return TensorDictModule(nn.Sequential(mlp, nn.Tanh()), in_keys=[OBS], out_keys=[action_key])
+
+
+def make_critic(
+    *,
+    obs_dim: int,
+    n_agents: int,
+    state_dim: int | None = None,
+    centralised: bool = True,
+    share_params: bool = True,
+    num_cells: int = 256,
+    depth: int = 2,
+    device: str | torch.device = "cpu",
+    out_key=(GROUP, "state_action_value"),
+) -> TensorDictModule:
+    """A per-aircraft Q(s, a) critic, centralised (CTDE) or local.
+
+    Args:
+        obs_dim: length of ``("agents", "observation")``.
+        n_agents: aircraft per scenario.
+        state_dim: length of the global ``"state"`` (needed when ``centralised``).
+        centralised: read the global state and all aircraft's actions.
+        share_params: one network for all aircraft, or one each.
+        num_cells: hidden width.
+        depth: hidden layers.
+        device: parameter device.
+        out_key: where Q is written, ``[..., N, 1]``.
+
+    Example:
+        >>> critic = make_critic(obs_dim=5, n_agents=3, state_dim=7)
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("agents", "observation"): torch.zeros(2, 3, 5),
+        ...                  ("agents", "action"): torch.zeros(2, 3, 1),
+        ...                  ("agents", "active"): torch.ones(2, 3, 1, dtype=torch.bool),
+        ...                  "state": torch.zeros(2, 7)}, [2])
+        >>> critic(td)["agents", "state_action_value"].shape
+        torch.Size([2, 3, 1])
+    """
+    for name, v in (
+        ("obs_dim", obs_dim),
+        ("n_agents", n_agents),
+        ("num_cells", num_cells),
+        ("depth", depth),
+    ):
+        _check_positive(name, v)
+    if centralised:
+        if state_dim is None:
+            raise ValueError(
+                "state_dim=None is invalid for a centralised critic: pass the "
+                "length of the global 'state'"
+            )
+        _check_positive("state_dim", state_dim)
+        n_in = obs_dim + 1 + state_dim + n_agents
+        prep, in_keys = CentralCriticInput(), [OBS, ACTION, ACTIVE, "state"]
+    else:
+        n_in = obs_dim + 1
+        prep, in_keys = LocalCriticInput(), [OBS, ACTION]
+    mlp = MultiAgentMLP(
+        n_agent_inputs=n_in,
+        n_agent_outputs=1,
+        n_agents=n_agents,
+        centralized=False,
+        share_params=share_params,
+        depth=depth,
+        num_cells=num_cells,
+        activation_class=nn.ReLU,
+        device=device,
+    )
+    return TensorDictModule(_Chain(prep, mlp), in_keys=in_keys, out_keys=[out_key])
+
+
+class _Chain(nn.Module):
+    """prep(*inputs) then mlp: nn.Sequential takes a single input only."""
+
+    def __init__(self, prep: nn.Module, mlp: nn.Module) -> None:
+        super().__init__()
+        self.prep = prep
+        self.mlp = mlp
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.prep(*inputs))

@@ -1,0 +1,299 @@
+"""DDPGLagrangianLoss: DDPG with a reward critic, a cost critic and a Lagrange multiplier.
+
+The reward critic is trained exactly as in TorchRL's :class:`~torchrl.objectives.DDPGLoss`
+(TD(0) target from target networks). A cost critic of the same form, with its own target,
+estimates the discounted cost ``Q_c``. The actor minimises the normalised Lagrangian
+
+    L_actor = (-Q_r(s, pi(s)) + lambda Q_c(s, pi(s))) / (1 + lambda)
+
+(OmniSafe's off-policy form; the paper's Eq. 27 without the normalisation is the same
+gradient direction up to the scale 1/(1 + lambda), which keeps the actor's step size bounded
+as lambda grows). lambda is held *inside* the loss (``loss.lagrange``) so it is checkpointed
+with it, and is detached in the actor loss: it is updated by dual ascent on the measured cost
+(``loss.lagrange.update(J_c)``), never by the actor's gradient.
+
+Multi-agent data: every per-aircraft key lives under ``"agents"`` with batch ``[B, N]``.
+Aircraft that are inactive in the transition's first state (waiting to enter, or already
+finished) contribute nothing to any loss term: each term is a mean over the active
+(transition, aircraft) pairs only.
+
+Without a cost critic (``cost_network=None``) the loss is plain (I)DDPG: the project's
+``ddpg`` and ``iddpg`` algorithms use this same class with the cost term off, so every
+algorithm shares one masking and target code path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule, ValueEstimators
+from torchrl.objectives.utils import distance_loss
+from torchrl.objectives.value.functional import td0_return_estimate
+
+from .lagrange import LagrangeMultiplier, PIDLagrangeMultiplier
+
+__all__ = ["DDPGLagrangianLoss"]
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    # mean over the active entries; an all-inactive batch gives 0 rather than NaN
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+class DDPGLagrangianLoss(LossModule):
+    """Multi-agent DDPG loss with an optional cost critic and Lagrange multiplier.
+
+    Args:
+        actor_network: the deterministic policy used in the actor loss and (with target
+            parameters) in the TD target. Pass ``TensorDictSequential(actor, filter)`` so that
+            the actor's gradient goes through the (frozen, differentiable) action filter.
+        value_network: the reward critic, writing ``tensor_keys.state_action_value``.
+        cost_network: the cost critic, writing ``tensor_keys.cost_value``; ``None`` turns the
+            cost term off (plain DDPG / IDDPG).
+        lagrange: a :class:`LagrangeMultiplier` or :class:`PIDLagrangeMultiplier`; defaults
+            to a dual-ascent multiplier with the paper's cost limit 0.01 when a cost critic
+            is given.
+        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"`` for both critics.
+        delay_actor: use a target actor in the TD target (DDPG as in the paper).
+        delay_value: use target critics.
+
+    Keys (``set_keys``): ``state_action_value``, ``cost_value``, ``reward``, ``cost``,
+    ``done``, ``terminated``, ``active``; defaults are the ``("agents", ...)`` keys of
+    :class:`~torchrl_maf.envs.StormAirspaceEnv`.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_maf.modules import make_actor, make_critic
+        >>> actor = make_actor(obs_dim=4, n_agents=2, num_cells=8)
+        >>> q_r = make_critic(obs_dim=4, n_agents=2, state_dim=3, num_cells=8)
+        >>> q_c = make_critic(obs_dim=4, n_agents=2, state_dim=3, num_cells=8,
+        ...                   out_key=("agents", "state_action_cost_value"))
+        >>> loss = DDPGLagrangianLoss(actor, q_r, q_c)
+        >>> loss.make_value_estimator(ValueEstimators.TD0, gamma=0.95)
+        >>> def obs(): return {("agents", "observation"): torch.randn(5, 2, 4),
+        ...                    ("agents", "active"): torch.ones(5, 2, 1, dtype=torch.bool),
+        ...                    "state": torch.randn(5, 3)}
+        >>> flag = torch.zeros(5, 2, 1, dtype=torch.bool)
+        >>> td = TensorDict({**obs(), ("agents", "action"): torch.rand(5, 2, 1),
+        ...     "next": TensorDict({**obs(), ("agents", "reward"): torch.randn(5, 2, 1),
+        ...         ("agents", "cost"): torch.zeros(5, 2, 1), ("agents", "done"): flag,
+        ...         ("agents", "terminated"): flag}, [5])}, [5])
+        >>> out = loss(td)
+        >>> sorted(k for k in out.keys() if k.startswith("loss"))
+        ['loss_actor', 'loss_cost_value', 'loss_value']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys.
+
+        Attributes:
+            state_action_value: reward-critic output.
+            cost_value: cost-critic output.
+            reward: per-aircraft reward, read under ``"next"``.
+            cost: per-aircraft cost, read under ``"next"``.
+            done: per-aircraft done flag, read under ``"next"``.
+            terminated: per-aircraft terminated flag, read under ``"next"`` (no bootstrap).
+            active: per-aircraft active flag of the transition's first state (loss mask).
+        """
+
+        state_action_value: NestedKey = ("agents", "state_action_value")
+        cost_value: NestedKey = ("agents", "state_action_cost_value")
+        reward: NestedKey = ("agents", "reward")
+        cost: NestedKey = ("agents", "cost")
+        done: NestedKey = ("agents", "done")
+        terminated: NestedKey = ("agents", "terminated")
+        active: NestedKey = ("agents", "active")
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+
+    actor_network: TensorDictModule
+    value_network: TensorDictModule
+    cost_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    value_network_params: TensorDictParams
+    cost_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+    target_cost_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        cost_network: TensorDictModule | None = None,
+        *,
+        lagrange: LagrangeMultiplier | PIDLagrangeMultiplier | None = None,
+        loss_function: str = "l2",
+        delay_actor: bool = True,
+        delay_value: bool = True,
+    ) -> None:
+        if loss_function not in ("l2", "l1", "smooth_l1"):
+            raise ValueError(
+                f"loss_function={loss_function!r} is invalid: expected 'l2', 'l1' or 'smooth_l1'"
+            )
+        if lagrange is not None and cost_network is None:
+            raise ValueError(
+                "lagrange given without a cost_network: the multiplier weighs the "
+                "cost critic, pass both or neither"
+            )
+        super().__init__()
+        self.loss_function = loss_function
+        self.use_cost = cost_network is not None
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
+        self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
+        if self.use_cost:
+            self.convert_to_functional(
+                cost_network, "cost_network", create_target_params=delay_value
+            )
+            self.lagrange = lagrange if lagrange is not None else LagrangeMultiplier()
+        else:
+            self.lagrange = None
+        self.gamma = 0.99
+        self._in_keys = None
+
+    # ------------------------------------------------------------------ keys / estimator
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        self._in_keys = None
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            k = self.tensor_keys
+            nets = [self.actor_network, self.value_network]
+            if self.use_cost:
+                nets.append(self.cost_network)
+            keys = {k.active}
+            for net in nets:
+                keys.update(net.in_keys)
+                keys.update(
+                    ("next", *((key,) if isinstance(key, str) else key)) for key in net.in_keys
+                )
+            for key in (k.reward, k.done, k.terminated) + ((k.cost,) if self.use_cost else ()):
+                keys.add(("next", *key) if isinstance(key, tuple) else ("next", key))
+            self._in_keys = sorted(keys, key=str)
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Only TD(0) is supported (off-policy one-step targets); ``gamma`` is its argument."""
+        value_type = value_type or ValueEstimators.TD0
+        if value_type != ValueEstimators.TD0:
+            raise ValueError(
+                f"value_type={value_type!r} is invalid: DDPGLagrangianLoss "
+                "supports ValueEstimators.TD0 only"
+            )
+        bad = set(hyperparams) - {"gamma"}
+        if bad:
+            raise ValueError(f"unknown TD0 hyperparameters {sorted(bad)}; allowed: ['gamma']")
+        gamma = float(hyperparams.get("gamma", self.gamma))
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma={gamma!r} is invalid: expected 0 <= gamma <= 1")
+        self.gamma = gamma
+        self.value_type = value_type
+
+    # ------------------------------------------------------------------ loss terms
+    @property
+    def lagrangian(self) -> torch.Tensor:
+        """Current lambda (0 when the cost term is off), detached."""
+        if self.lagrange is None:
+            return torch.zeros(())
+        return self.lagrange.value
+
+    def _targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        k = self.tensor_keys
+        nxt = tensordict.get("next")
+        with torch.no_grad():
+            keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
+            if self.use_cost:
+                keys |= set(self.cost_network.in_keys)
+            td = nxt.select(*keys, strict=False).copy()
+            with self.target_actor_network_params.to_module(self.actor_network):
+                td = self.actor_network(td)
+            with self.target_value_network_params.to_module(self.value_network):
+                q_r = self.value_network(td).get(k.state_action_value)
+            term = nxt.get(k.terminated)
+            y_r = td0_return_estimate(self.gamma, q_r, nxt.get(k.reward), terminated=term)
+            y_c = None
+            if self.use_cost:
+                with self.target_cost_network_params.to_module(self.cost_network):
+                    q_c = self.cost_network(td).get(k.cost_value)
+                y_c = td0_return_estimate(self.gamma, q_c, nxt.get(k.cost), terminated=term)
+        return y_r, y_c
+
+    def _critic_loss(self, net, params, key, tensordict, target, mask):
+        td = tensordict.select(*net.in_keys, strict=False).copy()
+        with params.to_module(net):
+            pred = net(td).get(key)
+        err = distance_loss(pred, target, loss_function=self.loss_function)
+        return _masked_mean(err, mask), pred
+
+    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """The reward-critic loss (and the cost-critic loss when enabled)."""
+        k = self.tensor_keys
+        mask = tensordict.get(k.active)
+        y_r, y_c = self._targets(tensordict)
+        loss_r, pred_r = self._critic_loss(
+            self.value_network,
+            self.value_network_params,
+            k.state_action_value,
+            tensordict,
+            y_r,
+            mask,
+        )
+        out = {
+            "loss_value": loss_r,
+            "pred_value": _masked_mean(pred_r.detach(), mask),
+            "target_value": _masked_mean(y_r, mask),
+        }
+        if self.use_cost:
+            loss_c, pred_c = self._critic_loss(
+                self.cost_network, self.cost_network_params, k.cost_value, tensordict, y_c, mask
+            )
+            out.update(
+                loss_cost_value=loss_c,
+                pred_cost_value=_masked_mean(pred_c.detach(), mask),
+                target_cost_value=_masked_mean(y_c, mask),
+            )
+        return out
+
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """The actor loss: -Q_r, or the normalised Lagrangian with the cost critic."""
+        k = self.tensor_keys
+        mask = tensordict.get(k.active)
+        keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
+        if self.use_cost:
+            keys |= set(self.cost_network.in_keys)
+        td = tensordict.select(*keys, strict=False).detach().copy()
+        with self.actor_network_params.to_module(self.actor_network):
+            td = self.actor_network(td)
+        # critics are read with detached parameters: the actor loss trains the actor only
+        with self.value_network_params.detach().to_module(self.value_network):
+            q_r = self.value_network(td).get(k.state_action_value)
+        if not self.use_cost:
+            return _masked_mean(-q_r, mask), {}
+        with self.cost_network_params.detach().to_module(self.cost_network):
+            q_c = self.cost_network(td).get(k.cost_value)
+        lam = self.lagrangian.to(q_r.dtype)
+        loss = _masked_mean((-q_r + lam * q_c) / (1.0 + lam), mask)
+        return loss, {"actor_cost_value": _masked_mean(q_c.detach(), mask)}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """All loss terms and diagnostics, as a TensorDict of scalars."""
+        out = self.loss_value(tensordict)
+        loss_actor, meta = self.loss_actor(tensordict)
+        out.update(meta)
+        out["loss_actor"] = loss_actor
+        out["lagrangian"] = self.lagrangian.clone()
+        return TensorDict(out, batch_size=[])
