@@ -1,0 +1,285 @@
+"""Train IDDPG-MAF and its baselines on StormAirspaceEnv (``torchrl-maf train``).
+
+Read top to bottom like TorchRL's sota-implementations/multiagent/maddpg_iddpg.py: env,
+networks, filter, exploration, collector, replay buffer, loss, optimisers, then the loop.
+Everything with logic lives in :mod:`torchrl_maf.training`; this file only wires.
+
+    torchrl-maf train                                   # iddpg_maf, CPU schedule, paper-n8
+    torchrl-maf train algorithm=iddpg env.n_aircraft=4
+    torchrl-maf train schedule=paper                    # the paper's Table 1
+    torchrl-maf train resume=runs/iddpg_maf/<stamp>/checkpoint.pt
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.objectives import SoftUpdate
+from tqdm import tqdm
+
+from torchrl_maf.envs import StormAirspaceEnv, make_config
+from torchrl_maf.training import (
+    EpisodeTracker,
+    RunLogger,
+    check_algorithm,
+    export_policy,
+    load_checkpoint,
+    make_filter,
+    make_loss,
+    make_networks,
+    rng_state,
+    rollout_rates,
+    save_checkpoint,
+    set_rng_state,
+)
+
+ACTION = ("agents", "action")
+ACTIVE = ("agents", "active")
+CONF = str(Path(__file__).resolve().parent / "conf")
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Fail before any work on values that would break training later."""
+    check_algorithm(OmegaConf.to_container(cfg.algorithm, resolve=True))
+    s = cfg.schedule
+    for key in ("n_envs", "iterations", "updates_per_batch", "batch_size", "buffer_size"):
+        v = s[key]
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"schedule.{key}={v!r} is invalid: expected an integer >= 1")
+    for key in ("lr_actor", "lr_critic", "tau"):
+        if not (isinstance(s[key], (int, float)) and 0 < s[key] <= 1):
+            raise ValueError(f"schedule.{key}={s[key]!r} is invalid: expected 0 < value <= 1")
+    if not (0 <= s.gamma <= 1):
+        raise ValueError(f"schedule.gamma={s.gamma!r} is invalid: expected 0 <= gamma <= 1")
+    if not (0 <= s.sigma_end <= s.sigma_init):
+        raise ValueError(f"schedule.sigma_end={s.sigma_end!r} is invalid: expected "
+                         f"0 <= sigma_end <= sigma_init={s.sigma_init!r}")
+    if not (0 <= cfg.cost_limit < 1):
+        raise ValueError(f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
+                         "(a per-aircraft LOS rate)")
+    if cfg.logger.backend not in ("csv", "wandb", "none"):
+        raise ValueError(f"logger.backend={cfg.logger.backend!r} is invalid; allowed: "
+                         "['csv', 'wandb', 'none']")
+
+
+def env_config(cfg: DictConfig):
+    over = dict(OmegaConf.to_container(cfg.env.overrides, resolve=True) or {})
+    if cfg.env.n_aircraft is not None:
+        over["n_aircraft"] = cfg.env.n_aircraft
+    return make_config(preset=cfg.env.preset, **over)
+
+
+def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+    """Train with the composed config; returns the final evaluation and the run folder."""
+    check_config(cfg)
+    t_start = time.time()
+    if run_dir is None:
+        run_dir = cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+    torch.set_num_threads(int(cfg.torch_threads))
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
+    s, alg = cfg.schedule, cfg.algorithm
+
+    # ---- environments: training batch and fixed evaluation scenarios
+    ecfg = env_config(cfg)
+    steps = ecfg.episode_steps
+    env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
+    eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
+    obs_dim = env.observation_spec["agents", "observation"].shape[-1]
+    state_dim = env.observation_spec["state"].shape[-1]
+
+    # ---- networks, filter, policies
+    alg_d = OmegaConf.to_container(alg, resolve=True)
+    net_kw = dict(num_cells=cfg.network.num_cells, depth=cfg.network.depth)
+    nets = make_networks(alg_d, obs_dim=obs_dim, state_dim=state_dim, n_agents=env.n_agents,
+                         **net_kw)
+    filt = make_filter(alg.filter, config=ecfg)
+    policy = TensorDictSequential(nets["actor"], filt)  # deterministic: evaluation, export
+    frames_per_batch = s.n_envs * steps
+    total_frames = frames_per_batch * s.iterations
+    noise = AdditiveGaussianModule(
+        spec=env.full_action_spec_unbatched[ACTION], sigma_init=float(s.sigma_init),
+        sigma_end=float(s.sigma_end),
+        annealing_num_steps=max(1, int(s.anneal_frac * total_frames)), action_key=ACTION)
+    explore = TensorDictSequential(nets["actor"], noise, filt)
+
+    # ---- collector: every batch is a fresh set of scenarios flown for one episode cap, so a
+    # checkpoint between batches holds the whole run state (no half-flown episodes)
+    collector = Collector(env, explore, frames_per_batch=frames_per_batch,
+                          total_frames=total_frames, reset_at_each_iter=True,
+                          auto_register_policy_transforms=False)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.buffer_size),
+                                    batch_size=s.batch_size)
+
+    # ---- loss, target updates, optimisers
+    loss = make_loss(alg_d, nets, filt, gamma=float(s.gamma), cost_limit=float(cfg.cost_limit))
+    updater = SoftUpdate(loss, tau=float(s.tau))
+    actor_params = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+    critic_params = list(loss.value_network_params.values(True, True))
+    if loss.use_cost:
+        critic_params += list(loss.cost_network_params.values(True, True))
+    opt_actor = torch.optim.Adam(actor_params, lr=float(s.lr_actor))
+    opt_critic = torch.optim.Adam(critic_params, lr=float(s.lr_critic))
+    keep = [k for k in loss.in_keys]
+
+    # ---- state, resume
+    counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
+    if cfg.resume:
+        ckpt = load_checkpoint(cfg.resume)
+        loss.load_state_dict(ckpt["loss"])
+        opt_actor.load_state_dict(ckpt["opt_actor"])
+        opt_critic.load_state_dict(ckpt["opt_critic"])
+        noise.load_state_dict(ckpt["noise"])
+        counters.update(ckpt["counters"])
+        if ckpt.get("buffer") is not None:
+            buffer.load_state_dict(ckpt["buffer"])
+        set_rng_state(ckpt["rng"], env.sim)
+        eval_env.set_seed(cfg.eval.seed)
+    logger = RunLogger(run_dir, backend=cfg.logger.backend, exp_name=str(alg.name),
+                       project=cfg.logger.project, wandb_mode=cfg.logger.wandb_mode)
+    tracker = EpisodeTracker(s.n_envs)
+
+    def checkpoint(path: Path, with_buffer: bool) -> None:
+        save_checkpoint(path, {
+            "loss": loss.state_dict(), "opt_actor": opt_actor.state_dict(),
+            "opt_critic": opt_critic.state_dict(), "noise": noise.state_dict(),
+            "counters": dict(counters), "rng": rng_state(env.sim),
+            "buffer": buffer.state_dict() if with_buffer else None,
+            "config": OmegaConf.to_container(cfg, resolve=True)})
+
+    def evaluate(n_runs: int) -> dict:
+        e = eval_env if n_runs == cfg.eval.runs else StormAirspaceEnv(ecfg, num_envs=n_runs)
+        e.set_seed(cfg.eval.seed)
+        return rollout_rates(policy, e)
+
+    # ---- the loop
+    remaining = s.iterations - counters["iteration"]
+    bar = tqdm(total=s.iterations, initial=counters["iteration"], disable=not cfg.progress_bar,
+               desc=str(alg.name), dynamic_ncols=True)
+    t_iter = time.time()
+    for i, data in enumerate(collector):
+        if i >= remaining:
+            break
+        t_collect = time.time() - t_iter
+        stats = tracker.update(data)
+        tracker.reset()  # the next batch starts from fresh scenarios
+        if loss.use_cost and stats["aircraft_done"]:
+            loss.lagrange.update(stats["los"])  # J_c: per-aircraft LOS rate (cost measure)
+        flat = data.reshape(-1)
+        flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
+        buffer.extend(flat.select(*keep, strict=False))
+        t0 = time.time()
+        losses = []
+        if len(buffer) >= s.batch_size:
+            for _ in range(s.updates_per_batch):
+                out = loss(buffer.sample())
+                total = out["loss_actor"] + out["loss_value"]
+                if loss.use_cost:
+                    total = total + out["loss_cost_value"]
+                opt_actor.zero_grad(set_to_none=True)
+                opt_critic.zero_grad(set_to_none=True)
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(actor_params, s.grad_clip)
+                torch.nn.utils.clip_grad_norm_(critic_params, s.grad_clip)
+                opt_actor.step()
+                opt_critic.step()
+                updater.step()
+                losses.append(out.detach())
+        t_update = time.time() - t0
+        noise.step(data.numel())
+        counters["iteration"] += 1
+        counters["frames"] += data.numel()
+        counters["episodes"] += stats["episodes_done"]
+        counters["updates"] += len(losses)
+        counters["wall_s"] += time.time() - t_iter
+        row = {"iteration": counters["iteration"], "frames": counters["frames"],
+               "episodes": counters["episodes"], "updates": counters["updates"],
+               "wall_s": round(counters["wall_s"], 2), **{k: stats[k] for k in (
+                   "episode_reward", "reached", "aircraft_los", "storm_los", "los",
+                   "cost_rate")},
+               "lagrangian": float(loss.lagrangian), "sigma": float(noise.sigma),
+               "fps": data.numel() / max(t_collect, 1e-9),
+               "ups": len(losses) / max(t_update, 1e-9) if losses else 0.0}
+        if losses:
+            mean = torch.stack(losses).mean(0)
+            row.update({k: float(v) for k, v in mean.items()})
+        it = counters["iteration"]
+        if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
+            ev = evaluate(cfg.eval.runs)
+            row.update({f"eval_{k}": v for k, v in ev.items()})
+        logger.log(row, step=it)
+        bar.update(1)
+        bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
+                        los=f"{row['los']:.3f}", lam=f"{row['lagrangian']:.2f}",
+                        sig=f"{row['sigma']:.2f}")
+        if cfg.checkpoint.every and it % cfg.checkpoint.every == 0:
+            checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
+        t_iter = time.time()
+    bar.close()
+    collector.shutdown()
+    checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
+
+    # ---- final evaluation, policy export, figures
+    final = evaluate(cfg.eval.final_runs)
+    info = {"algorithm": str(alg.name), "eval": final, "eval_runs": cfg.eval.final_runs,
+            **{k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")}}
+    export_policy(run_dir / "policy.pt", actor=nets["actor"],
+                  actor_kwargs=dict(obs_dim=obs_dim, n_agents=env.n_agents,
+                                    share_params=bool(alg.share_params), **net_kw),
+                  filter_name=str(alg.filter), filt=filt, env_config=ecfg.to_dict(), info=info)
+    print(f"\nfinal evaluation of {alg.name} on {cfg.eval.final_runs} scenarios "
+          f"({counters['episodes']} training episodes, {counters['frames']} frames, "
+          f"{counters['wall_s'] / 60:.1f} min):")
+    print(f"  {'goal reach':>12} {'aircraft LOS':>13} {'storm LOS':>10} {'reward':>8}")
+    print(f"  {final['reached']:>12.1%} {final['aircraft_los']:>13.1%} "
+          f"{final['storm_los']:>10.1%} {final['episode_reward']:>8.2f}")
+    if cfg.figures:
+        from torchrl_maf.plotting import plot_curves
+
+        print(f"  figure: {plot_curves(run_dir, cost_limit=float(cfg.cost_limit))}")
+    print(f"  run folder: {run_dir}  (total {(time.time() - t_start) / 60:.1f} min)")
+    return {"eval": final, "run_dir": str(run_dir), "counters": counters,
+            "losses": [] if not losses else [{k: float(v) for k, v in o.items()} for o in losses]}
+
+
+@hydra.main(config_path=CONF, config_name="train", version_base=None)
+def hydra_main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except ValueError as err:  # a bad config value: one clear line, not a traceback
+        print(f"torchrl-maf train: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``torchrl-maf train [overrides]``: hydra overrides as arguments."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    old = sys.argv
+    sys.argv = ["torchrl-maf train", *argv]
+    try:
+        hydra_main()
+    except SystemExit as stop:  # hydra exits on bad overrides; return its status instead
+        return int(stop.code or 0)
+    finally:
+        sys.argv = old
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Learning curves of a training run (the paper's Figure 3): ``torchrl-maf plot-curves RUN_DIR``.
+
+Two panels against training episodes: the mean episode reward per aircraft, and the total LOS
+rate (aircraft + storm) of finished aircraft with the cost limit epsilon as a dashed line.
+Raw per-iteration values are drawn faint, a moving average on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from torchrl_maf.training.logging import read_progress
+
+__all__ = ["plot_curves", "main"]
+
+
+def _smooth(y: np.ndarray, k: int) -> np.ndarray:
+    ok = np.isfinite(y)
+    if k <= 1 or ok.sum() < 2:
+        return y
+    yy = np.where(ok, y, 0.0)
+    w = np.ones(k)
+    num = np.convolve(yy, w, mode="full")[: len(y)]
+    den = np.convolve(ok.astype(float), w, mode="full")[: len(y)]
+    return np.where(den > 0, num / np.maximum(den, 1), np.nan)
+
+
+def plot_curves(run_dir: str | Path, *, cost_limit: float = 0.01, out: str | Path | None = None,
+                smooth: int = 10) -> Path:
+    """Write ``learning_curves.png`` (and return its path) from ``run_dir/progress.csv``.
+
+    Example:
+        >>> import tempfile
+        >>> from torchrl_maf.training import RunLogger
+        >>> d = tempfile.mkdtemp()
+        >>> log = RunLogger(d, backend="none")
+        >>> for i in range(3):
+        ...     log.log({"episodes": 4 * i, "episode_reward": -i, "los": 0.1}, step=i)
+        >>> plot_curves(d).name
+        'learning_curves.png'
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not (isinstance(cost_limit, (int, float)) and math.isfinite(cost_limit)):
+        raise ValueError(f"cost_limit={cost_limit!r} is invalid: expected a finite number")
+    rows = read_progress(run_dir)
+    if not rows:
+        raise ValueError(f"{str(run_dir)!r}: progress.csv has no rows yet")
+    col = lambda k: np.array([r.get(k, math.nan) for r in rows], float)  # noqa: E731
+    x = col("episodes")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, key, label in ((axes[0], "episode_reward", "episode reward (per aircraft)"),
+                           (axes[1], "los", "total LOS rate")):
+        y = col(key)
+        ax.plot(x, y, color="C0", alpha=0.25, lw=0.8)
+        ax.plot(x, _smooth(y, smooth), color="C0", lw=1.8, label="training")
+        ev = col(f"eval_{key}")
+        if np.isfinite(ev).any():
+            m = np.isfinite(ev)
+            ax.plot(x[m], ev[m], "o-", color="C1", ms=3, lw=1, label="evaluation")
+        ax.set_xlabel("training episodes")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[1].axhline(cost_limit, color="C3", ls="--", lw=1.2, label=f"epsilon = {cost_limit:g}")
+    axes[1].set_ylim(bottom=0)
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out) if out is not None else Path(run_dir) / "learning_curves.png"
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="torchrl-maf plot-curves", description=__doc__)
+    parser.add_argument("run_dir", help="a run folder of torchrl-maf train (with progress.csv)")
+    parser.add_argument("--cost-limit", type=float, default=0.01, help="epsilon line (0.01)")
+    parser.add_argument("--out", default=None, help="output PNG (default RUN_DIR/learning_curves.png)")
+    parser.add_argument("--smooth", type=int, default=10, help="moving-average window (rows)")
+    args = parser.parse_args(argv)
+    try:
+        path = plot_curves(args.run_dir, cost_limit=args.cost_limit, out=args.out,
+                           smooth=args.smooth)
+    except ValueError as err:
+        print(f"torchrl-maf plot-curves: {err}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

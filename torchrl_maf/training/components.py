@@ -1,0 +1,142 @@
+"""Builders that turn an algorithm config into TorchRL parts: filter, actor, critics, loss.
+
+The recipe (recipes/train.py) wires these; they hold no training state of their own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+
+from torchrl_maf.modules import make_actor, make_critic
+from torchrl_maf.objectives import DDPGLagrangianLoss, LagrangeMultiplier, PIDLagrangeMultiplier
+
+__all__ = [
+    "ALGORITHMS",
+    "FILTERS",
+    "IdentityFilter",
+    "check_algorithm",
+    "make_filter",
+    "make_lagrange",
+    "make_networks",
+    "make_loss",
+]
+
+GROUP = "agents"
+ACTION = (GROUP, "action")
+ACTION_RAW = (GROUP, "action_raw")
+MASK = (GROUP, "action_mask")
+OBS = (GROUP, "observation")
+COST_VALUE = (GROUP, "state_action_cost_value")
+
+#: Algorithm names the recipe knows (one yaml each under recipes/conf/algorithm/).
+ALGORITHMS = ("ddpg", "iddpg", "iddpg_lag", "iddpg_maf", "iddpg_maf_h1", "iddpg_maf_h2",
+              "iddpg_maf_h3", "iddpg_maf_full")
+#: Filter names (torchrl_maf.filters.make_filter).
+FILTERS = ("identity", "projection", "maf", "maf_h1", "maf_h2", "maf_h3", "maf_full")
+LAGRANGE_TYPES = ("dual", "pid")
+
+
+class _Identity(nn.Module):
+    def forward(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return action, action
+
+
+class IdentityFilter(TensorDictModule):
+    """The control filter: the action passes unchanged (kept also as ``action_raw``).
+
+    Used when :mod:`torchrl_maf.filters` is not available; same keys as the real filters.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({("agents", "action"): torch.ones(2, 3, 1)}, [2])
+        >>> IdentityFilter()(td)["agents", "action_raw"].shape
+        torch.Size([2, 3, 1])
+    """
+
+    differentiable = True
+
+    def __init__(self) -> None:
+        super().__init__(_Identity(), in_keys=[ACTION], out_keys=[ACTION_RAW, ACTION])
+
+
+def make_filter(name: str, *, config=None) -> TensorDictModule:
+    """The action filter ``name`` from torchrl_maf.filters (identity needs nothing else)."""
+    if name not in FILTERS:
+        raise ValueError(f"filter={name!r} is invalid; allowed: {list(FILTERS)}")
+    try:
+        from torchrl_maf.filters import make_filter as _make
+    except ImportError:
+        _make = None
+    if _make is None:
+        if name == "identity":
+            return IdentityFilter()
+        raise ValueError(f"filter={name!r} needs torchrl_maf.filters.make_filter, which is not "
+                         "available in this installation; use filter=identity")
+    return _make(name, config=config)
+
+
+def check_algorithm(alg: Mapping[str, Any]) -> None:
+    """Validate an algorithm config up front (a bad override fails before training starts)."""
+    name = alg.get("name")
+    if name not in ALGORITHMS:
+        raise ValueError(f"algorithm.name={name!r} is invalid; allowed: {list(ALGORITHMS)}")
+    if alg.get("filter") not in FILTERS:
+        raise ValueError(f"algorithm.filter={alg.get('filter')!r} is invalid; allowed: "
+                         f"{list(FILTERS)}")
+    for key in ("share_params", "centralised_critic", "cost_critic"):
+        if not isinstance(alg.get(key), bool):
+            raise ValueError(f"algorithm.{key}={alg.get(key)!r} is invalid: expected true/false")
+    lag = alg.get("lagrange") or {}
+    if alg["cost_critic"] and lag.get("type", "dual") not in LAGRANGE_TYPES:
+        raise ValueError(f"algorithm.lagrange.type={lag.get('type')!r} is invalid; allowed: "
+                         f"{list(LAGRANGE_TYPES)}")
+
+
+def make_lagrange(lag: Mapping[str, Any], *, cost_limit: float):
+    """A dual-ascent or PID multiplier from its config block."""
+    kind = lag.get("type", "dual")
+    kwargs = {k: v for k, v in lag.items() if k != "type" and v is not None}
+    try:
+        if kind == "dual":
+            return LagrangeMultiplier(cost_limit=cost_limit, **kwargs)
+        if kind == "pid":
+            return PIDLagrangeMultiplier(cost_limit=cost_limit, **kwargs)
+    except TypeError as err:
+        raise ValueError(f"algorithm.lagrange ({kind}): {err}") from None
+    raise ValueError(f"algorithm.lagrange.type={kind!r} is invalid; allowed: {list(LAGRANGE_TYPES)}")
+
+
+def make_networks(alg: Mapping[str, Any], *, obs_dim: int, state_dim: int, n_agents: int,
+                  num_cells: int = 256, depth: int = 2, device="cpu") -> dict[str, nn.Module]:
+    """Actor, reward critic and (if the algorithm has one) cost critic."""
+    check_algorithm(alg)
+    share = alg["share_params"]
+    common = dict(obs_dim=obs_dim, n_agents=n_agents, num_cells=num_cells, depth=depth,
+                  device=device)
+    critic_kw = dict(common, state_dim=state_dim, centralised=alg["centralised_critic"],
+                     share_params=share)
+    nets = {
+        "actor": make_actor(share_params=share, **common),
+        "critic": make_critic(**critic_kw),
+        "cost_critic": make_critic(out_key=COST_VALUE, **critic_kw) if alg["cost_critic"] else None,
+    }
+    return nets
+
+
+def make_loss(alg: Mapping[str, Any], nets: Mapping[str, nn.Module], filt: TensorDictModule, *,
+              gamma: float, cost_limit: float) -> DDPGLagrangianLoss:
+    """The loss; its actor is ``actor -> filter`` so the gradient goes through the filter."""
+    from torchrl.objectives import ValueEstimators
+
+    policy = TensorDictSequential(nets["actor"], filt)
+    lagrange = None
+    if nets.get("cost_critic") is not None:
+        lagrange = make_lagrange(alg.get("lagrange") or {}, cost_limit=cost_limit)
+    loss = DDPGLagrangianLoss(policy, nets["critic"], nets.get("cost_critic"), lagrange=lagrange)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+    return loss

@@ -1,0 +1,84 @@
+"""Run logging: ``progress.csv`` (the figures' source) plus a TorchRL logger (CSV or wandb)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+__all__ = ["RunLogger", "LOGGER_BACKENDS", "read_progress"]
+
+LOGGER_BACKENDS = ("csv", "wandb", "none")
+
+
+class RunLogger:
+    """One row per training iteration to ``run_dir/progress.csv`` and to a TorchRL logger.
+
+    Args:
+        run_dir: the run folder.
+        backend: ``"csv"`` (TorchRL CSVLogger under ``run_dir/logs``), ``"wandb"`` (TorchRL
+            WandbLogger; offline unless ``wandb_mode`` says otherwise) or ``"none"``
+            (``progress.csv`` only).
+        exp_name: experiment name for the TorchRL logger.
+        project: wandb project.
+        wandb_mode: ``"offline"`` (default: nothing leaves the machine), ``"online"`` or
+            ``"disabled"``.
+
+    Example:
+        >>> import tempfile
+        >>> d = tempfile.mkdtemp()
+        >>> log = RunLogger(d, backend="none")
+        >>> log.log({"iteration": 1, "episode_reward": -3.0}, step=1)
+        >>> read_progress(d)[0]["episode_reward"]
+        -3.0
+    """
+
+    def __init__(self, run_dir: str | Path, *, backend: str = "csv", exp_name: str = "train",
+                 project: str = "torchrl-maf", wandb_mode: str = "offline") -> None:
+        if backend not in LOGGER_BACKENDS:
+            raise ValueError(f"logger={backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}")
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.run_dir / "progress.csv"
+        self._fields: list[str] | None = None
+        if self.path.exists():  # resumed run: keep appending with the same columns
+            with self.path.open() as f:
+                self._fields = next(csv.reader(f), None)
+        self.logger = None
+        if backend == "csv":
+            from torchrl.record.loggers import CSVLogger
+
+            self.logger = CSVLogger(exp_name=exp_name, log_dir=str(self.run_dir / "logs"))
+        elif backend == "wandb":
+            from torchrl.record.loggers import WandbLogger
+
+            if wandb_mode not in ("offline", "online", "disabled"):
+                raise ValueError(f"logger.wandb_mode={wandb_mode!r} is invalid; allowed: "
+                                 "['offline', 'online', 'disabled']")
+            self.logger = WandbLogger(exp_name=exp_name, save_dir=str(self.run_dir),
+                                      project=project, mode=wandb_mode)
+
+    def log(self, row: dict[str, Any], step: int) -> None:
+        if self._fields is None:
+            self._fields = list(row)
+            with self.path.open("w", newline="") as f:
+                csv.writer(f).writerow(self._fields)
+        with self.path.open("a", newline="") as f:
+            csv.writer(f).writerow([row.get(k, "") for k in self._fields])
+        if self.logger is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
+                    self.logger.log_scalar(k, v, step=step)
+
+
+def read_progress(run_dir: str | Path) -> list[dict[str, float]]:
+    """The rows of ``run_dir/progress.csv`` as floats (empty cells become NaN)."""
+    path = Path(run_dir) / "progress.csv"
+    if not path.is_file():
+        raise ValueError(f"{str(path)!r} does not exist: expected a run folder of torchrl-maf train")
+    rows = []
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            rows.append({k: float(v) if v not in ("", None) else math.nan for k, v in r.items()})
+    return rows

@@ -1,0 +1,101 @@
+"""Episode statistics from collected batches, and a deterministic evaluation rollout.
+
+Outcome counting follows the paper: each aircraft ends in exactly one outcome, and the rates
+are fractions of finished aircraft (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.utils import step_mdp
+
+__all__ = ["EpisodeTracker", "rollout_rates"]
+
+GROUP = "agents"
+REACHED, AIRCRAFT_LOS, STORM_LOS = 1, 2, 3
+
+
+def _rates(outcomes: np.ndarray) -> dict[str, float]:
+    n = outcomes.size
+    if n == 0:
+        return {"reached": math.nan, "aircraft_los": math.nan, "storm_los": math.nan,
+                "los": math.nan}
+    ac = float((outcomes == AIRCRAFT_LOS).mean())
+    st = float((outcomes == STORM_LOS).mean())
+    return {"reached": float((outcomes == REACHED).mean()), "aircraft_los": ac,
+            "storm_los": st, "los": ac + st}
+
+
+class EpisodeTracker:
+    """Accumulates per-scenario returns across collector batches of shape [E, T].
+
+    ``update(batch)`` returns the statistics of what finished in the batch: aircraft outcome
+    rates (the cost measure J_c of the Lagrange multiplier is ``los``, the per-aircraft LOS
+    rate), mean episode reward per aircraft, the per-step cost rate of active aircraft and the
+    number of finished scenarios. Returns running across batches are kept per scenario slot.
+
+    Args:
+        num_envs: E, the collector's batch of scenarios.
+    """
+
+    def __init__(self, num_envs: int) -> None:
+        self.ret = torch.zeros(num_envs)
+        self.episodes = 0
+
+    def reset(self) -> None:
+        """Forget partial returns (the collector reset every scenario)."""
+        self.ret.zero_()
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        nxt = batch.get("next")
+        reward = nxt.get((GROUP, "reward")).squeeze(-1)  # [E, T, N]
+        n_agents = reward.shape[-1]
+        a_done0 = batch.get((GROUP, "done")).squeeze(-1)
+        a_done1 = nxt.get((GROUP, "done")).squeeze(-1)
+        finished = a_done1 & ~a_done0
+        outcomes = nxt.get((GROUP, "outcome")).squeeze(-1)[finished].numpy()
+        active = batch.get((GROUP, "active")).squeeze(-1)
+        cost = nxt.get((GROUP, "cost")).squeeze(-1)
+        step_r = reward.sum(-1) / n_agents  # [E, T]
+        done = nxt.get("done").squeeze(-1)  # [E, T]
+        returns = []
+        for t in range(step_r.shape[1]):
+            self.ret += step_r[:, t]
+            d = done[:, t]
+            if d.any():
+                returns.extend(self.ret[d].tolist())
+                self.ret[d] = 0.0
+        self.episodes += len(returns)
+        out = _rates(outcomes)
+        out["episode_reward"] = float(np.mean(returns)) if returns else math.nan
+        out["episodes_done"] = len(returns)
+        out["aircraft_done"] = int(outcomes.size)
+        n_act = active.sum().item()
+        out["cost_rate"] = float((cost * active).sum().item() / n_act) if n_act else math.nan
+        return out
+
+
+@torch.no_grad()
+def rollout_rates(policy, env, *, max_steps: int | None = None) -> dict[str, float]:
+    """Fly every scenario of ``env`` once with ``policy`` and return the outcome rates.
+
+    ``env`` is a :class:`~torchrl_maf.envs.StormAirspaceEnv`; it is reset first (its seed
+    decides the scenarios) and stepped until every aircraft has an outcome.
+    """
+    td = env.reset()
+    steps = max_steps or env.config.episode_steps
+    ret = torch.zeros(env.num_envs)
+    for _ in range(steps):
+        td = policy(td)
+        td = env.step(td)
+        ret += td.get(("next", GROUP, "reward")).squeeze(-1).mean(-1)
+        td = step_mdp(td)
+        if bool(env.sim.done.all()):
+            break
+    out = _rates(env.sim.outcome.reshape(-1))
+    out["episode_reward"] = float(ret.mean())
+    return out
