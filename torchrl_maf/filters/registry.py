@@ -1,0 +1,72 @@
+"""Filters by name, so that configs swap them without code changes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from storm_airspace import AirspaceConfig
+
+from .base import ActionFilter, IdentityFilter, ProjectionFilter
+from .mafnet import MAFNet
+
+__all__ = ["FILTERS", "make_filter", "register_filter"]
+
+
+def _maf(variant: str) -> Callable[..., ActionFilter]:
+    def factory(*, config: AirspaceConfig, path=None, **kwargs) -> ActionFilter:
+        return MAFNet.from_pretrained(path, variant=variant, config=config, **kwargs)
+
+    factory.__doc__ = f"The pre-trained MAF-Net, variant {variant!r} (frozen)."
+    return factory
+
+
+#: name -> factory(config=AirspaceConfig, **kwargs) returning an ActionFilter
+FILTERS: dict[str, Callable[..., ActionFilter]] = {
+    "identity": IdentityFilter,
+    "projection": ProjectionFilter,
+    "maf": _maf("full"),
+    "maf_full": _maf("full"),
+    "maf_h1": _maf("h1"),
+    "maf_h2": _maf("h2"),
+    "maf_h3": _maf("h3"),
+}
+
+
+def register_filter(
+    name: str, factory: Callable[..., ActionFilter], *, overwrite: bool = False
+) -> None:
+    """Add a filter factory under ``name``; it is called as ``factory(config=cfg, **kwargs)``.
+
+    Raises:
+        ValueError: ``name`` is taken (and ``overwrite`` is False) or not a non-empty string.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"filter name {name!r} is invalid: expected a non-empty string")
+    if not callable(factory):
+        raise ValueError(f"factory {factory!r} for filter {name!r} is not callable")
+    if name in FILTERS and not overwrite:
+        raise ValueError(
+            f"filter {name!r} is already registered; pass overwrite=True to replace it"
+        )
+    FILTERS[name] = factory
+
+
+def make_filter(name: str, *, config: AirspaceConfig | None = None, **kwargs) -> ActionFilter:
+    """The filter registered as ``name``, for ``config`` (default ``AirspaceConfig()``).
+
+    Args:
+        name: one of ``FILTERS``: "identity", "projection", "maf" (the pre-trained MAF-Net,
+            full), "maf_full", "maf_h1", "maf_h2", "maf_h3", or a registered name.
+        config: the airspace config (mask layout, observation layout).
+        **kwargs: passed to the factory (e.g. ``margin_deg`` of "projection", ``path`` and
+            ``device`` of the MAF-Net ones, ``in_keys`` / ``out_keys`` of all).
+
+    Example:
+        >>> make_filter("projection").differentiable
+        False
+        >>> make_filter("maf_h1").variant
+        'h1'
+    """
+    if name not in FILTERS:
+        raise ValueError(f"unknown filter {name!r}; allowed: {sorted(FILTERS)}")
+    return FILTERS[name](config=config or AirspaceConfig(), **kwargs)
