@@ -38,29 +38,78 @@ def to_ellipse_frame(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.stack([along, across], -1)
 
 
+def _norm(x: np.ndarray, y: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``sqrt(x**2 + y**2)`` into ``out``; several times faster than ``np.hypot``, and the
+    values here (NM, far from overflow) need none of its care."""
+    np.multiply(x, x, out=out)
+    out += y * y
+    return np.sqrt(out, out=out)
+
+
 def ellipse_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, iters: int = 4) -> np.ndarray:
-    """Distance from points ``q`` [..., 2] (in the ellipse frame) to an ellipse with
+    """Distance from points ``q`` [..., 2] or ``(qx, qy)`` (in the ellipse frame) to an ellipse with
     semi-axes ``a >= b``; 0 for points inside. Chatfield's trig-free iteration (error well
-    below 1e-3 NM after 4 iterations for the storm sizes used here)."""
-    px, py = np.abs(q[..., 0]), np.abs(q[..., 1])
+    below 1e-3 NM after 4 iterations for the storm sizes used here).
+
+    Example:
+        >>> float(ellipse_distance(np.array([30.0, 0.0]), 20.0, 10.0).round(6))
+        10.0
+    """
+    qx, qy = q if isinstance(q, tuple) else (q[..., 0], q[..., 1])
+    px, py = np.abs(qx), np.abs(qy)
+    a = np.asarray(a, dtype=px.dtype)
+    b = np.asarray(b, dtype=px.dtype)
+    shape = np.broadcast_shapes(px.shape, a.shape, b.shape)
+    px = np.ascontiguousarray(np.broadcast_to(px, shape))
+    py = np.ascontiguousarray(np.broadcast_to(py, shape))
     inside = (px / a) ** 2 + (py / b) ** 2 <= 1.0
-    tx = np.full(px.shape, 0.70710678)
-    ty = np.full(px.shape, 0.70710678)
+    # contiguous per-point constants: broadcasting inside the loop costs more than copying
+    a = np.ascontiguousarray(np.broadcast_to(a, shape))
+    b = np.ascontiguousarray(np.broadcast_to(b, shape))
     a2b2 = a * a - b * b
+    ca, cb = a2b2 / a, a2b2 / b
+    ia, ib = 1.0 / a, 1.0 / b
+    tx = np.full(shape, 0.70710678)
+    ty = np.full(shape, 0.70710678)
+    # the same iteration as the textbook form, written with in-place buffers: this runs on
+    # every aircraft-storm pair of every step, so temporaries dominate its cost
+    ex, ey, rx, ry, qx, qy, r, qn = (np.empty(shape) for _ in range(8))
     for _ in range(iters):
-        x, y = a * tx, b * ty
-        ex = a2b2 * tx**3 / a
-        ey = -a2b2 * ty**3 / b
-        rx, ry = x - ex, y - ey
-        qx, qy = px - ex, py - ey
-        r = np.hypot(rx, ry)
-        qn = np.maximum(np.hypot(qx, qy), 1e-12)
-        tx = np.clip((qx * r / qn + ex) / a, 0.0, 1.0)
-        ty = np.clip((qy * r / qn + ey) / b, 0.0, 1.0)
-        t = np.maximum(np.hypot(tx, ty), 1e-12)
-        tx, ty = tx / t, ty / t
-    d = np.hypot(px - a * tx, py - b * ty)
-    return np.where(inside, 0.0, d)
+        np.multiply(tx, tx, out=ex)
+        ex *= tx
+        ex *= ca  # ex = a2b2 tx^3 / a
+        np.multiply(ty, ty, out=ey)
+        ey *= ty
+        ey *= -cb  # ey = -a2b2 ty^3 / b
+        np.multiply(tx, a, out=rx)
+        rx -= ex
+        np.multiply(ty, b, out=ry)
+        ry -= ey
+        np.subtract(px, ex, out=qx)
+        np.subtract(py, ey, out=qy)
+        _norm(rx, ry, r)
+        _norm(qx, qy, qn)
+        np.maximum(qn, 1e-12, out=qn)
+        r /= qn
+        np.multiply(qx, r, out=tx)
+        tx += ex
+        tx *= ia
+        np.clip(tx, 0.0, 1.0, out=tx)
+        np.multiply(qy, r, out=ty)
+        ty += ey
+        ty *= ib
+        np.clip(ty, 0.0, 1.0, out=ty)
+        _norm(tx, ty, r)
+        np.maximum(r, 1e-12, out=r)
+        tx /= r
+        ty /= r
+    np.multiply(tx, a, out=rx)
+    np.subtract(px, rx, out=rx)
+    np.multiply(ty, b, out=ry)
+    np.subtract(py, ry, out=ry)
+    d = _norm(rx, ry, qx)
+    d[inside] = 0.0
+    return d
 
 
 def ray_disc(d: np.ndarray, u: np.ndarray, r: float) -> np.ndarray:

@@ -15,11 +15,6 @@ from .config import AirspaceConfig
 from .geometry import (
     ellipse_distance,
     heading_vec,
-    ray_box,
-    ray_disc,
-    ray_ellipse,
-    to_ellipse_frame,
-    wrap_deg,
 )
 from .scenario import Scenario, generate_scenario
 
@@ -41,6 +36,11 @@ def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
         out[name] = slice(i, i + n)
         i += n
     return out
+
+
+def _norm2(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis of size 2 (faster than ``np.hypot``)."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
 
 
 class AirspaceSim:
@@ -110,6 +110,28 @@ class AirspaceSim:
         self._probe_h = self._bin_lo + width / 2
         self._probe_u = heading_vec(self._probe_h)  # [B, 2]
         self._eye = np.eye(N, dtype=bool)
+        # per-heading features for the mask's products: rows (1, -V ux, -V uy) and
+        # (1, -2V ux, -2V uy) for aircraft pairs, (1, ux, uy, ux^2, ux uy, uy^2) for storms
+        mu, V = self._mask_u, config.step_nm
+        one = np.ones(mu.shape[0])
+        self._mask_lin = np.stack([one, -V * mu[:, 0], -V * mu[:, 1],
+                                   one, -2 * V * mu[:, 0], -2 * V * mu[:, 1]]).astype(np.float32)
+        self._mask_poly = np.stack([one, mu[:, 0], mu[:, 1], mu[:, 0] ** 2, mu[:, 0] * mu[:, 1],
+                                    mu[:, 1] ** 2]).astype(np.float32)
+        # per-heading quadratic features (ux^2, ux uy, uy^2) for the ellipse terms
+        quad = lambda u: np.stack([u[:, 0] ** 2, u[:, 0] * u[:, 1], u[:, 1] ** 2])  # noqa: E731
+        self._mask_quad = quad(self._mask_u)  # [3, B*M]
+        self._probe_quad = quad(self._probe_u)  # [3, B]
+        self._probe_deg = np.rad2deg(self._probe_h)
+        # ray_box per probe: t = (w - x) / ux for ux > 0, -x / ux for ux < 0, inf if ux = 0
+        coef = []
+        for comp in (self._probe_u[:, 0], self._probe_u[:, 1]):
+            with np.errstate(divide="ignore"):
+                inv = 1.0 / comp
+            pos_, neg_ = comp > 1e-12, comp < -1e-12
+            coef += [np.where(pos_, inv, 0.0), np.where(neg_, -inv, 0.0),
+                     np.where(pos_ | neg_, 0.0, np.inf)]
+        self._box_coef = coef
 
     # ------------------------------------------------------------------ properties
     @property
@@ -199,7 +221,7 @@ class AirspaceSim:
             )
         a = np.clip(a, -1.0, 1.0)
         flew = self.active.copy()
-        d_prev = np.hypot(*(self.exit - self.pos).transpose(2, 0, 1))
+        d_prev = _norm2(self.exit - self.pos)
         dh = np.where(flew, a * np.deg2rad(cfg.max_turn_deg), 0.0)
         self.hdg = (self.hdg + dh) % (2 * np.pi)
         step = np.full((self.E, self.N), cfg.step_nm)
@@ -214,14 +236,13 @@ class AirspaceSim:
 
         # losses of separation among active aircraft
         act = self.active
-        diff = self.pos[:, None, :, :] - self.pos[:, :, None, :]
-        dist = np.hypot(diff[..., 0], diff[..., 1])
+        d2 = self._pair_offsets()[2]
         pair = act[:, :, None] & act[:, None, :] & ~self._eye
-        los_ac = (pair & (dist < cfg.separation_nm)).any(-1)
+        los_ac = (pair & (d2 < cfg.separation_nm**2)).any(-1)
         self._update_storm_dist()
         los_st = act & (self.storm_dist < cfg.storm_buffer_nm).any(-1) & ~los_ac
         los_ac &= act
-        d_now = np.hypot(*(self.exit - self.pos).transpose(2, 0, 1))
+        d_now = _norm2(self.exit - self.pos)
         reached = act & (d_now < cfg.exit_radius_nm) & ~los_ac & ~los_st
         w, h = cfg.size_nm
         outside = (self.pos[..., 0] < 0) | (self.pos[..., 0] > w) | (self.pos[..., 1] < 0) | (
@@ -259,11 +280,43 @@ class AirspaceSim:
         return reward, cost
 
     # ------------------------------------------------------------------ geometry helpers
-    def _update_storm_dist(self) -> None:
+    # Every per-step computation below is vectorised over all (env, aircraft, other) triples
+    # at once. Pairwise tests run only on the pairs a cheap distance bound keeps, and the
+    # per-heading quantities (closest approach, ray hits) are written as small matrix
+    # products of per-pair features with per-heading features, so no [pairs, headings, 2]
+    # temporaries are built. Several-times-slower ufuncs (np.hypot, np.mod on big arrays)
+    # are avoided in the hot paths.
+    def _pair_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(dx, dy, d2)``, each [E, i, j]: offsets ``p_j - p_i`` and their squared norms
+        (separate components: strided [..., 2] arithmetic is several times slower)."""
+        x, y = self.pos[..., 0].copy(), self.pos[..., 1].copy()
+        dx = x[:, None, :] - x[:, :, None]
+        dy = y[:, None, :] - y[:, :, None]
+        d2 = dx * dx
+        d2 += dy * dy
+        return dx, dy, d2
+
+    def _storm_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, r2, sin, cos)``: aircraft positions relative to each storm centre in the
+        storm's frame [E, N, S, 2] (component 0 along the major axis), their squared
+        distance to the centre [E, N, S], and sin/cos of the major-axis bearing [E, S]."""
+        c = self.storm_center
+        rx = self.pos[:, :, None, 0] - c[:, None, :, 0]
+        ry = self.pos[:, :, None, 1] - c[:, None, :, 1]
+        sn, cs = np.sin(self.s_ang), np.cos(self.s_ang)
+        sn_, cs_ = sn[:, None, :], cs[:, None, :]
+        qx = rx * sn_
+        qx += ry * cs_
+        qy = ry * sn_
+        qy -= rx * cs_
+        r2 = rx * rx
+        r2 += ry * ry
+        return (qx, qy), r2, sn, cs
+
+    def _update_storm_dist(self, frame: tuple | None = None) -> None:
         if self.S == 0:
             return
-        rel = self.pos[:, :, None, :] - self.storm_center[:, None, :, :]
-        q = to_ellipse_frame(rel, self.s_ang[:, None, :])
+        q = (frame or self._storm_frame())[0]
         self.storm_dist = ellipse_distance(q, self.s_a[:, None, :], self.s_b[:, None, :])
 
     def candidate_bin(self, action: np.ndarray) -> np.ndarray:
@@ -271,8 +324,64 @@ class AirspaceSim:
         h = np.rad2deg(self.hdg) + np.clip(action, -1, 1) * self.cfg.max_turn_deg
         return (np.floor((h % 360.0) / self.cfg.bin_width_deg).astype(np.int64)) % self.B
 
+    def _box_probe(self) -> np.ndarray:
+        """[E, N, B] distance along each probe to the box boundary (as ``ray_box``), with
+        the per-probe reciprocals precomputed: each probe direction is a constant."""
+        w, h = self.cfg.size_nm
+        x, y = self.pos[..., 0, None], self.pos[..., 1, None]
+        px, nx, fx, py, ny, fy = self._box_coef
+        tx = (w - x) * px
+        tx += x * nx
+        tx += fx
+        ty = (h - y) * py
+        ty += y * ny
+        ty += fy
+        np.minimum(tx, ty, out=tx)
+        return np.maximum(tx, 0.0, out=tx)
+
+    @staticmethod
+    def _row_starts(rows: np.ndarray) -> np.ndarray:
+        """Start of each run of equal values in the sorted ``rows`` (np.nonzero's order)."""
+        brk = np.empty(rows.shape, bool)
+        brk[0] = True
+        np.not_equal(rows[1:], rows[:-1], out=brk[1:])
+        return np.flatnonzero(brk)
+
+    @staticmethod
+    def _storm_pair_terms(q, sa, sb, sn, cs):
+        """Per-pair features of an aircraft-storm pair for heading-linear/quadratic terms.
+
+        With the storm grown to semi-axes ``(sa, sb)`` and ``Q = q / (sa, sb)`` the aircraft in
+        the unit-circle frame, a world direction ``u`` maps to ``W(u) = R u / (sa, sb)``.
+        Returns ``(Q, L, G)``: ``Q`` [P, 2]; ``L`` [P, 2] with ``Q . W(u) = L . u``; ``G``
+        [P, 3] with ``|W(u)|^2 = G . (ux^2, ux uy, uy^2)``.
+        """
+        isa, isb = 1.0 / sa, 1.0 / sb
+        Q = np.stack([q[:, 0] * isa, q[:, 1] * isb], -1)
+        qa, qb = Q[:, 0] * isa, Q[:, 1] * isb
+        L = np.stack([qa * sn - qb * cs, qa * cs + qb * sn], -1)
+        g0, g1 = isa * isa, isb * isb
+        G = np.stack([g0 * sn * sn + g1 * cs * cs, 2.0 * (g0 - g1) * sn * cs,
+                      g0 * cs * cs + g1 * sn * sn], -1)
+        return Q, L, G
+
+    @staticmethod
+    def _closest_below(dd, dv, vr2, thr2, t_max):
+        """[P, K] whether ``|d + t v|^2 = dd + 2 t dv + t^2 vr2`` drops below ``thr2`` for
+        some ``t`` in ``[1, t_max]`` (closest approach clipped to that window)."""
+        ts = np.maximum(vr2, 1e-12)
+        np.divide(dv, ts, out=ts)
+        np.negative(ts, out=ts)
+        np.clip(ts, 1.0, t_max, out=ts)
+        f = ts * vr2
+        f += dv
+        f += dv
+        f *= ts
+        f += dd[:, None]
+        return f < thr2
+
     # ------------------------------------------------------------------ mask
-    def action_mask(self) -> np.ndarray:
+    def action_mask(self, _geo: tuple | None = None) -> np.ndarray:
         """[E, N, B] time-dependent mask over absolute heading bins.
 
         A bin is unsafe (0) when flying straight at any of its sample headings, from the next
@@ -289,88 +398,144 @@ class AirspaceSim:
         M = K // B
         V = cfg.step_nm
         T = cfg.probe_range_nm / V
+        (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
         alive = self.outcome == FLYING
-        unsafe = np.zeros(E * N * B, bool)
-        base = np.arange(B)
-        # aircraft-aircraft: closest approach of straight lines in [1, T] steps
+        unsafe = np.zeros((E * N, B), bool)
+
+        def mark(rows, bad):
+            bad = bad.reshape(-1, B, M)
+            # OR over the M samples of each bin by slices: .any(-1) over a tiny last axis is
+            # an order of magnitude slower
+            acc = bad[..., 0].copy()
+            for m in range(1, M):
+                acc |= bad[..., m]
+            p, k = np.nonzero(acc)
+            unsafe[rows[p], k] = True
+
+        # aircraft-aircraft: closest approach of straight lines in [1, T] steps; with
+        # D = p_j - p_i and own velocity V u, the relative motion is linear in u
         R = cfg.separation_nm + cfg.mask_margin_nm
-        act = self.active
-        d0 = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # [E, i, j, 2] = p_j - p_i
-        vj = V * heading_vec(self.hdg)
-        cand = alive[:, :, None] & act[:, None, :] & ~self._eye
-        cand &= (d0[..., 0] ** 2 + d0[..., 1] ** 2) < (cfg.probe_range_nm + R + V * T) ** 2
+        cand = alive[:, :, None] & self.active[:, None, :] & ~self._eye
+        cand &= d2 < (cfg.probe_range_nm + R + V * T) ** 2
         e, i, j = np.nonzero(cand)
         if e.size:
-            D = d0[e, i, j]
-            VJ = vj[e, j]
-            dv = (D * VJ).sum(-1)[:, None] - V * (D @ self._mask_u.T)
-            vr2 = (VJ * VJ).sum(-1)[:, None] - 2 * V * (VJ @ self._mask_u.T) + V * V
-            ts = np.clip(-dv / np.maximum(vr2, 1e-12), 1.0, T)
-            dmin2 = (D * D).sum(-1)[:, None] + 2 * ts * dv + ts * ts * vr2
-            bad = (dmin2 < R * R).reshape(-1, B, M).any(-1)
-            flat = ((e * N + i) * B)[:, None] + base[None]
-            unsafe[flat[bad]] = True
-        # aircraft-storm: closest approach to the grown ellipse, in its frame, in [1, T]
+            Dx, Dy = dx[e, i, j], dy[e, i, j]
+            hj = self.hdg[e, j]
+            vx, vy = V * np.sin(hj), V * np.cos(hj)
+            # (p_j - p_i) . (v_j - V u) and |v_j - V u|^2, one product each; float32 is
+            # ample for a yes/no test against a radius that carries a mask_margin_nm
+            F = np.empty((e.size, 3), np.float32)
+            F[:, 0] = Dx * vx + Dy * vy
+            F[:, 1] = Dx
+            F[:, 2] = Dy
+            dv = F @ self._mask_lin[:3]
+            F[:, 0] = vx * vx + vy * vy + V * V
+            F[:, 1] = vx
+            F[:, 2] = vy
+            vr2 = F @ self._mask_lin[3:]
+            mark(e * N + i, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2,
+                                                R * R, T))
+        # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
         if self.S:
             grow = cfg.storm_buffer_nm + cfg.mask_margin_nm
-            rel = self.pos[:, :, None, :] - self.storm_center[:, None, :, :]
+            q, r2, sn, cs = sframe if sframe is not None else self._storm_frame()
             vs = self.s_v
-            reach = cfg.probe_range_nm + self.s_a + grow + np.hypot(vs[..., 0], vs[..., 1]) * T
-            cand = alive[:, :, None] & ((rel[..., 0] ** 2 + rel[..., 1] ** 2) < reach[:, None, :] ** 2)
+            reach = cfg.probe_range_nm + self.s_a + grow + np.sqrt((vs * vs).sum(-1)) * T
+            cand = alive[:, :, None] & (r2 < (reach * reach)[:, None, :])
             e, i, s = np.nonzero(cand)
             if e.size:
-                ang = self.s_ang[e, s]
-                scale = np.stack([self.s_a[e, s] + grow, self.s_b[e, s] + grow], -1)
-                Q = to_ellipse_frame(rel[e, i, s], ang) / scale
-                Uf = to_ellipse_frame(self._mask_u[None], ang[:, None])  # [P, K, 2]
-                Vf = to_ellipse_frame(vs[e, s], ang)
-                W = (V * Uf - Vf[:, None, :]) / scale[:, None, :]
-                qw = (Q[:, None, :] * W).sum(-1)
-                ww = (W * W).sum(-1)
-                ts = np.clip(-qw / np.maximum(ww, 1e-12), 1.0, T)
-                dmin2 = (Q * Q).sum(-1)[:, None] + 2 * ts * qw + ts * ts * ww
-                bad = (dmin2 < 1.0).reshape(-1, B, M).any(-1)
-                flat = ((e * N + i) * B)[:, None] + base[None]
-                unsafe[flat[bad]] = True
+                sne, cse = sn[e, s], cs[e, s]
+                Q, L, G = self._storm_pair_terms(
+                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + grow, self.s_b[e, s] + grow, sne, cse)
+                # storm velocity in the storm frame; with W(u) the unit-frame image of u and
+                # Vs that of the storm velocity, the relative motion is V W(u) - Vs:
+                # Q.(V W - Vs) = V L.u - Q.Vs, |V W - Vs|^2 = V^2 G.uu - 2 V Lv.u + |Vs|^2
+                vx, vy = vs[e, s, 0], vs[e, s, 1]
+                vf = np.stack([vx * sne + vy * cse, vy * sne - vx * cse], -1)
+                Vs, Lv, _ = self._storm_pair_terms(vf, self.s_a[e, s] + grow,
+                                                   self.s_b[e, s] + grow, sne, cse)
+                F = np.empty((e.size, 6), np.float32)
+                F[:, 0] = -(Q * Vs).sum(-1)
+                F[:, 1:3] = V * L
+                qw = F[:, :3] @ self._mask_poly[:3]
+                F[:, 0] = (Vs * Vs).sum(-1)
+                F[:, 1:3] = (-2 * V) * Lv
+                F[:, 3:] = (V * V) * G
+                ww = F @ self._mask_poly
+                dd = (Q * Q).sum(-1).astype(np.float32)
+                mark(e * N + i, self._closest_below(dd, qw, ww, 1.0, T))
         unsafe = unsafe.reshape(E, N, B)
         to_exit = self.exit - self.pos
-        bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))
-        centre = np.rad2deg(self._probe_h)
-        desired = np.abs(wrap_deg(centre[None, None, :] - bearing[..., None])) <= cfg.desired_buffer_deg
-        return np.where(unsafe, 0.0, np.where(desired, 1.0, 0.5)).astype(np.float32)
+        bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))  # (-180, 180]
+        bearing[bearing < 0] += 360.0
+        # |wrap(centre - bearing)| with both in [0, 360): |difference| lies in [0, 360)
+        diff = np.abs(self._probe_deg[None, None, :] - bearing[..., None])
+        diff = np.minimum(diff, 360.0 - diff)
+        out = np.where(diff <= cfg.desired_buffer_deg, np.float32(1.0), np.float32(0.5))
+        out[unsafe] = 0.0
+        return out
 
     # ------------------------------------------------------------------ probes
-    def probes(self) -> np.ndarray:
+    def probes(self, _geo: tuple | None = None) -> np.ndarray:
         """[E, N, B] distance (NM) along each probe to the nearest aircraft protected disc
         (radius ``separation_nm``), grown storm ellipse (``storm_buffer_nm``) or boundary,
         capped at ``probe_range_nm``."""
         cfg = self.cfg
         E, N, B = self.E, self.N, self.B
         rng_ = cfg.probe_range_nm
-        out = ray_box(self.pos[:, :, None, :], self._probe_u[None, None], *cfg.size_nm)
-        out = np.minimum(out, rng_).reshape(-1)
-        d0 = self.pos[:, None, :, :] - self.pos[:, :, None, :]
+        (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
+        out = self._box_probe()
+        out = np.minimum(out, rng_).reshape(E * N, B)
+
+        def lower(rows, dist):
+            st = self._row_starts(rows)
+            r = rows[st]
+            out[r] = np.minimum(out[r], np.minimum.reduceat(dist, st, axis=0))
+
+        r2 = cfg.separation_nm**2
         cand = self.active[:, None, :] & ~self._eye
-        cand &= (d0[..., 0] ** 2 + d0[..., 1] ** 2) < (rng_ + cfg.separation_nm) ** 2
+        cand &= d2 < (rng_ + cfg.separation_nm) ** 2
         e, i, j = np.nonzero(cand)
         if e.size:
-            dist = ray_disc(d0[e, i, j][:, None, :], self._probe_u[None], cfg.separation_nm)
-            flat = ((e * N + i) * B)[:, None] + np.arange(B)[None]
-            np.minimum.at(out, flat.reshape(-1), dist.reshape(-1))
+            # ray from the origin along u against the disc of radius r at D (ray_disc)
+            dd = d2[e, i, j][:, None]
+            proj = np.stack([dx[e, i, j], dy[e, i, j]], -1) @ self._probe_u.T
+            half = proj * proj
+            np.subtract(dd, half, out=half)  # squared miss distance
+            hit = half <= r2
+            np.subtract(r2, half, out=half)
+            np.maximum(half, 0.0, out=half)
+            np.sqrt(half, out=half)
+            hit &= (proj + half) >= 0.0
+            dist = np.subtract(proj, half, out=half)
+            np.maximum(dist, 0.0, out=dist)
+            dist[~hit] = np.inf
+            lower(e * N + i, dist)
         if self.S:
             g = cfg.storm_buffer_nm
-            rel = self.pos[:, :, None, :] - self.storm_center[:, None, :, :]
+            q, rs2, sn, cs = sframe if sframe is not None else self._storm_frame()
             reach = rng_ + self.s_a + g
-            cand = (rel[..., 0] ** 2 + rel[..., 1] ** 2) < reach[:, None, :] ** 2
+            cand = rs2 < (reach * reach)[:, None, :]
             e, i, s = np.nonzero(cand)
             if e.size:
-                ang = self.s_ang[e, s]
-                scale = np.stack([self.s_a[e, s] + g, self.s_b[e, s] + g], -1)
-                Q = to_ellipse_frame(rel[e, i, s], ang) / scale
-                Wf = to_ellipse_frame(self._probe_u[None], ang[:, None]) / scale[:, None, :]
-                dist = ray_ellipse(Q[:, None, :], Wf)
-                flat = ((e * N + i) * B)[:, None] + np.arange(B)[None]
-                np.minimum.at(out, flat.reshape(-1), dist.reshape(-1))
+                Q, L, G = self._storm_pair_terms(
+                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + g, self.s_b[e, s] + g, sn[e, s], cs[e, s])
+                # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
+                aa = np.maximum(G @ self._probe_quad, 1e-12)
+                bb = L @ self._probe_u.T
+                c = (Q * Q).sum(-1) - 1.0
+                disc = bb * bb
+                disc -= aa * c[:, None]
+                ok = disc >= 0.0
+                np.maximum(disc, 0.0, out=disc)
+                np.sqrt(disc, out=disc)
+                disc += bb
+                np.negative(disc, out=disc)
+                disc /= aa
+                ok &= disc >= 0.0
+                disc[~ok] = np.inf
+                disc[c <= 0.0] = 0.0
+                lower(e * N + i, disc)
         return np.minimum(out, rng_).reshape(E, N, B)
 
     # ------------------------------------------------------------------ observation
@@ -383,6 +548,10 @@ class AirspaceSim:
         L = max(w, h)
         pr = cfg.probe_range_nm
         sc = 100.0  # NM scale of relative positions
+        # pair offsets and storm frames are shared by the mask, the probes and the features
+        pairs = self._pair_offsets()
+        sframe = self._storm_frame() if S else None
+        geo = (pairs, sframe)
         obs = np.zeros((E, N, self.obs_dim), np.float32)
         ly = self.layout
         pos_n = np.stack([self.pos[..., 0] / w, self.pos[..., 1] / h], -1) * 2 - 1
@@ -391,27 +560,26 @@ class AirspaceSim:
         obs[..., ly["heading"]] = hv
         obs[..., ly["speed"]] = 1.0
         to_exit = self.exit - self.pos
-        d_exit = np.hypot(to_exit[..., 0], to_exit[..., 1])
+        d_exit = _norm2(to_exit)
         obs[..., ly["exit_vector"]] = to_exit / L
         obs[..., ly["exit_distance"]] = (d_exit / L)[..., None]
         rel_b = np.arctan2(to_exit[..., 0], to_exit[..., 1]) - self.hdg
         obs[..., ly["exit_bearing_rel"]] = np.stack([np.sin(rel_b), np.cos(rel_b)], -1)
-        obs[..., ly["probes"]] = self.probes() / pr
-        # nearest storms
+        obs[..., ly["probes"]] = self.probes(geo) / pr
+        # nearest storms: one gather of a per-storm feature table
         ks = min(cfg.n_obs_storms, S)
         if ks:
             c = self.storm_center
+            table = np.concatenate([
+                c, self.s_v / cfg.step_nm * 4.0, (self.s_a / pr)[..., None],
+                (self.s_b / pr)[..., None], np.sin(2 * self.s_ang)[..., None],
+                np.cos(2 * self.s_ang)[..., None],
+            ], -1)  # [E, S, 8]
             order = np.argsort(self.storm_dist, axis=-1)[..., :ks]  # [E, N, ks]
-            ee = np.arange(E)[:, None, None]
-            rel = c[ee, order] - self.pos[:, :, None, :]
+            g = np.take_along_axis(table[:, None], order[..., None], axis=2)  # [E, N, ks, 8]
             feat = np.zeros((E, N, cfg.n_obs_storms, 10), np.float32)
-            feat[:, :, :ks, 0:2] = np.clip(rel / sc, -3, 3)
-            feat[:, :, :ks, 2:4] = self.s_v[ee, order] / cfg.step_nm * 4.0
-            feat[:, :, :ks, 4] = self.s_a[ee, order] / pr
-            feat[:, :, :ks, 5] = self.s_b[ee, order] / pr
-            ang2 = 2 * self.s_ang[ee, order]
-            feat[:, :, :ks, 6] = np.sin(ang2)
-            feat[:, :, :ks, 7] = np.cos(ang2)
+            feat[:, :, :ks, 0:2] = np.clip((g[..., 0:2] - self.pos[:, :, None, :]) / sc, -3, 3)
+            feat[:, :, :ks, 2:8] = g[..., 2:8]
             sd = np.take_along_axis(self.storm_dist, order, -1)
             feat[:, :, :ks, 8] = np.clip((sd - cfg.storm_buffer_nm) / pr, -1, 3)
             feat[:, :, :ks, 9] = 1.0
@@ -419,19 +587,23 @@ class AirspaceSim:
         # nearest other active aircraft
         ka = min(cfg.n_obs_aircraft, N - 1)
         if ka:
-            d0 = self.pos[:, None, :, :] - self.pos[:, :, None, :]
-            dist = np.hypot(d0[..., 0], d0[..., 1])
-            dist = np.where(self.active[:, None, :] & ~self._eye, dist, np.inf)
-            order = np.argsort(dist, axis=-1)[..., :ka]
-            dsel = np.take_along_axis(dist, order, -1)
+            dx, dy, d2 = pairs
+            d2m = np.where(self.active[:, None, :] & ~self._eye, d2, np.inf)
+            if ka < N - 1:  # partial selection, then order the few kept
+                order = np.argpartition(d2m, ka - 1, axis=-1)[..., :ka]
+                sub = np.take_along_axis(d2m, order, -1)
+                order = np.take_along_axis(order, np.argsort(sub, axis=-1), -1)
+            else:
+                order = np.argsort(d2m, axis=-1)[..., :ka]
+            dsel = np.sqrt(np.take_along_axis(d2m, order, -1))
             present = np.isfinite(dsel)
-            ee = np.arange(E)[:, None, None]
-            ii = np.arange(N)[None, :, None]
-            rel = d0[ee, ii, order]
-            vrel = hv[ee, order] - hv[:, :, None, :]
+            rel = np.stack([np.take_along_axis(dx, order, -1),
+                            np.take_along_axis(dy, order, -1)], -1)
+            vrel = np.take_along_axis(hv[:, None], order[..., None], axis=2) - hv[:, :, None, :]
             feat = np.zeros((E, N, cfg.n_obs_aircraft, 6), np.float32)
-            feat[:, :, :ka, 0:2] = np.where(present[..., None], np.clip(rel / sc, -3, 3), 0)
-            feat[:, :, :ka, 2:4] = np.where(present[..., None], vrel, 0)
+            pm = present[..., None]
+            feat[:, :, :ka, 0:2] = np.where(pm, np.clip(rel / sc, -3, 3), 0)
+            feat[:, :, :ka, 2:4] = np.where(pm, vrel, 0)
             feat[:, :, :ka, 4] = np.where(present, np.clip(dsel / pr, 0, 3), 3.0)
             feat[:, :, :ka, 5] = present
             obs[..., ly["aircraft"]] = feat.reshape(E, N, -1)
@@ -456,7 +628,7 @@ class AirspaceSim:
         state[:, -1] = self.t / cfg.episode_steps
         return {
             "observation": obs,
-            "action_mask": self.action_mask(),
+            "action_mask": self.action_mask(geo),
             "state": state,
             "active": self.active.copy(),
         }
