@@ -286,7 +286,7 @@ def _draw_routes(ax, rec: Recording, colors, *, alpha: float = 1.0, labels: bool
     ax.scatter(
         *rec.entry.T,
         marker="^",
-        s=70,
+        s=70 * _marker_scale(rec),
         c=colors,
         edgecolors="k",
         linewidths=0.6,
@@ -296,7 +296,7 @@ def _draw_routes(ax, rec: Recording, colors, *, alpha: float = 1.0, labels: bool
     ax.scatter(
         *rec.exit.T,
         marker="*",
-        s=150,
+        s=150 * _marker_scale(rec),
         c=colors,
         edgecolors="k",
         linewidths=0.6,
@@ -350,12 +350,24 @@ def _draw_storms(
 
 
 def _snapshot_frames(rec: Recording, n: int) -> list[int]:
-    """Frames at which to draw storm contours: evenly spread, plus the storm-LOS moments."""
+    """At most ``n`` frames at which to draw storm contours: evenly spread over the episode,
+    each inner one moved to the nearest storm-LOS moment within half a spacing, so that the
+    contour an aircraft violated is drawn where possible."""
     last = rec.n_frames - 1
-    frames = {int(round(v)) for v in np.linspace(0, last, max(n, 2))}
-    for ev in rec.events:
-        if ev.kind == STORM_LOS:
-            frames.add(rec.t.index(ev.step) if ev.step in rec.t else last)
+    even = np.linspace(0, last, max(n, 2)) if n > 1 else np.array([float(last)])
+    spacing = last / max(len(even) - 1, 1)
+    los = np.array(
+        [rec.t.index(ev.step) for ev in rec.events if ev.kind == STORM_LOS and ev.step in rec.t]
+    )
+    frames = set()
+    for j, v in enumerate(even):
+        k = int(round(v))
+        # the first and last contours stay put: they show where the storms started and ended
+        if los.size and 0 < j < len(even) - 1:
+            near = los[np.argmin(np.abs(los - v))]
+            if abs(near - v) <= spacing / 2:
+                k = int(near)
+        frames.add(k)
     return sorted(frames)
 
 
@@ -373,6 +385,11 @@ def _flown_segments(rec: Recording, upto: int) -> list[np.ndarray]:
         keep = np.flatnonzero(started[:stop])
         out.append(pos[keep, i] if keep.size else np.zeros((0, 2)))
     return out
+
+
+def _marker_scale(rec: Recording) -> float:
+    """Smaller markers when many aircraft share the picture."""
+    return float(np.clip(np.sqrt(10.0 / max(rec.n_aircraft, 1)), 0.45, 1.0))
 
 
 def _minutes(rec: Recording, step: int) -> float:
@@ -562,20 +579,26 @@ def plot_trajectories(
     tracks = _flown_segments(rec, last)
     for i, tr in enumerate(tracks):
         if len(tr) > 1:
-            ax.plot(*tr.T, color=colors[i], lw=1.9, zorder=5, solid_capstyle="round")
+            ax.plot(
+                *tr.T,
+                color=colors[i],
+                lw=1.9 * _marker_scale(rec) ** 0.5,
+                zorder=5,
+                solid_capstyle="round",
+            )
     # where each flying aircraft was at the storm snapshot times: ties tracks to contours
     for k in snaps:
         act = rec.active[k]
         if act.any():
             ax.scatter(
                 *rec.pos[k][act].T,
-                s=16,
+                s=16 * _marker_scale(rec),
                 c=[colors[i] for i in np.flatnonzero(act)],
                 edgecolors="white",
                 linewidths=0.7,
                 zorder=6,
             )
-    seen = _draw_ends(ax, rec, tracks, last)
+    seen = _draw_ends(ax, rec, tracks, last, sizes=_marker_scale(rec))
     if title is None:
         title = (
             f"{rec.n_aircraft} aircraft, {rec.n_storms} storm cells, "
