@@ -539,6 +539,27 @@ class AirspaceSim:
         return np.minimum(out, rng_).reshape(E, N, B)
 
     # ------------------------------------------------------------------ observation
+    @staticmethod
+    def _nearest(d: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Indices and values of the ``k`` smallest entries of ``d`` [..., n] along the last
+        axis, in increasing order (first index among ties)."""
+        n = d.shape[-1]
+        flat = d.reshape(-1, n)
+        rows = np.arange(flat.shape[0])
+        if n <= 16 or k > 4:  # sorting tiny rows is cheap; repeated argmin wins for few of many
+            idx = np.argsort(flat, axis=-1, kind="stable")[:, :k]
+            val = flat[rows[:, None], idx]
+        else:
+            flat = flat.copy()
+            idx = np.empty((flat.shape[0], k), np.int64)
+            val = np.empty((flat.shape[0], k))
+            for r in range(k):
+                j = flat.argmin(-1)
+                idx[:, r] = j
+                val[:, r] = flat[rows, j]
+                flat[rows, j] = np.inf  # an exhausted row keeps returning inf: absent
+        return idx.reshape(d.shape[:-1] + (k,)), val.reshape(d.shape[:-1] + (k,))
+
     def observe(self) -> dict[str, np.ndarray]:
         """Local observations [E, N, obs_dim], the action mask [E, N, B], the global state
         [E, state_dim] and the per-aircraft active flag [E, N] (all float32 but ``active``)."""
@@ -566,7 +587,8 @@ class AirspaceSim:
         rel_b = np.arctan2(to_exit[..., 0], to_exit[..., 1]) - self.hdg
         obs[..., ly["exit_bearing_rel"]] = np.stack([np.sin(rel_b), np.cos(rel_b)], -1)
         obs[..., ly["probes"]] = self.probes(geo) / pr
-        # nearest storms: one gather of a per-storm feature table
+        # nearest storms: one gather of a per-storm feature table. Gathers use flat indices
+        # (ndarray.take): np.take_along_axis costs ten times more at these sizes
         ks = min(cfg.n_obs_storms, S)
         if ks:
             c = self.storm_center
@@ -574,13 +596,13 @@ class AirspaceSim:
                 c, self.s_v / cfg.step_nm * 4.0, (self.s_a / pr)[..., None],
                 (self.s_b / pr)[..., None], np.sin(2 * self.s_ang)[..., None],
                 np.cos(2 * self.s_ang)[..., None],
-            ], -1)  # [E, S, 8]
+            ], -1).reshape(E * S, 8)
             order = np.argsort(self.storm_dist, axis=-1)[..., :ks]  # [E, N, ks]
-            g = np.take_along_axis(table[:, None], order[..., None], axis=2)  # [E, N, ks, 8]
+            g = table[order + (np.arange(E) * S)[:, None, None]]  # [E, N, ks, 8]
             feat = np.zeros((E, N, cfg.n_obs_storms, 10), np.float32)
             feat[:, :, :ks, 0:2] = np.clip((g[..., 0:2] - self.pos[:, :, None, :]) / sc, -3, 3)
             feat[:, :, :ks, 2:8] = g[..., 2:8]
-            sd = np.take_along_axis(self.storm_dist, order, -1)
+            sd = self.storm_dist.take(order + (np.arange(E * N) * S).reshape(E, N, 1))
             feat[:, :, :ks, 8] = np.clip((sd - cfg.storm_buffer_nm) / pr, -1, 3)
             feat[:, :, :ks, 9] = 1.0
             obs[..., ly["storms"]] = feat.reshape(E, N, -1)
@@ -589,22 +611,18 @@ class AirspaceSim:
         if ka:
             dx, dy, d2 = pairs
             d2m = np.where(self.active[:, None, :] & ~self._eye, d2, np.inf)
-            if ka < N - 1:  # partial selection, then order the few kept
-                order = np.argpartition(d2m, ka - 1, axis=-1)[..., :ka]
-                sub = np.take_along_axis(d2m, order, -1)
-                order = np.take_along_axis(order, np.argsort(sub, axis=-1), -1)
-            else:
-                order = np.argsort(d2m, axis=-1)[..., :ka]
-            dsel = np.sqrt(np.take_along_axis(d2m, order, -1))
+            order, dsel = self._nearest(d2m, ka)  # [E, N, ka] indices j, squared distances
+            flat = order + (np.arange(E * N) * N).reshape(E, N, 1)
+            dsel = np.sqrt(dsel)
             present = np.isfinite(dsel)
-            rel = np.stack([np.take_along_axis(dx, order, -1),
-                            np.take_along_axis(dy, order, -1)], -1)
-            vrel = np.take_along_axis(hv[:, None], order[..., None], axis=2) - hv[:, :, None, :]
+            jflat = order + (np.arange(E) * N)[:, None, None]
+            pm = present.astype(np.float64)
             feat = np.zeros((E, N, cfg.n_obs_aircraft, 6), np.float32)
-            pm = present[..., None]
-            feat[:, :, :ka, 0:2] = np.where(pm, np.clip(rel / sc, -3, 3), 0)
-            feat[:, :, :ka, 2:4] = np.where(pm, vrel, 0)
-            feat[:, :, :ka, 4] = np.where(present, np.clip(dsel / pr, 0, 3), 3.0)
+            feat[:, :, :ka, 0] = np.clip(dx.take(flat) / sc, -3, 3) * pm
+            feat[:, :, :ka, 1] = np.clip(dy.take(flat) / sc, -3, 3) * pm
+            feat[:, :, :ka, 2] = (hv[..., 0].take(jflat) - hv[:, :, None, 0]) * pm
+            feat[:, :, :ka, 3] = (hv[..., 1].take(jflat) - hv[:, :, None, 1]) * pm
+            feat[:, :, :ka, 4] = np.clip(dsel / pr, 0, 3)  # absent: inf -> 3
             feat[:, :, :ka, 5] = present
             obs[..., ly["aircraft"]] = feat.reshape(E, N, -1)
         obs[..., ly["time"]] = (self.t / cfg.episode_steps)[:, None, None]
