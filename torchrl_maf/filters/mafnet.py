@@ -336,6 +336,7 @@ def save_checkpoint(
     os.close(fd)
     try:
         torch.save(ck, tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is meant to be shared
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
