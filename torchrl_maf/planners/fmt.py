@@ -1,0 +1,573 @@
+"""Space-time FMT* (Janson et al. 2015) for cooperative rerouting around moving storm cells.
+
+The planner is the Fast Marching Tree of Janson, Schmerling, Clark and Pavone (IJRR 2015),
+unchanged in its structure, run in space-time: because every aircraft flies at one constant
+speed, a node's cost-to-come fixes its arrival time (``t0 + cost / step_nm`` steps), so each
+lazily chosen edge is checked, at every simulator step it spans, against
+
+* the storm ellipses at their forecast positions (the simulator moves a cell by its velocity
+  times the elapsed time every ``storm_update_steps``; the forecast does the same from the
+  cell's current centre and velocity), grown by ``storm_buffer_nm + storm_margin_nm``;
+* the planned positions of the aircraft already planned, closer than ``separation_nm +
+  separation_margin_nm`` being a conflict;
+* the episode's step cap (a node reached after it is useless).
+
+Aircraft are planned in priority order (entry time, then index): each plans when it enters,
+against the plans of those already flying. :class:`FMTPolicy` follows the plans with a
+pure-pursuit tracker limited to ``max_turn_deg`` per step and replans an aircraft when it is
+off its plan by more than ``replan_tol_nm`` (position noise), when the storm forecast changes
+(an observed cell centre differs from the forecast it planned with by more than
+``forecast_tol_nm``), when its last plan failed (after ``retry_steps``), and optionally every
+``replan_every_steps``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from storm_airspace import AirspaceConfig
+from storm_airspace.geometry import to_ellipse_frame
+
+from ._common import PlannerPolicy, TrafficPicture
+
+__all__ = ["FMTStarPlanner", "FMTPolicy", "StormForecast", "Plan", "fmt_radius"]
+
+
+def fmt_radius(n: int, area: float, *, eta: float = 0.1, d: int = 2) -> float:
+    """FMT*'s connection radius ``r_n = gamma (log n / n)^(1/d)``.
+
+    ``gamma = (1 + eta) 2 (1/d)^(1/d) (mu(X_free) / zeta_d)^(1/d)`` with ``zeta_d`` the volume
+    of the unit ball (pi in 2-D) and ``mu(X_free)`` taken as the whole box (the storms move,
+    so no part of the plane is obstacle for all time).
+
+    Example:
+        >>> round(fmt_radius(2000, 200 * 200), 1)
+        10.8
+    """
+    zeta = math.pi ** (d / 2) / math.gamma(d / 2 + 1)
+    gamma = (1 + eta) * 2 * (1 / d) ** (1 / d) * (area / zeta) ** (1 / d)
+    return gamma * (math.log(n) / n) ** (1 / d)
+
+
+@dataclass
+class StormForecast:
+    """Where the storm cells will be: centres now, velocities, shapes (one scenario).
+
+    Attributes:
+        t_now: the step of ``center``.
+        center: [S, 2] centres at ``t_now`` (NM).
+        velocity: [S, 2] NM per step.
+        a, b: [S] semi-axes (NM); ang: [S] compass bearing of the major axis (rad).
+        update_steps: the cells jump every this many steps (the simulator's rule).
+    """
+
+    t_now: int
+    center: np.ndarray
+    velocity: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    ang: np.ndarray
+    update_steps: int = 1
+
+    def at(self, steps: np.ndarray) -> np.ndarray:
+        """Centres [..., S, 2] at absolute integer ``steps`` [...]."""
+        u = self.update_steps
+        dt = (steps - steps % u) - (self.t_now - self.t_now % u)
+        return self.center + self.velocity * np.asarray(dt, np.float64)[..., None, None]
+
+
+@dataclass
+class Plan:
+    """One aircraft's plan: waypoints and its positions at every step from ``t0``.
+
+    Attributes:
+        waypoints: [K, 2] the tree path from the start to the goal (NM).
+        positions: [T, 2] the position at steps ``t0, t0 + 1, ...`` flying the path at the
+            constant speed (the last one is where the aircraft reaches its exit).
+        t0: the step the plan starts at.
+        success: whether FMT* reached the goal; a failed plan flies to the tree node closest
+            to the goal, then straight on to it.
+        plan_time_s: wall time of the call.
+        expanded: nodes expanded (FMT*'s ``z``).
+    """
+
+    waypoints: np.ndarray
+    positions: np.ndarray
+    t0: int
+    success: bool
+    plan_time_s: float
+    expanded: int
+
+
+def _resample(waypoints: np.ndarray, step: float, stop_radius: float) -> np.ndarray:
+    """Positions every ``step`` NM along the polyline, up to within ``stop_radius`` of its end
+    (where the simulator takes the aircraft out)."""
+    seg = np.diff(waypoints, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    total = cum[-1]
+    stop = max(total - stop_radius, 0.0)
+    s = np.arange(0.0, stop + step, step)
+    s = s[s <= stop + step - 1e-9]
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg_len) - 1)
+    f = np.where(seg_len[k] > 0, (s - cum[k]) / np.maximum(seg_len[k], 1e-12), 0.0)
+    f = np.clip(f, 0.0, 1.0)
+    return waypoints[k] + f[:, None] * seg[k]
+
+
+class FMTStarPlanner:
+    """FMT* in space-time for one aircraft at a time, with a fixed sample set.
+
+    The ``n_samples`` uniform samples of the box and their ``r_n``-neighbourhoods are drawn
+    once (a multi-query roadmap: every aircraft and every replan reuses them; only the start
+    and the goal are added per query). The collision check is vectorised over all the edges
+    tried in one FMT* iteration and all the steps they span.
+
+    Args:
+        config: the env's AirspaceConfig (box, speed, separation, buffer, step cap).
+        n_samples: FMT*'s n (default 1000: ``r_n`` is 14.6 NM in a 200x200 NM box).
+        eta: the radius multiplier's slack, ``gamma = (1 + eta) * gamma*`` (Janson et al.).
+        radius_nm: override ``r_n`` directly (None: from ``n_samples`` and ``eta``).
+        separation_margin_nm: extra aircraft-aircraft separation for planned trajectories
+            (covers tracking error at the turns).
+        storm_margin_nm: extra storm buffer (covers the cells' jumps and the tracker).
+        max_edge_turn_deg: largest heading change between consecutive edges (and between the
+            current heading and the first edge); None: no limit.
+        boundary_margin_nm: samples keep this far inside the box, so that the tracker does
+            not cut a corner out of the airspace.
+        seed: seed of the sample set.
+
+    Example:
+        >>> import numpy as np
+        >>> from storm_airspace import AirspaceConfig
+        >>> planner = FMTStarPlanner(config=AirspaceConfig(n_aircraft=1, n_storms=1), seed=0)
+        >>> storms = StormForecast(0, np.array([[100.0, 100.0]]), np.zeros((1, 2)),
+        ...                        np.array([20.0]), np.array([15.0]), np.zeros(1))
+        >>> plan = planner.plan(np.array([100.0, 10.0]), 0.0, np.array([100.0, 190.0]),
+        ...                     t0=0, storms=storms)
+        >>> plan.success, bool(np.hypot(*(plan.positions - [100, 100]).T).min() > 22)
+        (True, True)
+    """
+
+    def __init__(
+        self,
+        *,
+        config: AirspaceConfig | None = None,
+        n_samples: int = 1000,
+        eta: float = 0.1,
+        radius_nm: float | None = None,
+        separation_margin_nm: float = 2.0,
+        storm_margin_nm: float = 2.0,
+        max_edge_turn_deg: float | None = 90.0,
+        boundary_margin_nm: float = 2.0,
+        seed: int = 0,
+    ) -> None:
+        if config is not None and not isinstance(config, AirspaceConfig):
+            raise ValueError(
+                f"config={config!r} is invalid: expected a storm_airspace.AirspaceConfig or None"
+            )
+        if not isinstance(n_samples, int) or isinstance(n_samples, bool) or n_samples < 10:
+            raise ValueError(f"FMTStarPlanner n_samples={n_samples!r} is invalid: expected an "
+                             "integer >= 10")
+        if not (isinstance(eta, (int, float)) and eta > 0):
+            raise ValueError(f"FMTStarPlanner eta={eta!r} is invalid: expected a number > 0")
+        if radius_nm is not None and not (isinstance(radius_nm, (int, float)) and radius_nm > 0):
+            raise ValueError(f"FMTStarPlanner radius_nm={radius_nm!r} is invalid: expected a "
+                             "number > 0 or None")
+        for name, v in (("separation_margin_nm", separation_margin_nm),
+                        ("storm_margin_nm", storm_margin_nm),
+                        ("boundary_margin_nm", boundary_margin_nm)):
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"FMTStarPlanner {name}={v!r} is invalid: expected a number >= 0")
+        if max_edge_turn_deg is not None and not (0 < max_edge_turn_deg <= 180):
+            raise ValueError(f"FMTStarPlanner max_edge_turn_deg={max_edge_turn_deg!r} is "
+                             "invalid: expected 0 < value <= 180, or None")
+        self.config = config or AirspaceConfig()
+        cfg = self.config
+        w, h = cfg.size_nm
+        m = float(boundary_margin_nm)
+        self.n_samples = n_samples
+        self.eta = float(eta)
+        area = (w - 2 * m) * (h - 2 * m)
+        self.radius_nm = float(radius_nm) if radius_nm is not None else fmt_radius(
+            n_samples, area, eta=self.eta)
+        self.separation_margin_nm = float(separation_margin_nm)
+        self.storm_margin_nm = float(storm_margin_nm)
+        self.max_edge_turn_deg = max_edge_turn_deg
+        self._cos_turn = (-2.0 if max_edge_turn_deg is None
+                          else math.cos(math.radians(max_edge_turn_deg)))
+        rng = np.random.default_rng(seed)
+        self.samples = rng.uniform([m, m], [w - m, h - m], size=(n_samples, 2))
+        # neighbour lists of the samples, padded to the largest degree
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(self.samples)
+        lists = tree.query_ball_point(self.samples, self.radius_nm)
+        lists = [[j for j in lst if j != i] for i, lst in enumerate(lists)]
+        k = max(len(lst) for lst in lists)
+        self._nbr = np.full((n_samples, k), -1, np.int64)
+        for i, lst in enumerate(lists):
+            self._nbr[i, : len(lst)] = lst
+        valid = self._nbr >= 0
+        diff = self.samples[np.where(valid, self._nbr, 0)] - self.samples[:, None, :]
+        self._ndist = np.where(valid, np.hypot(diff[..., 0], diff[..., 1]), np.inf)
+        self._tree = tree
+
+    # ------------------------------------------------------------------ edge checks
+    def _edges_free(self, pa, pb, ta, tb, din, goal, storms, others, t_others0, horizon):
+        """[B] which edges pa -> pb, flown from step ta to tb (floats), are free."""
+        cfg = self.config
+        seg = pb - pa
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        ok = tb <= horizon
+        if self._cos_turn > -1.5:
+            cos = (din * seg).sum(-1) / np.maximum(length, 1e-9)
+            ok &= cos >= self._cos_turn - 1e-9
+        lo = np.floor(ta).astype(np.int64) + 1
+        hi = np.floor(tb).astype(np.int64)
+        n_t = np.maximum(hi - lo + 1, 0)
+        J = int(n_t.max()) if n_t.size else 0
+        if J == 0:
+            return ok
+        taus = lo[:, None] + np.arange(J)[None]
+        valid = np.arange(J)[None] < n_t[:, None]
+        frac = (taus - ta[:, None]) / np.maximum(tb - ta, 1e-9)[:, None]
+        pts = pa[:, None, :] + frac[..., None] * seg[:, None, :]  # [B, J, 2]
+        # the simulator takes the aircraft out within exit_radius of its exit
+        gone = np.hypot(*(pts - goal).transpose(2, 0, 1)) < cfg.exit_radius_nm - 0.5
+        valid &= ~gone
+        hit = np.zeros(valid.shape, bool)
+        if storms is not None and storms.center.shape[0]:
+            c = storms.at(taus)  # [B, J, S, 2]
+            q = to_ellipse_frame(pts[:, :, None, :] - c, storms.ang)
+            g = cfg.storm_buffer_nm + self.storm_margin_nm
+            # the ellipse with both semi-axes grown by g contains the g-offset of the cell
+            hit |= (((q[..., 0] / (storms.a + g)) ** 2 + (q[..., 1] / (storms.b + g)) ** 2)
+                    < 1.0).any(-1)
+        if others is not None and others.shape[0]:
+            idx = taus - t_others0
+            inside = (idx >= 0) & (idx < others.shape[1])
+            o = others[:, np.clip(idx, 0, others.shape[1] - 1)]  # [M, B, J, 2]
+            dd = ((o - pts[None]) ** 2).sum(-1)
+            r = cfg.separation_nm + self.separation_margin_nm
+            close = np.nan_to_num(dd, nan=np.inf) < r * r
+            hit |= close.any(0) & inside
+        return ok & ~(hit & valid).any(-1)
+
+    # ------------------------------------------------------------------ FMT*
+    def plan(
+        self,
+        start: np.ndarray,
+        heading: float,
+        goal: np.ndarray,
+        *,
+        t0: int,
+        storms: StormForecast | None = None,
+        others: np.ndarray | None = None,
+        t_others0: int = 0,
+    ) -> Plan:
+        """Plan one aircraft from ``start`` (at step ``t0``, flying ``heading``) to ``goal``.
+
+        Args:
+            start, goal: [2] positions (NM).
+            heading: current compass heading (rad); the first edge respects the turn limit.
+            t0: the current step.
+            storms: the storm forecast (None: no storms).
+            others: [M, T, 2] planned positions of the aircraft to keep clear of, at steps
+                ``t_others0 + k`` (NaN where that aircraft is not flying).
+            t_others0: the step of ``others[:, 0]``.
+
+        Returns:
+            The :class:`Plan`; on failure it leads to the tree node closest to the goal and
+            straight on from there.
+        """
+        tic = time.perf_counter()
+        cfg = self.config
+        V = cfg.step_nm
+        horizon = float(cfg.episode_steps - 1)
+        n = self.n_samples
+        S, G = n, n + 1
+        P = np.concatenate([self.samples, start[None], goal[None]])
+        r = self.radius_nm
+        # neighbour table with start and goal added (the relation stays symmetric)
+        ids = [np.asarray(self._tree.query_ball_point(p, r), np.int64) for p in (start, goal)]
+        k = self._nbr.shape[1]
+        width = max(k + 2, len(ids[0]) + 1, len(ids[1]) + 1)
+        nbr = np.full((n + 2, width), -1, np.int64)
+        nbr[:n, :k] = self._nbr
+        for col, (node, lst) in enumerate(((S, ids[0]), (G, ids[1]))):
+            nbr[lst, k + col] = node
+            nbr[node, : len(lst)] = lst
+        if np.hypot(*(goal - start)) < r:
+            nbr[S, len(ids[0])] = G
+            nbr[G, len(ids[1])] = S
+        valid = nbr >= 0
+        diff = P[np.where(valid, nbr, 0)] - P[:, None, :]
+        ndist = np.where(valid, np.hypot(diff[..., 0], diff[..., 1]), np.inf)
+
+        cost = np.full(n + 2, np.inf)
+        parent = np.full(n + 2, -1, np.int64)
+        din = np.zeros((n + 2, 2))
+        state = np.zeros(n + 2, np.int8)  # 0 unvisited (W), 1 open (H), 2 closed
+        cost[S] = 0.0
+        din[S] = (math.sin(heading), math.cos(heading))
+        state[S] = 1
+        heap = [(0.0, S)]
+        expanded = 0
+        success = False
+        while heap:
+            c_z, z = heapq.heappop(heap)
+            if state[z] != 1:
+                continue
+            if z == G:
+                success = True
+                break
+            expanded += 1
+            nz = nbr[z]
+            nz = nz[nz >= 0]
+            X = nz[state[nz] == 0]
+            if X.size:
+                Yn = nbr[X]
+                Ys = np.where(Yn >= 0, Yn, 0)
+                is_open = (Yn >= 0) & (state[Ys] == 1)
+                cand = np.where(is_open, cost[Ys] + ndist[X], np.inf)
+                j = cand.argmin(1)
+                rows = np.arange(X.size)
+                y = Ys[rows, j]
+                c_new = cand[rows, j]
+                free = self._edges_free(
+                    P[y], P[X], t0 + cost[y] / V, t0 + c_new / V, din[y], goal, storms,
+                    others, t_others0, horizon,
+                )
+                if free.any():
+                    xs, ys = X[free], y[free]
+                    cost[xs] = c_new[free]
+                    parent[xs] = ys
+                    seg = P[xs] - P[ys]
+                    din[xs] = seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)[:, None]
+                    state[xs] = 1
+                    for x_, c_ in zip(xs.tolist(), c_new[free].tolist(), strict=True):
+                        heapq.heappush(heap, (c_, x_))
+            state[z] = 2
+        if success:
+            end = G
+        else:
+            reached = np.flatnonzero(np.isfinite(cost))
+            end = int(reached[np.argmin(np.hypot(*(P[reached] - goal).T))])
+        path = [end]
+        while path[-1] != S:
+            path.append(int(parent[path[-1]]))
+        wps = P[path[::-1]]
+        if not success:
+            wps = np.concatenate([wps, goal[None]])
+        positions = _resample(wps, V, cfg.exit_radius_nm - 0.5)
+        return Plan(waypoints=wps, positions=positions, t0=int(t0), success=success,
+                    plan_time_s=time.perf_counter() - tic, expanded=expanded)
+
+
+class FMTPolicy(PlannerPolicy):
+    """Cooperative space-time FMT* as a policy: plan on entry, track, replan when needed.
+
+    Stateful over the env batch: it keeps one plan per aircraft of each scenario and starts
+    afresh in a scenario whose step count goes back to 0 (a reset). Aircraft plan in order of
+    entry (then index), each against the plans of every other flying aircraft. The tracker
+    steers, at most ``max_turn_deg`` per step, toward the plan point ``lead_steps`` beyond the
+    plan point nearest the aircraft.
+
+    Args:
+        config: the env's AirspaceConfig (or pass ``env``).
+        env: a StormAirspaceEnv to take the config from.
+        n_samples, eta, radius_nm, separation_margin_nm, storm_margin_nm,
+            max_edge_turn_deg, boundary_margin_nm, seed: the :class:`FMTStarPlanner`'s.
+        replan_tol_nm: replan an aircraft farther than this from where its plan has it now.
+        forecast_tol_nm: replan a scenario's aircraft when an observed cell centre is this far
+            from the forecast they planned with.
+        retry_steps: steps before a failed plan is tried again.
+        replan_every_steps: also replan every aircraft this often (None: never).
+        lead_steps: look-ahead of the tracker along the plan (steps).
+        state_key, action_key: keys read and written.
+
+    Example:
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
+        >>> policy = FMTPolicy(env=env, n_samples=300)
+        >>> td = policy(env.reset())
+        >>> td["agents", "action"].shape
+        torch.Size([2, 3, 1])
+    """
+
+    def __init__(
+        self,
+        *,
+        config: AirspaceConfig | None = None,
+        env=None,
+        n_samples: int = 1000,
+        eta: float = 0.1,
+        radius_nm: float | None = None,
+        separation_margin_nm: float = 2.0,
+        storm_margin_nm: float = 2.0,
+        max_edge_turn_deg: float | None = 90.0,
+        boundary_margin_nm: float = 2.0,
+        replan_tol_nm: float = 2.5,
+        forecast_tol_nm: float = 0.5,
+        retry_steps: int = 10,
+        replan_every_steps: int | None = None,
+        lead_steps: int = 2,
+        seed: int = 0,
+        state_key: str | tuple = "state",
+        action_key: tuple = ("agents", "action"),
+    ) -> None:
+        if env is not None:
+            config = env.config
+        super().__init__(config=config, state_key=state_key, action_key=action_key)
+        self.planner = FMTStarPlanner(
+            config=self.config, n_samples=n_samples, eta=eta, radius_nm=radius_nm,
+            separation_margin_nm=separation_margin_nm, storm_margin_nm=storm_margin_nm,
+            max_edge_turn_deg=max_edge_turn_deg, boundary_margin_nm=boundary_margin_nm,
+            seed=seed,
+        )
+        for name, v in (("replan_tol_nm", replan_tol_nm), ("forecast_tol_nm", forecast_tol_nm)):
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"FMTPolicy {name}={v!r} is invalid: expected a number > 0")
+        for name, v in (("retry_steps", retry_steps), ("lead_steps", lead_steps)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"FMTPolicy {name}={v!r} is invalid: expected an integer >= 1")
+        if replan_every_steps is not None and (
+                not isinstance(replan_every_steps, int) or replan_every_steps < 1):
+            raise ValueError(f"FMTPolicy replan_every_steps={replan_every_steps!r} is invalid: "
+                             "expected an integer >= 1 or None")
+        self.replan_tol_nm = float(replan_tol_nm)
+        self.forecast_tol_nm = float(forecast_tol_nm)
+        self.retry_steps = retry_steps
+        self.replan_every_steps = replan_every_steps
+        self.lead_steps = lead_steps
+        self._E = None
+        self.reset_stats()
+
+    # ------------------------------------------------------------------ bookkeeping
+    def reset_stats(self) -> None:
+        """Forget the planning statistics (not the plans)."""
+        self.plan_times_s: list[float] = []
+        self.n_failed = 0
+        self.replans = {"entry": 0, "deviation": 0, "forecast": 0, "retry": 0, "periodic": 0}
+
+    def evaluation_stats(self) -> dict:
+        """Planning statistics since the last :meth:`reset_stats` (ms per aircraft plan)."""
+        t = np.asarray(self.plan_times_s) * 1e3
+        return {
+            "plans": int(t.size),
+            "failed_plans": int(self.n_failed),
+            "plan_time_ms_mean": float(t.mean()) if t.size else 0.0,
+            "plan_time_ms_p95": float(np.percentile(t, 95)) if t.size else 0.0,
+            "plan_time_ms_max": float(t.max()) if t.size else 0.0,
+            "plans_by_reason": dict(self.replans),
+            "n_samples": self.planner.n_samples,
+            "radius_nm": self.planner.radius_nm,
+        }
+
+    def _alloc(self, E: int, N: int) -> None:
+        T = self.config.episode_steps + 1
+        self._E, self._N, self._T = E, N, T
+        self._pos = np.full((E, N, T, 2), np.nan)
+        self._end = np.full((E, N), -1, np.int64)  # last step with a planned position
+        self._has = np.zeros((E, N), bool)
+        self._ok = np.zeros((E, N), bool)
+        self._t_plan = np.zeros((E, N), np.int64)
+        self._t_entry = np.full((E, N), np.iinfo(np.int64).max)
+        self._forecast: list[StormForecast | None] = [None] * E
+        self._last_t = np.full(E, -1, np.int64)
+
+    def _reset_env(self, e: int) -> None:
+        self._pos[e] = np.nan
+        self._end[e] = -1
+        self._has[e] = False
+        self._ok[e] = False
+        self._t_entry[e] = np.iinfo(np.int64).max
+        self._forecast[e] = None
+
+    def _forecast_of(self, pic: TrafficPicture, e: int) -> StormForecast:
+        return StormForecast(
+            t_now=int(pic.t[e]), center=pic.storm_center[e], velocity=pic.storm_v[e],
+            a=pic.storm_a[e], b=pic.storm_b[e], ang=pic.storm_ang[e],
+            update_steps=self.config.storm_update_steps,
+        )
+
+    # ------------------------------------------------------------------ planning
+    def _replan(self, pic: TrafficPicture, e: int) -> None:
+        t = int(pic.t[e])
+        act = pic.active[e]
+        self._t_entry[e] = np.where(act & (self._t_entry[e] > t), t, self._t_entry[e])
+        fc = self._forecast_of(pic, e)
+        reason = np.full(self._N, "", dtype=object)
+        old = self._forecast[e]
+        if old is not None and fc.center.shape[0]:
+            err = np.hypot(*(old.at(np.array(t)) - fc.center).T).max()
+            if err > self.forecast_tol_nm:
+                reason[act & self._has[e]] = "forecast"
+        self._forecast[e] = fc
+        idx = np.clip(t, 0, self._T - 1)
+        dev = np.hypot(*(pic.pos[e] - self._pos[e, :, idx]).T)
+        dev = np.where(np.isnan(dev), 0.0, dev)
+        since = t - self._t_plan[e]
+        if self.replan_every_steps is not None:
+            reason[act & self._has[e] & (since >= self.replan_every_steps)] = "periodic"
+        reason[act & self._has[e] & ~self._ok[e] & (since >= self.retry_steps)] = "retry"
+        reason[act & self._has[e] & (dev > self.replan_tol_nm)] = "deviation"
+        reason[act & ~self._has[e]] = "entry"
+        todo = np.flatnonzero(reason != "")
+        if todo.size == 0:
+            return
+        order = todo[np.lexsort((todo, self._t_entry[e, todo]))]
+        for i in order:
+            others = act.copy()
+            others[i] = False
+            plan = self.planner.plan(
+                pic.pos[e, i], float(pic.hdg[e, i]), pic.exit[e, i], t0=t, storms=fc,
+                others=self._pos[e, others], t_others0=0,
+            )
+            self.plan_times_s.append(plan.plan_time_s)
+            self.replans[reason[i]] += 1
+            self.n_failed += int(not plan.success)
+            k = min(plan.positions.shape[0], self._T - t)
+            self._pos[e, i] = np.nan
+            self._pos[e, i, t : t + k] = plan.positions[:k]
+            self._end[e, i] = t + k - 1
+            self._has[e, i] = True
+            self._ok[e, i] = plan.success
+            self._t_plan[e, i] = t
+
+    # ------------------------------------------------------------------ acting
+    def act(self, pic: TrafficPicture) -> np.ndarray:
+        E, N = pic.pos.shape[:2]
+        if self._E != E or self._N != N:
+            self._alloc(E, N)
+        for e in range(E):
+            t = int(pic.t[e])
+            if t == 0 or t < self._last_t[e]:
+                self._reset_env(e)
+            self._last_t[e] = t
+            if pic.active[e].any():
+                self._replan(pic, e)
+        # pure pursuit along the plan
+        T = self._T
+        offs = np.arange(-2, 7)
+        idx = np.clip(pic.t[:, None, None] + offs[None, None, :], 0, T - 1)  # [E, 1, W]
+        idx = np.broadcast_to(idx, (E, N, offs.size))
+        ee = np.arange(E)[:, None, None]
+        nn = np.arange(N)[None, :, None]
+        pts = self._pos[ee, nn, idx]  # [E, N, W, 2]
+        d = np.hypot(*(pts - pic.pos[:, :, None, :]).transpose(3, 0, 1, 2))
+        d = np.where(np.isnan(d), np.inf, d)
+        # absolute step of the plan point nearest the aircraft
+        near = np.take_along_axis(idx, d.argmin(-1)[..., None], -1)[..., 0]
+        tgt_i = np.minimum(near + self.lead_steps, np.maximum(self._end, 0))
+        target = self._pos[ee[..., 0], nn[..., 0], tgt_i]
+        usable = np.isfinite(d).any(-1) & (tgt_i > near - 1) & np.isfinite(target).all(-1)
+        target = np.where(usable[..., None], target, pic.exit)
+        vec = target - pic.pos
+        heading = np.arctan2(vec[..., 0], vec[..., 1])
+        return self.heading_action(pic, heading)
