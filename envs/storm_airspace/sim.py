@@ -123,14 +123,15 @@ class AirspaceSim:
         self._mask_quad = quad(self._mask_u)  # [3, B*M]
         self._probe_quad = quad(self._probe_u)  # [3, B]
         self._probe_deg = np.rad2deg(self._probe_h)
-        # ray_box per probe: t = (w - x) / ux for ux > 0, -x / ux for ux < 0, inf if ux = 0
+        # ray_box per probe and axis: t = (w - x) / ux for ux > 0, x / -ux for ux < 0, and
+        # "never" (1e12, capped at the probe range later) for ux = 0; rows (wall, x, 1)
         coef = []
         for comp in (self._probe_u[:, 0], self._probe_u[:, 1]):
             with np.errstate(divide="ignore"):
                 inv = 1.0 / comp
             pos_, neg_ = comp > 1e-12, comp < -1e-12
-            coef += [np.where(pos_, inv, 0.0), np.where(neg_, -inv, 0.0),
-                     np.where(pos_ | neg_, 0.0, np.inf)]
+            coef.append(np.stack([np.where(pos_, inv, 0.0), np.where(neg_, -inv, 0.0),
+                                  np.where(pos_ | neg_, 0.0, 1e12)]))
         self._box_coef = coef
 
     # ------------------------------------------------------------------ properties
@@ -325,19 +326,21 @@ class AirspaceSim:
         return (np.floor((h % 360.0) / self.cfg.bin_width_deg).astype(np.int64)) % self.B
 
     def _box_probe(self) -> np.ndarray:
-        """[E, N, B] distance along each probe to the box boundary (as ``ray_box``), with
-        the per-probe reciprocals precomputed: each probe direction is a constant."""
+        """[E, N, B] distance along each probe to the box boundary (as ``ray_box``): each
+        probe direction is a constant, so per axis the distance is one product of the wall
+        distances with per-probe reciprocals."""
         w, h = self.cfg.size_nm
-        x, y = self.pos[..., 0, None], self.pos[..., 1, None]
-        px, nx, fx, py, ny, fy = self._box_coef
-        tx = (w - x) * px
-        tx += x * nx
-        tx += fx
-        ty = (h - y) * py
-        ty += y * ny
-        ty += fy
-        np.minimum(tx, ty, out=tx)
-        return np.maximum(tx, 0.0, out=tx)
+        E, N = self.E, self.N
+        walls = np.empty((2, E * N, 3))
+        x, y = self.pos[..., 0].reshape(-1), self.pos[..., 1].reshape(-1)
+        np.subtract(w, x, out=walls[0, :, 0])
+        walls[0, :, 1] = x
+        np.subtract(h, y, out=walls[1, :, 0])
+        walls[1, :, 1] = y
+        walls[:, :, 2] = 1.0
+        t = walls[0] @ self._box_coef[0]
+        np.minimum(t, walls[1] @ self._box_coef[1], out=t)
+        return np.maximum(t, 0.0, out=t).reshape(E, N, -1)
 
     @staticmethod
     def _row_starts(rows: np.ndarray) -> np.ndarray:
@@ -616,15 +619,17 @@ class AirspaceSim:
             dsel = np.sqrt(dsel)
             present = np.isfinite(dsel)
             jflat = order + (np.arange(E) * N)[:, None, None]
+            # built feature-major (contiguous writes), transposed once into obs
             pm = present.astype(np.float64)
-            feat = np.zeros((E, N, cfg.n_obs_aircraft, 6), np.float32)
-            feat[:, :, :ka, 0] = np.clip(dx.take(flat) / sc, -3, 3) * pm
-            feat[:, :, :ka, 1] = np.clip(dy.take(flat) / sc, -3, 3) * pm
-            feat[:, :, :ka, 2] = (hv[..., 0].take(jflat) - hv[:, :, None, 0]) * pm
-            feat[:, :, :ka, 3] = (hv[..., 1].take(jflat) - hv[:, :, None, 1]) * pm
-            feat[:, :, :ka, 4] = np.clip(dsel / pr, 0, 3)  # absent: inf -> 3
-            feat[:, :, :ka, 5] = present
-            obs[..., ly["aircraft"]] = feat.reshape(E, N, -1)
+            feat = np.zeros((6, E, N, cfg.n_obs_aircraft), np.float32)
+            hx, hy = hv[..., 0], hv[..., 1]
+            feat[0, ..., :ka] = np.clip(dx.take(flat) / sc, -3, 3) * pm
+            feat[1, ..., :ka] = np.clip(dy.take(flat) / sc, -3, 3) * pm
+            feat[2, ..., :ka] = (hx.take(jflat) - hx[..., None]) * pm
+            feat[3, ..., :ka] = (hy.take(jflat) - hy[..., None]) * pm
+            feat[4, ..., :ka] = np.clip(dsel / pr, 0, 3)  # absent: inf -> 3
+            feat[5, ..., :ka] = present
+            obs[..., ly["aircraft"]] = feat.transpose(1, 2, 3, 0).reshape(E, N, -1)
         obs[..., ly["time"]] = (self.t / cfg.episode_steps)[:, None, None]
         obs[..., ly["active"]] = self.active[..., None]
         # global state: every aircraft and storm, for centralised critics
