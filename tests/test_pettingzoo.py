@@ -7,13 +7,12 @@ import warnings
 import matplotlib
 import numpy as np
 import pytest
+import storm_airspace
+from gymnasium import spaces
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+from storm_airspace.pettingzoo_env import StormAirspaceParallelEnv
 
-matplotlib.use("Agg")
-
-import storm_airspace  # noqa: E402
-from gymnasium import spaces  # noqa: E402
-from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
-from storm_airspace.pettingzoo_env import StormAirspaceParallelEnv  # noqa: E402
+matplotlib.use("Agg")  # headless: rendering never needs a display
 
 
 def _scenario(aircraft, storms=(), size=(200, 200)):

@@ -637,22 +637,49 @@ def draw_frame(recording: Recording, frame: int = -1, ax=None, *, title: str | N
     Returns:
         The Axes.
     """
-    from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle
-
     rec = recording
+    k = _frame_index(rec, frame)
+    if ax is None:
+        ax = _new_frame_axes(520)
+    else:
+        ax.clear()
+    colors = _colors(rec.n_aircraft)
+    _draw_frame_static(ax, rec, colors)
+    _draw_frame_dynamic(ax, rec, k, colors, title)
+    return ax
+
+
+def _frame_index(rec: Recording, frame: int) -> int:
     if rec.n_frames == 0:
         raise ValueError("recording has no frames: call the recorder after sim.reset()")
     if not -rec.n_frames <= frame < rec.n_frames:
         raise ValueError(f"frame={frame} is invalid: the recording has {rec.n_frames} frames")
-    k = frame % rec.n_frames
-    if ax is None:
-        ax = _new_axes((5.2, 5.2), dpi=100)
-    else:
-        ax.clear()
-    colors = _colors(rec.n_aircraft)
+    return frame % rec.n_frames
+
+
+def _new_frame_axes(size_px: int, dpi: int = 100):
+    """Square axes with fixed margins: animation frames skip the layout engine's cost."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.11, top=0.93)
+    return fig.add_subplot(1, 1, 1)
+
+
+def _draw_frame_static(ax, rec: Recording, colors) -> None:
     _setup_axes(ax, rec)
     _draw_routes(ax, rec, colors, alpha=0.55, labels=False)
+
+
+def _draw_frame_dynamic(ax, rec: Recording, k: int, colors, title: str | None) -> list:
+    """Draw what changes with the frame; returns the artists added, so an animation can
+    remove them before the next frame instead of redrawing the static ones."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle
+
+    before = set(ax.get_children())
     _draw_storms(ax, rec, k)
     tracks = _flown_segments(rec, k)
     for i, tr in enumerate(tracks):
@@ -661,26 +688,23 @@ def draw_frame(recording: Recording, frame: int = -1, ax=None, *, title: str | N
     act = rec.active[k]
     pos = rec.pos[k]
     if act.any():
+        idx = np.flatnonzero(act)
         # each aircraft's disc of radius separation/2: two discs touching = LOS
-        discs = [Circle(pos[i], rec.separation_nm / 2) for i in np.flatnonzero(act)]
+        discs = [Circle(pos[i], rec.separation_nm / 2) for i in idx]
         ax.add_collection(
-            PatchCollection(
-                discs, fc="none", ec=[colors[i] for i in np.flatnonzero(act)], lw=0.8, zorder=6
-            )
+            PatchCollection(discs, fc="none", ec=[colors[i] for i in idx], lw=0.8, zorder=6)
         )
         ax.scatter(
-            *pos[act].T,
-            s=18,
-            c=[colors[i] for i in np.flatnonzero(act)],
-            edgecolors="k",
-            linewidths=0.5,
-            zorder=7,
+            *pos[act].T, s=18, c=[colors[i] for i in idx], edgecolors="k", linewidths=0.5, zorder=7
         )
     _draw_ends(ax, rec, tracks, k, sizes=0.7)
     if title is None:
-        title = f"t = {_minutes(rec, rec.t[k]):4.1f} min (step {rec.t[k]}): {_outcome_summary_at(rec, k)}"
+        title = (
+            f"t = {_minutes(rec, rec.t[k]):4.1f} min (step {rec.t[k]}): "
+            f"{_outcome_summary_at(rec, k)}"
+        )
     ax.set_title(title, fontsize=9)
-    return ax
+    return [a for a in ax.get_children() if a not in before]
 
 
 def _outcome_summary_at(rec: Recording, k: int) -> str:
@@ -699,9 +723,9 @@ def _outcome_summary_at(rec: Recording, k: int) -> str:
 
 def render_rgb(recording: Recording, frame: int = -1, *, size_px: int = 520) -> np.ndarray:
     """One frame as an ``[H, W, 3]`` uint8 image (``draw_frame`` on an off-screen canvas)."""
-    dpi = 100
-    ax = _new_axes((size_px / dpi, size_px / dpi), dpi=dpi)
-    draw_frame(recording, frame, ax)
+    if not isinstance(size_px, int) or isinstance(size_px, bool) or size_px < 64:
+        raise ValueError(f"size_px={size_px!r} is invalid: expected an integer >= 64")
+    ax = draw_frame(recording, frame, _new_frame_axes(size_px))
     canvas = ax.figure.canvas
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
@@ -715,10 +739,12 @@ def save_gif(
     max_frames: int = 50,
     size_px: int = 420,
 ) -> Path:
-    """Write an animated GIF of a recorded episode (matplotlib animation, pillow writer).
+    """Write an animated GIF of a recorded episode (matplotlib's pillow animation writer).
 
     Frames are subsampled evenly to at most ``max_frames`` (the first and last are always
-    kept), so a 150-step episode stays a small file.
+    kept), so a 150-step episode stays a small file (about 0.5 MB with the defaults). The
+    static layer (box, routes, waypoints) is drawn once; each frame replaces only the
+    storms, tracks, aircraft and events.
 
     Args:
         recording: a :class:`Recording`.
@@ -730,7 +756,7 @@ def save_gif(
     Returns:
         The path written.
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.animation import PillowWriter
 
     rec = recording
     if rec.n_frames == 0:
@@ -744,15 +770,16 @@ def save_gif(
     n = rec.n_frames
     frames = sorted({int(round(v)) for v in np.linspace(0, n - 1, min(n, max_frames))})
     dpi = 80
-    ax = _new_axes((size_px / dpi, size_px / dpi), dpi=dpi)
-    fig = ax.figure
-    anim = FuncAnimation(
-        fig,
-        lambda k: draw_frame(rec, k, ax).get_children(),
-        frames=frames,
-        blit=False,
-        repeat=False,
-    )
+    ax = _new_frame_axes(size_px, dpi=dpi)
+    colors = _colors(rec.n_aircraft)
+    _draw_frame_static(ax, rec, colors)
     path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(str(path), writer=PillowWriter(fps=fps), dpi=dpi)
+    writer = PillowWriter(fps=fps)
+    with writer.saving(ax.figure, str(path), dpi):
+        dynamic: list = []
+        for k in frames:
+            for artist in dynamic:
+                artist.remove()
+            dynamic = _draw_frame_dynamic(ax, rec, k, colors, None)
+            writer.grab_frame()
     return path
