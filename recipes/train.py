@@ -12,7 +12,6 @@ Everything with logic lives in :mod:`torchrl_maf.training`; this file only wires
 
 from __future__ import annotations
 
-import math
 import random
 import sys
 import time
@@ -64,14 +63,19 @@ def check_config(cfg: DictConfig) -> None:
     if not (0 <= s.gamma <= 1):
         raise ValueError(f"schedule.gamma={s.gamma!r} is invalid: expected 0 <= gamma <= 1")
     if not (0 <= s.sigma_end <= s.sigma_init):
-        raise ValueError(f"schedule.sigma_end={s.sigma_end!r} is invalid: expected "
-                         f"0 <= sigma_end <= sigma_init={s.sigma_init!r}")
+        raise ValueError(
+            f"schedule.sigma_end={s.sigma_end!r} is invalid: expected "
+            f"0 <= sigma_end <= sigma_init={s.sigma_init!r}"
+        )
     if not (0 <= cfg.cost_limit < 1):
-        raise ValueError(f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
-                         "(a per-aircraft LOS rate)")
+        raise ValueError(
+            f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
+            "(a per-aircraft LOS rate)"
+        )
     if cfg.logger.backend not in ("csv", "wandb", "none"):
-        raise ValueError(f"logger.backend={cfg.logger.backend!r} is invalid; allowed: "
-                         "['csv', 'wandb', 'none']")
+        raise ValueError(
+            f"logger.backend={cfg.logger.backend!r} is invalid; allowed: ['csv', 'wandb', 'none']"
+        )
 
 
 def env_config(cfg: DictConfig):
@@ -107,25 +111,35 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     # ---- networks, filter, policies
     alg_d = OmegaConf.to_container(alg, resolve=True)
     net_kw = dict(num_cells=cfg.network.num_cells, depth=cfg.network.depth)
-    nets = make_networks(alg_d, obs_dim=obs_dim, state_dim=state_dim, n_agents=env.n_agents,
-                         **net_kw)
-    filt = make_filter(alg.filter, config=ecfg)
+    nets = make_networks(
+        alg_d, obs_dim=obs_dim, state_dim=state_dim, n_agents=env.n_agents, **net_kw
+    )
+    filt = make_filter(alg.filter, config=ecfg, path=alg.get("filter_path"))
     policy = TensorDictSequential(nets["actor"], filt)  # deterministic: evaluation, export
     frames_per_batch = s.n_envs * steps
     total_frames = frames_per_batch * s.iterations
     noise = AdditiveGaussianModule(
-        spec=env.full_action_spec_unbatched[ACTION], sigma_init=float(s.sigma_init),
+        spec=env.full_action_spec_unbatched[ACTION],
+        sigma_init=float(s.sigma_init),
         sigma_end=float(s.sigma_end),
-        annealing_num_steps=max(1, int(s.anneal_frac * total_frames)), action_key=ACTION)
+        annealing_num_steps=max(1, int(s.anneal_frac * total_frames)),
+        action_key=ACTION,
+    )
     explore = TensorDictSequential(nets["actor"], noise, filt)
 
     # ---- collector: every batch is a fresh set of scenarios flown for one episode cap, so a
     # checkpoint between batches holds the whole run state (no half-flown episodes)
-    collector = Collector(env, explore, frames_per_batch=frames_per_batch,
-                          total_frames=total_frames, reset_at_each_iter=True,
-                          auto_register_policy_transforms=False)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(s.buffer_size),
-                                    batch_size=s.batch_size)
+    collector = Collector(
+        env,
+        explore,
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+    )
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(s.buffer_size), batch_size=s.batch_size
+    )
 
     # ---- loss, target updates, optimisers
     loss = make_loss(alg_d, nets, filt, gamma=float(s.gamma), cost_limit=float(cfg.cost_limit))
@@ -151,17 +165,29 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
             buffer.load_state_dict(ckpt["buffer"])
         set_rng_state(ckpt["rng"], env.sim)
         eval_env.set_seed(cfg.eval.seed)
-    logger = RunLogger(run_dir, backend=cfg.logger.backend, exp_name=str(alg.name),
-                       project=cfg.logger.project, wandb_mode=cfg.logger.wandb_mode)
+    logger = RunLogger(
+        run_dir,
+        backend=cfg.logger.backend,
+        exp_name=str(alg.name),
+        project=cfg.logger.project,
+        wandb_mode=cfg.logger.wandb_mode,
+    )
     tracker = EpisodeTracker(s.n_envs)
 
     def checkpoint(path: Path, with_buffer: bool) -> None:
-        save_checkpoint(path, {
-            "loss": loss.state_dict(), "opt_actor": opt_actor.state_dict(),
-            "opt_critic": opt_critic.state_dict(), "noise": noise.state_dict(),
-            "counters": dict(counters), "rng": rng_state(env.sim),
-            "buffer": buffer.state_dict() if with_buffer else None,
-            "config": OmegaConf.to_container(cfg, resolve=True)})
+        save_checkpoint(
+            path,
+            {
+                "loss": loss.state_dict(),
+                "opt_actor": opt_actor.state_dict(),
+                "opt_critic": opt_critic.state_dict(),
+                "noise": noise.state_dict(),
+                "counters": dict(counters),
+                "rng": rng_state(env.sim),
+                "buffer": buffer.state_dict() if with_buffer else None,
+                "config": OmegaConf.to_container(cfg, resolve=True),
+            },
+        )
 
     def evaluate(n_runs: int) -> dict:
         e = eval_env if n_runs == cfg.eval.runs else StormAirspaceEnv(ecfg, num_envs=n_runs)
@@ -170,8 +196,15 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
     # ---- the loop
     remaining = s.iterations - counters["iteration"]
-    bar = tqdm(total=s.iterations, initial=counters["iteration"], disable=not cfg.progress_bar,
-               desc=str(alg.name), dynamic_ncols=True)
+    if cfg.stop_after is not None:  # run only part of the schedule now (resume later)
+        remaining = min(remaining, int(cfg.stop_after))
+    bar = tqdm(
+        total=s.iterations,
+        initial=counters["iteration"],
+        disable=not cfg.progress_bar,
+        desc=str(alg.name),
+        dynamic_ncols=True,
+    )
     t_iter = time.time()
     for i, data in enumerate(collector):
         if i >= remaining:
@@ -208,14 +241,28 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         counters["episodes"] += stats["episodes_done"]
         counters["updates"] += len(losses)
         counters["wall_s"] += time.time() - t_iter
-        row = {"iteration": counters["iteration"], "frames": counters["frames"],
-               "episodes": counters["episodes"], "updates": counters["updates"],
-               "wall_s": round(counters["wall_s"], 2), **{k: stats[k] for k in (
-                   "episode_reward", "reached", "aircraft_los", "storm_los", "los",
-                   "cost_rate")},
-               "lagrangian": float(loss.lagrangian), "sigma": float(noise.sigma),
-               "fps": data.numel() / max(t_collect, 1e-9),
-               "ups": len(losses) / max(t_update, 1e-9) if losses else 0.0}
+        row = {
+            "iteration": counters["iteration"],
+            "frames": counters["frames"],
+            "episodes": counters["episodes"],
+            "updates": counters["updates"],
+            "wall_s": round(counters["wall_s"], 2),
+            **{
+                k: stats[k]
+                for k in (
+                    "episode_reward",
+                    "reached",
+                    "aircraft_los",
+                    "storm_los",
+                    "los",
+                    "cost_rate",
+                )
+            },
+            "lagrangian": float(loss.lagrangian),
+            "sigma": float(noise.sigma),
+            "fps": data.numel() / max(t_collect, 1e-9),
+            "ups": len(losses) / max(t_update, 1e-9) if losses else 0.0,
+        }
         if losses:
             mean = torch.stack(losses).mean(0)
             row.update({k: float(v) for k, v in mean.items()})
@@ -225,9 +272,13 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
             row.update({f"eval_{k}": v for k, v in ev.items()})
         logger.log(row, step=it)
         bar.update(1)
-        bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
-                        los=f"{row['los']:.3f}", lam=f"{row['lagrangian']:.2f}",
-                        sig=f"{row['sigma']:.2f}")
+        bar.set_postfix(
+            R=f"{row['episode_reward']:.1f}",
+            reach=f"{row['reached']:.2f}",
+            los=f"{row['los']:.3f}",
+            lam=f"{row['lagrangian']:.2f}",
+            sig=f"{row['sigma']:.2f}",
+        )
         if cfg.checkpoint.every and it % cfg.checkpoint.every == 0:
             checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
         t_iter = time.time()
@@ -237,25 +288,44 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
     # ---- final evaluation, policy export, figures
     final = evaluate(cfg.eval.final_runs)
-    info = {"algorithm": str(alg.name), "eval": final, "eval_runs": cfg.eval.final_runs,
-            **{k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")}}
-    export_policy(run_dir / "policy.pt", actor=nets["actor"],
-                  actor_kwargs=dict(obs_dim=obs_dim, n_agents=env.n_agents,
-                                    share_params=bool(alg.share_params), **net_kw),
-                  filter_name=str(alg.filter), filt=filt, env_config=ecfg.to_dict(), info=info)
-    print(f"\nfinal evaluation of {alg.name} on {cfg.eval.final_runs} scenarios "
-          f"({counters['episodes']} training episodes, {counters['frames']} frames, "
-          f"{counters['wall_s'] / 60:.1f} min):")
+    info = {
+        "algorithm": str(alg.name),
+        "eval": final,
+        "eval_runs": cfg.eval.final_runs,
+        **{k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
+    }
+    export_policy(
+        run_dir / "policy.pt",
+        actor=nets["actor"],
+        actor_kwargs=dict(
+            obs_dim=obs_dim, n_agents=env.n_agents, share_params=bool(alg.share_params), **net_kw
+        ),
+        filter_name=str(alg.filter),
+        filt=filt,
+        env_config=ecfg.to_dict(),
+        info=info,
+    )
+    print(
+        f"\nfinal evaluation of {alg.name} on {cfg.eval.final_runs} scenarios "
+        f"({counters['episodes']} training episodes, {counters['frames']} frames, "
+        f"{counters['wall_s'] / 60:.1f} min):"
+    )
     print(f"  {'goal reach':>12} {'aircraft LOS':>13} {'storm LOS':>10} {'reward':>8}")
-    print(f"  {final['reached']:>12.1%} {final['aircraft_los']:>13.1%} "
-          f"{final['storm_los']:>10.1%} {final['episode_reward']:>8.2f}")
+    print(
+        f"  {final['reached']:>12.1%} {final['aircraft_los']:>13.1%} "
+        f"{final['storm_los']:>10.1%} {final['episode_reward']:>8.2f}"
+    )
     if cfg.figures:
         from torchrl_maf.plotting import plot_curves
 
         print(f"  figure: {plot_curves(run_dir, cost_limit=float(cfg.cost_limit))}")
     print(f"  run folder: {run_dir}  (total {(time.time() - t_start) / 60:.1f} min)")
-    return {"eval": final, "run_dir": str(run_dir), "counters": counters,
-            "losses": [] if not losses else [{k: float(v) for k, v in o.items()} for o in losses]}
+    return {
+        "eval": final,
+        "run_dir": str(run_dir),
+        "counters": counters,
+        "losses": [] if not losses else [{k: float(v) for k, v in o.items()} for o in losses],
+    }
 
 
 @hydra.main(config_path=CONF, config_name="train", version_base=None)

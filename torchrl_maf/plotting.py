@@ -30,8 +30,13 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1), np.nan)
 
 
-def plot_curves(run_dir: str | Path, *, cost_limit: float = 0.01, out: str | Path | None = None,
-                smooth: int = 10) -> Path:
+def plot_curves(
+    run_dir: str | Path,
+    *,
+    cost_limit: float = 0.01,
+    out: str | Path | None = None,
+    smooth: int = 10,
+) -> Path:
     """Write ``learning_curves.png`` (and return its path) from ``run_dir/progress.csv``.
 
     Example:
@@ -57,8 +62,10 @@ def plot_curves(run_dir: str | Path, *, cost_limit: float = 0.01, out: str | Pat
     col = lambda k: np.array([r.get(k, math.nan) for r in rows], float)  # noqa: E731
     x = col("episodes")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, key, label in ((axes[0], "episode_reward", "episode reward (per aircraft)"),
-                           (axes[1], "los", "total LOS rate")):
+    for ax, key, label in (
+        (axes[0], "episode_reward", "episode reward (per aircraft)"),
+        (axes[1], "los", "total LOS rate"),
+    ):
         y = col(key)
         ax.plot(x, y, color="C0", alpha=0.25, lw=0.8)
         ax.plot(x, _smooth(y, smooth), color="C0", lw=1.8, label="training")
@@ -84,12 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="torchrl-maf plot-curves", description=__doc__)
     parser.add_argument("run_dir", help="a run folder of torchrl-maf train (with progress.csv)")
     parser.add_argument("--cost-limit", type=float, default=0.01, help="epsilon line (0.01)")
-    parser.add_argument("--out", default=None, help="output PNG (default RUN_DIR/learning_curves.png)")
+    parser.add_argument(
+        "--out", default=None, help="output PNG (default RUN_DIR/learning_curves.png)"
+    )
     parser.add_argument("--smooth", type=int, default=10, help="moving-average window (rows)")
     args = parser.parse_args(argv)
     try:
-        path = plot_curves(args.run_dir, cost_limit=args.cost_limit, out=args.out,
-                           smooth=args.smooth)
+        path = plot_curves(
+            args.run_dir, cost_limit=args.cost_limit, out=args.out, smooth=args.smooth
+        )
     except ValueError as err:
         print(f"torchrl-maf plot-curves: {err}", file=sys.stderr)
         return 2

@@ -34,6 +34,7 @@ logger:
   project: torchrl-maf
   wandb_mode: offline
 
+stop_after: null          # run at most this many iterations now (the schedule stays the same)
 resume: null              # path of a checkpoint.pt (or its run folder) to continue
 run_dir: null             # null: hydra's output folder
 progress_bar: true

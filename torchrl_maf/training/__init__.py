@@ -16,8 +16,24 @@ from .metrics import EpisodeTracker, rollout_rates
 from .pretrained import export_policy, list_pretrained, load_policy, load_pretrained_policy
 
 __all__ = [
-    "ALGORITHMS", "FILTERS", "EpisodeTracker", "IdentityFilter", "RunLogger", "check_algorithm",
-    "export_policy", "list_pretrained", "load_checkpoint", "load_policy", "load_pretrained_policy",
-    "make_filter", "make_lagrange", "make_loss", "make_networks", "read_progress",
-    "rng_state", "rollout_rates", "save_checkpoint", "set_rng_state",
+    "ALGORITHMS",
+    "FILTERS",
+    "EpisodeTracker",
+    "IdentityFilter",
+    "RunLogger",
+    "check_algorithm",
+    "export_policy",
+    "list_pretrained",
+    "load_checkpoint",
+    "load_policy",
+    "load_pretrained_policy",
+    "make_filter",
+    "make_lagrange",
+    "make_loss",
+    "make_networks",
+    "read_progress",
+    "rng_state",
+    "rollout_rates",
+    "save_checkpoint",
+    "set_rng_state",
 ]

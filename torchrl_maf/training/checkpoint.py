@@ -42,15 +42,20 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if path.is_dir():
         path = path / "checkpoint.pt"
     if not path.is_file():
-        raise ValueError(f"resume={str(path)!r}: no such checkpoint file (expected a "
-                         "checkpoint.pt written by torchrl-maf train, or its run folder)")
+        raise ValueError(
+            f"resume={str(path)!r}: no such checkpoint file (expected a "
+            "checkpoint.pt written by torchrl-maf train, or its run folder)"
+        )
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
 def rng_state(env_sim=None) -> dict[str, Any]:
     """Every random state a run draws from: torch, numpy, python, and the simulator's."""
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-             "python": random.getstate()}
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
     if env_sim is not None:
         state["sim"] = env_sim.rng.bit_generator.state
     return state

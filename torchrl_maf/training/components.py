@@ -34,8 +34,16 @@ OBS = (GROUP, "observation")
 COST_VALUE = (GROUP, "state_action_cost_value")
 
 #: Algorithm names the recipe knows (one yaml each under recipes/conf/algorithm/).
-ALGORITHMS = ("ddpg", "iddpg", "iddpg_lag", "iddpg_maf", "iddpg_maf_h1", "iddpg_maf_h2",
-              "iddpg_maf_h3", "iddpg_maf_full")
+ALGORITHMS = (
+    "ddpg",
+    "iddpg",
+    "iddpg_lag",
+    "iddpg_maf",
+    "iddpg_maf_h1",
+    "iddpg_maf_h2",
+    "iddpg_maf_h3",
+    "iddpg_maf_full",
+)
 #: Filter names (torchrl_maf.filters.make_filter).
 FILTERS = ("identity", "projection", "maf", "maf_h1", "maf_h2", "maf_h3", "maf_full")
 LAGRANGE_TYPES = ("dual", "pid")
@@ -64,8 +72,11 @@ class IdentityFilter(TensorDictModule):
         super().__init__(_Identity(), in_keys=[ACTION], out_keys=[ACTION_RAW, ACTION])
 
 
-def make_filter(name: str, *, config=None) -> TensorDictModule:
-    """The action filter ``name`` from torchrl_maf.filters (identity needs nothing else)."""
+def make_filter(name: str, *, config=None, path=None) -> TensorDictModule:
+    """The action filter ``name`` from torchrl_maf.filters (identity needs nothing else).
+
+    ``path``: a MAF-Net checkpoint for the ``maf*`` filters (default: the shipped one).
+    """
     if name not in FILTERS:
         raise ValueError(f"filter={name!r} is invalid; allowed: {list(FILTERS)}")
     try:
@@ -75,9 +86,15 @@ def make_filter(name: str, *, config=None) -> TensorDictModule:
     if _make is None:
         if name == "identity":
             return IdentityFilter()
-        raise ValueError(f"filter={name!r} needs torchrl_maf.filters.make_filter, which is not "
-                         "available in this installation; use filter=identity")
-    return _make(name, config=config)
+        raise ValueError(
+            f"filter={name!r} needs torchrl_maf.filters.make_filter, which is not "
+            "available in this installation; use filter=identity"
+        )
+    try:
+        kwargs = {"path": path} if (path is not None and name.startswith("maf")) else {}
+        return _make(name, config=config, **kwargs)
+    except FileNotFoundError as err:  # MAF-Net needs its pre-trained checkpoint
+        raise ValueError(f"filter={name!r}: {err}") from None
 
 
 def check_algorithm(alg: Mapping[str, Any]) -> None:
@@ -86,15 +103,18 @@ def check_algorithm(alg: Mapping[str, Any]) -> None:
     if name not in ALGORITHMS:
         raise ValueError(f"algorithm.name={name!r} is invalid; allowed: {list(ALGORITHMS)}")
     if alg.get("filter") not in FILTERS:
-        raise ValueError(f"algorithm.filter={alg.get('filter')!r} is invalid; allowed: "
-                         f"{list(FILTERS)}")
+        raise ValueError(
+            f"algorithm.filter={alg.get('filter')!r} is invalid; allowed: {list(FILTERS)}"
+        )
     for key in ("share_params", "centralised_critic", "cost_critic"):
         if not isinstance(alg.get(key), bool):
             raise ValueError(f"algorithm.{key}={alg.get(key)!r} is invalid: expected true/false")
     lag = alg.get("lagrange") or {}
     if alg["cost_critic"] and lag.get("type", "dual") not in LAGRANGE_TYPES:
-        raise ValueError(f"algorithm.lagrange.type={lag.get('type')!r} is invalid; allowed: "
-                         f"{list(LAGRANGE_TYPES)}")
+        raise ValueError(
+            f"algorithm.lagrange.type={lag.get('type')!r} is invalid; allowed: "
+            f"{list(LAGRANGE_TYPES)}"
+        )
 
 
 def make_lagrange(lag: Mapping[str, Any], *, cost_limit: float):
@@ -108,18 +128,30 @@ def make_lagrange(lag: Mapping[str, Any], *, cost_limit: float):
             return PIDLagrangeMultiplier(cost_limit=cost_limit, **kwargs)
     except TypeError as err:
         raise ValueError(f"algorithm.lagrange ({kind}): {err}") from None
-    raise ValueError(f"algorithm.lagrange.type={kind!r} is invalid; allowed: {list(LAGRANGE_TYPES)}")
+    raise ValueError(
+        f"algorithm.lagrange.type={kind!r} is invalid; allowed: {list(LAGRANGE_TYPES)}"
+    )
 
 
-def make_networks(alg: Mapping[str, Any], *, obs_dim: int, state_dim: int, n_agents: int,
-                  num_cells: int = 256, depth: int = 2, device="cpu") -> dict[str, nn.Module]:
+def make_networks(
+    alg: Mapping[str, Any],
+    *,
+    obs_dim: int,
+    state_dim: int,
+    n_agents: int,
+    num_cells: int = 256,
+    depth: int = 2,
+    device="cpu",
+) -> dict[str, nn.Module]:
     """Actor, reward critic and (if the algorithm has one) cost critic."""
     check_algorithm(alg)
     share = alg["share_params"]
-    common = dict(obs_dim=obs_dim, n_agents=n_agents, num_cells=num_cells, depth=depth,
-                  device=device)
-    critic_kw = dict(common, state_dim=state_dim, centralised=alg["centralised_critic"],
-                     share_params=share)
+    common = dict(
+        obs_dim=obs_dim, n_agents=n_agents, num_cells=num_cells, depth=depth, device=device
+    )
+    critic_kw = dict(
+        common, state_dim=state_dim, centralised=alg["centralised_critic"], share_params=share
+    )
     nets = {
         "actor": make_actor(share_params=share, **common),
         "critic": make_critic(**critic_kw),
@@ -128,8 +160,14 @@ def make_networks(alg: Mapping[str, Any], *, obs_dim: int, state_dim: int, n_age
     return nets
 
 
-def make_loss(alg: Mapping[str, Any], nets: Mapping[str, nn.Module], filt: TensorDictModule, *,
-              gamma: float, cost_limit: float) -> DDPGLagrangianLoss:
+def make_loss(
+    alg: Mapping[str, Any],
+    nets: Mapping[str, nn.Module],
+    filt: TensorDictModule,
+    *,
+    gamma: float,
+    cost_limit: float,
+) -> DDPGLagrangianLoss:
     """The loss; its actor is ``actor -> filter`` so the gradient goes through the filter."""
     from torchrl.objectives import ValueEstimators
 

@@ -34,8 +34,15 @@ class RunLogger:
         -3.0
     """
 
-    def __init__(self, run_dir: str | Path, *, backend: str = "csv", exp_name: str = "train",
-                 project: str = "torchrl-maf", wandb_mode: str = "offline") -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        *,
+        backend: str = "csv",
+        exp_name: str = "train",
+        project: str = "torchrl-maf",
+        wandb_mode: str = "offline",
+    ) -> None:
         if backend not in LOGGER_BACKENDS:
             raise ValueError(f"logger={backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}")
         self.run_dir = Path(run_dir)
@@ -54,10 +61,13 @@ class RunLogger:
             from torchrl.record.loggers import WandbLogger
 
             if wandb_mode not in ("offline", "online", "disabled"):
-                raise ValueError(f"logger.wandb_mode={wandb_mode!r} is invalid; allowed: "
-                                 "['offline', 'online', 'disabled']")
-            self.logger = WandbLogger(exp_name=exp_name, save_dir=str(self.run_dir),
-                                      project=project, mode=wandb_mode)
+                raise ValueError(
+                    f"logger.wandb_mode={wandb_mode!r} is invalid; allowed: "
+                    "['offline', 'online', 'disabled']"
+                )
+            self.logger = WandbLogger(
+                exp_name=exp_name, save_dir=str(self.run_dir), project=project, mode=wandb_mode
+            )
 
     def log(self, row: dict[str, Any], step: int) -> None:
         if self._fields is None:
@@ -76,7 +86,9 @@ def read_progress(run_dir: str | Path) -> list[dict[str, float]]:
     """The rows of ``run_dir/progress.csv`` as floats (empty cells become NaN)."""
     path = Path(run_dir) / "progress.csv"
     if not path.is_file():
-        raise ValueError(f"{str(path)!r} does not exist: expected a run folder of torchrl-maf train")
+        raise ValueError(
+            f"{str(path)!r} does not exist: expected a run folder of torchrl-maf train"
+        )
     rows = []
     with path.open() as f:
         for r in csv.DictReader(f):

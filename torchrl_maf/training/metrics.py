@@ -22,12 +22,20 @@ REACHED, AIRCRAFT_LOS, STORM_LOS = 1, 2, 3
 def _rates(outcomes: np.ndarray) -> dict[str, float]:
     n = outcomes.size
     if n == 0:
-        return {"reached": math.nan, "aircraft_los": math.nan, "storm_los": math.nan,
-                "los": math.nan}
+        return {
+            "reached": math.nan,
+            "aircraft_los": math.nan,
+            "storm_los": math.nan,
+            "los": math.nan,
+        }
     ac = float((outcomes == AIRCRAFT_LOS).mean())
     st = float((outcomes == STORM_LOS).mean())
-    return {"reached": float((outcomes == REACHED).mean()), "aircraft_los": ac,
-            "storm_los": st, "los": ac + st}
+    return {
+        "reached": float((outcomes == REACHED).mean()),
+        "aircraft_los": ac,
+        "storm_los": st,
+        "los": ac + st,
+    }
 
 
 class EpisodeTracker:

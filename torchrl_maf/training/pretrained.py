@@ -18,14 +18,27 @@ from torchrl_maf.modules import make_actor
 from .checkpoint import save_checkpoint
 from .components import make_filter
 
-__all__ = ["export_policy", "load_policy", "load_pretrained_policy", "list_pretrained",
-           "POLICY_DIR"]
+__all__ = [
+    "export_policy",
+    "load_policy",
+    "load_pretrained_policy",
+    "list_pretrained",
+    "POLICY_DIR",
+]
 
 POLICY_DIR = Path(__file__).resolve().parent.parent / "assets" / "policies"
 
 
-def export_policy(path: str | Path, *, actor, actor_kwargs: dict, filter_name: str, filt,
-                  env_config: dict, info: dict[str, Any] | None = None) -> Path:
+def export_policy(
+    path: str | Path,
+    *,
+    actor,
+    actor_kwargs: dict,
+    filter_name: str,
+    filt,
+    env_config: dict,
+    info: dict[str, Any] | None = None,
+) -> Path:
     """Write a policy file (atomically) that :func:`load_policy` reads back."""
     state = {
         "format": 1,
@@ -33,6 +46,9 @@ def export_policy(path: str | Path, *, actor, actor_kwargs: dict, filter_name: s
         "actor_state": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
         "filter": filter_name,
         "filter_state": {k: v.detach().cpu() for k, v in filt.state_dict().items()},
+        # MAF-Net: its architecture and variant, so the file needs no filter checkpoint
+        "filter_arch": dict(filt.arch) if hasattr(filt, "arch") else None,
+        "filter_variant": getattr(filt, "variant", None),
         "env_config": dict(env_config),
         "info": dict(info or {}),
     }
@@ -55,9 +71,16 @@ def load_policy(path: str | Path, *, device: str | torch.device = "cpu") -> Tens
     env_config = AirspaceConfig.from_dict(state["env_config"])
     actor = make_actor(device=device, **state["actor_kwargs"])
     actor.load_state_dict(state["actor_state"])
-    filt = make_filter(state["filter"], config=env_config)
-    if state["filter_state"]:
+    if state.get("filter_arch") is not None:
+        from torchrl_maf.filters import MAFNet
+
+        filt = MAFNet(config=env_config, variant=state["filter_variant"], **state["filter_arch"])
         filt.load_state_dict(state["filter_state"])
+        filt.freeze()
+    else:
+        filt = make_filter(state["filter"], config=env_config)
+        if state["filter_state"]:
+            filt.load_state_dict(state["filter_state"])
     policy = TensorDictSequential(actor, filt).to(device).eval()
     for p in policy.parameters():
         p.requires_grad_(False)
@@ -72,7 +95,9 @@ def list_pretrained() -> list[str]:
     return sorted(p.stem for p in POLICY_DIR.glob("*.pt"))
 
 
-def load_pretrained_policy(name: str, *, device: str | torch.device = "cpu") -> TensorDictSequential:
+def load_pretrained_policy(
+    name: str, *, device: str | torch.device = "cpu"
+) -> TensorDictSequential:
     """A shipped trained policy (actor plus its filter), ready for evaluation.
 
     Args:
