@@ -196,7 +196,7 @@ def test_soft_update_moves_targets(batch):
     tgt = [t.clone() for t in loss.target_cost_network_params.values(True, True)]
     upd.step()
     new = list(loss.target_cost_network_params.values(True, True))
-    assert all(not torch.equal(a, b) for a, b in zip(tgt, new))
+    assert all(not torch.equal(a, b) for a, b in zip(tgt, new, strict=True))
 
 
 def test_set_keys_renames_reward(batch):
@@ -247,7 +247,7 @@ def test_lambda_rises_above_limit_and_returns_to_zero_below(make):
     lag = make()
     values = [float(lag.update(0.2)) for _ in range(20)]
     assert values[-1] > 0.5 and values[-1] > values[0]
-    assert all(b >= a - 1e-6 for a, b in zip(values, values[1:]))  # keeps rising
+    assert all(b >= a - 1e-6 for a, b in zip(values[:-1], values[1:], strict=True))  # keeps rising
     below = [float(lag.update(0.0)) for _ in range(400)]
     assert below[-1] == 0.0
     assert min(below) >= 0.0
