@@ -218,9 +218,11 @@ def main(argv: list[str] | None = None) -> int:
 def _outcomes_line(rec) -> str:
     counts = rec.outcome_counts()
     parts = [f"{counts['reached']}/{rec.n_aircraft} reached"]
+    labels = {"aircraft_los": "aircraft LOS", "storm_los": "storm LOS",
+              "left_airspace": "left airspace", "timeout": "timeout"}  # fmt: skip
     for name in RATE_NAMES[1:]:
         if counts[name]:
-            parts.append(f"{counts[name]} {name.replace('_', ' ')}")
+            parts.append(f"{counts[name]} {labels[name]}")
     return ", ".join(parts)
 
 

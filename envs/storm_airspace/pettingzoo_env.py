@@ -181,6 +181,7 @@ class StormAirspaceParallelEnv(ParallelEnv):
         self._obs: dict[str, np.ndarray] | None = None
         self._recorder = None
         self._fig = None
+        self._rgb_ax = None
 
     # ------------------------------------------------------------------ spaces
     def _check_agent(self, agent: str) -> None:
@@ -221,6 +222,8 @@ class StormAirspaceParallelEnv(ParallelEnv):
             self._recorder()
         live = range(self.sim.N)
         cost = np.zeros(self.sim.N)
+        if self.render_mode == "human":
+            self.render()
         return self._observations(live), self._infos(live, cost)
 
     def step(self, actions: Mapping[str, Any]):
@@ -320,7 +323,12 @@ class StormAirspaceParallelEnv(ParallelEnv):
 
         rec = self._recorder.recording
         if self.render_mode == "rgb_array":
-            return R.render_rgb(rec)
+            if self._rgb_ax is None:  # one off-screen figure, redrawn on every call
+                self._rgb_ax = R._new_frame_axes(520)
+            R.draw_frame(rec, -1, self._rgb_ax)
+            canvas = self._rgb_ax.figure.canvas
+            canvas.draw()
+            return np.asarray(canvas.buffer_rgba())[..., :3].copy()
         import matplotlib.pyplot as plt
 
         if self._fig is None or not plt.fignum_exists(self._fig.number):
@@ -333,6 +341,7 @@ class StormAirspaceParallelEnv(ParallelEnv):
         return None
 
     def close(self) -> None:
+        self._rgb_ax = None
         if self._fig is not None:
             import matplotlib.pyplot as plt
 
