@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -126,6 +127,18 @@ class AirspaceConfig:
 
     # ------------------------------------------------------------------ validation
     def _validate(self) -> None:
+        # scalar fields first, by the type of their default: a string, a bool or a NaN/inf
+        # where a number belongs must raise ValueError, not TypeError or pass silently
+        for f in dataclasses.fields(self):
+            v, d = getattr(self, f.name), f.default
+            if isinstance(d, bool) or not isinstance(d, (int, float)):
+                continue
+            if isinstance(d, int) and (isinstance(v, bool) or not isinstance(v, numbers.Integral)):
+                raise _err(f.name, v, "expected an integer")
+            if isinstance(d, float) and (isinstance(v, bool) or not isinstance(v, numbers.Real)
+                                         or not math.isfinite(v)):
+                raise _err(f.name, v, "expected a finite number")
+
         def positive(name, integer=False):
             v = getattr(self, name)
             if integer and (not isinstance(v, int) or isinstance(v, bool)):
