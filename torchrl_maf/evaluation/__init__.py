@@ -1,0 +1,16 @@
+"""The evaluation protocol, the method registry, tables and figures (see docs/evaluation.md)."""
+
+from .methods import METHODS, available_methods, register_method, resolve_method
+from .protocol import FORMAT, OUTCOME_KEYS, EvaluationResult, evaluate, wilson_interval
+
+__all__ = [
+    "EvaluationResult",
+    "FORMAT",
+    "METHODS",
+    "OUTCOME_KEYS",
+    "available_methods",
+    "evaluate",
+    "register_method",
+    "resolve_method",
+    "wilson_interval",
+]

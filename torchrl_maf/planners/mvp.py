@@ -106,6 +106,8 @@ class MVPPolicy(PlannerPolicy):
       cell's velocity, with ``R = storm_buffer_nm + storm_margin_nm``.
     * Aircraft-aircraft ``R = separation_nm + separation_margin_nm``; only active aircraft
       are intruders.
+    * Near the sides of the box the resolution may not push an aircraft out of the airspace
+      (``boundary_guard_nm``), since leaving it is a failure of its own.
     * The policy reads the global ``"state"`` key (see :mod:`torchrl_maf.planners._common`),
       so it needs the env's config, not the env.
 
@@ -114,7 +116,11 @@ class MVPPolicy(PlannerPolicy):
         lookahead_s: conflict look-ahead (s); BlueSky's default is 300 s.
         resolution_factor: R_m / R (BlueSky's ``resofach``, 1.05).
         separation_margin_nm: added to ``separation_nm`` for the protected zone.
-        storm_margin_nm: added to ``storm_buffer_nm`` for storm intruders.
+        storm_margin_nm: added to ``storm_buffer_nm`` for storm intruders (a cell is an
+            extended intruder: its nearest point slides as the aircraft turns, so the margin
+            is larger than for aircraft).
+        boundary_guard_nm: near a side of the box the resolution may not push the aircraft
+            out (0 disables the guard).
         state_key, action_key: keys read and written.
 
     Example:
@@ -133,7 +139,8 @@ class MVPPolicy(PlannerPolicy):
         lookahead_s: float = 300.0,
         resolution_factor: float = 1.05,
         separation_margin_nm: float = 1.0,
-        storm_margin_nm: float = 2.0,
+        storm_margin_nm: float = 5.0,
+        boundary_guard_nm: float = 5.0,
         state_key: str | tuple = "state",
         action_key: tuple = ("agents", "action"),
     ) -> None:
@@ -143,13 +150,35 @@ class MVPPolicy(PlannerPolicy):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > lo):
                 raise ValueError(f"MVPPolicy {name}={v!r} is invalid: expected a number > {lo}")
         for name, v in (("separation_margin_nm", separation_margin_nm),
-                        ("storm_margin_nm", storm_margin_nm)):
+                        ("storm_margin_nm", storm_margin_nm),
+                        ("boundary_guard_nm", boundary_guard_nm)):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"MVPPolicy {name}={v!r} is invalid: expected a number >= 0")
         self.lookahead_s = float(lookahead_s)
         self.resolution_factor = float(resolution_factor)
         self.separation_margin_nm = float(separation_margin_nm)
         self.storm_margin_nm = float(storm_margin_nm)
+        self.boundary_guard_nm = float(boundary_guard_nm)
+
+    def _boundary_guard(self, pos, v_new, v_pref):
+        """Within ``boundary_guard_nm`` of a side of the box, the resolution may not push the
+        aircraft further out than its preferred velocity does (exits lie on the boundary, so
+        the preferred velocity may point out; the resolution alone may not)."""
+        g = self.boundary_guard_nm
+        if g <= 0:
+            return v_new
+        w, h = self.config.size_nm
+        v = v_new.copy()
+        for axis, lo, hi in ((0, 0.0, w), (1, 0.0, h)):
+            p = pos[..., axis]
+            pref = v_pref[..., axis]
+            near_hi = p > hi - g
+            near_lo = p < lo + g
+            v[..., axis] = np.where(near_hi, np.minimum(v[..., axis], np.maximum(pref, 0.0)),
+                                    v[..., axis])
+            v[..., axis] = np.where(near_lo, np.maximum(v[..., axis], np.minimum(pref, 0.0)),
+                                    v[..., axis])
+        return v
 
     def act(self, pic: TrafficPicture) -> np.ndarray:
         cfg = self.config
@@ -179,6 +208,6 @@ class MVPPolicy(PlannerPolicy):
             dvs, _ = mvp_dv(ds, vs, cfg.storm_buffer_nm + self.storm_margin_nm, look,
                             self.resolution_factor)
             total = total + dvs.sum(2)
-        v_new = v_own - total
+        v_new = self._boundary_guard(pic.pos, v_own - total, v_own)
         heading = np.arctan2(v_new[..., 0], v_new[..., 1])
         return self.heading_action(pic, heading)

@@ -1,0 +1,93 @@
+"""``torchrl-maf evaluate``: score methods over presets and noise levels, one JSON each.
+
+Example::
+
+    torchrl-maf evaluate --methods straight,mvp,fmt --presets paper-n4,paper-n6,paper-n8 \\
+        --runs 100 --seed 0 --out docs/results/baselines
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from storm_airspace import PRESETS
+
+__all__ = ["main", "result_filename"]
+
+
+def result_filename(method: str, setting: str, sigma: float) -> str:
+    """The JSON name of one (method, preset or scenario, sigma) result."""
+    safe = lambda s: re.sub(r"[^A-Za-z0-9_.-]+", "-", s).strip("-")  # noqa: E731
+    return f"{safe(method)}__{safe(setting)}__sigma{sigma:g}.json"
+
+
+def _list(text: str, what: str) -> list[str]:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items:
+        raise ValueError(f"--{what}: expected a comma-separated list, got {text!r}")
+    return items
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="torchrl-maf evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--methods", default="straight,mvp,fmt",
+                   help="comma-separated: straight, mvp, fmt, policy:NAME, or registered names")
+    p.add_argument("--presets", default="paper-n4,paper-n6,paper-n8",
+                   help=f"comma-separated presets, from {sorted(PRESETS)}")
+    p.add_argument("--scenario", default=None,
+                   help="a scenario file (YAML/JSON) to replay instead of the presets")
+    p.add_argument("--sigma", default=None,
+                   help="comma-separated position-noise levels (default: the preset's, 0)")
+    p.add_argument("--runs", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-batch", type=int, default=None, help="runs side by side at most")
+    p.add_argument("--out", required=True, help="directory of the result JSONs")
+    p.add_argument("--record-runs", default="0",
+                   help="comma-separated runs whose trajectories are kept ('' for none)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    import torch
+
+    from .methods import resolve_method
+    from .protocol import evaluate
+
+    torch.set_num_threads(1)  # small policies; the simulator dominates
+    try:
+        methods = _list(args.methods, "methods")
+        factories = {m: resolve_method(m) for m in methods}
+        if args.scenario is not None:
+            settings = [("scenario", Path(args.scenario).stem)]
+        else:
+            settings = []
+            for p in _list(args.presets, "presets"):
+                if p not in PRESETS:
+                    raise ValueError(f"unknown preset {p!r}; allowed: {sorted(PRESETS)}")
+                settings.append(("preset", p))
+        sigmas = [None] if args.sigma is None else [float(s) for s in _list(args.sigma, "sigma")]
+        record = tuple(int(x) for x in args.record_runs.split(",") if x.strip())
+    except ValueError as err:
+        print(f"torchrl-maf evaluate: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    for kind, name in settings:
+        for sigma in sigmas:
+            for m in methods:
+                res = evaluate(
+                    factories[m], preset=name if kind == "preset" else None,
+                    scenario=args.scenario if kind == "scenario" else None,
+                    n_runs=args.runs, seed=args.seed, sigma=sigma, max_batch=args.max_batch,
+                    method=m, record_runs=record,
+                )
+                path = res.save(out / result_filename(m, name, res.sigma))
+                print(f"{res.summary()}  [{res.timing['wall_s']:.1f} s] -> {path}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""The method registry: names the ``torchrl-maf evaluate`` command (and users) can score.
+
+A method is a factory ``factory(env) -> policy``; the protocol calls it with the env the
+policy will drive, so planners can take the env's config. ``"policy:NAME"`` resolves lazily
+through :func:`torchrl_maf.load_pretrained_policy` (a learned policy shipped with the package
+or trained by a recipe).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["METHODS", "register_method", "resolve_method", "available_methods"]
+
+
+def _straight(env):
+    from torchrl_maf.planners import StraightLinePolicy
+
+    return StraightLinePolicy(config=env.config)
+
+
+def _mvp(env):
+    from torchrl_maf.planners import MVPPolicy
+
+    return MVPPolicy(config=env.config)
+
+
+def _fmt(env):
+    from torchrl_maf.planners import FMTPolicy
+
+    return FMTPolicy(config=env.config)
+
+
+#: method name -> factory(env) -> policy
+METHODS: dict[str, Callable[[Any], Any]] = {
+    "straight": _straight,
+    "mvp": _mvp,
+    "fmt": _fmt,
+}
+
+
+def register_method(name: str, factory: Callable[[Any], Any], *, overwrite: bool = False) -> None:
+    """Add a method: ``factory(env)`` returns a policy writing ``("agents", "action")``.
+
+    Example:
+        >>> from torchrl_maf.planners import MVPPolicy
+        >>> register_method("mvp-short", lambda env: MVPPolicy(config=env.config,
+        ...                 lookahead_s=120), overwrite=True)
+        >>> "mvp-short" in METHODS
+        True
+    """
+    if not isinstance(name, str) or not name or name.startswith("policy:") or "," in name:
+        raise ValueError(f"method name {name!r} is invalid: expected a non-empty string without "
+                         "commas that does not start with 'policy:'")
+    if not callable(factory):
+        raise ValueError(f"factory for method {name!r} is not callable: {factory!r}")
+    if name in METHODS and not overwrite:
+        raise ValueError(f"method {name!r} is already registered; pass overwrite=True")
+    METHODS[name] = factory
+
+
+def available_methods() -> list[str]:
+    """Registered names plus the ``policy:NAME`` form."""
+    return sorted(METHODS) + ["policy:NAME"]
+
+
+def resolve_method(name: str) -> Callable[[Any], Any]:
+    """The factory of a method name; unknown names raise ValueError listing the allowed ones."""
+    if not isinstance(name, str):
+        raise ValueError(f"method {name!r} is invalid: expected a string")
+    if name.startswith("policy:"):
+        policy_name = name[len("policy:"):]
+        if not policy_name:
+            raise ValueError("method 'policy:' needs a name, e.g. 'policy:iddpg_maf'")
+        return _pretrained_factory(policy_name)
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; allowed: {available_methods()}")
+    return METHODS[name]
+
+
+def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
+    import torchrl_maf
+
+    loader = getattr(torchrl_maf, "load_pretrained_policy", None)
+    if loader is None:
+        raise ValueError(f"method 'policy:{policy_name}' needs torchrl_maf.load_pretrained_policy, "
+                         "which this installation does not provide")
+
+    def factory(env):
+        import inspect
+
+        params = inspect.signature(loader).parameters
+        # the loader may want the env (or its config) to size the policy; pass what it takes
+        if "env" in params:
+            return loader(policy_name, env=env)
+        if "config" in params:
+            return loader(policy_name, config=env.config)
+        return loader(policy_name)
+
+    factory.__name__ = f"policy:{policy_name}"
+    return factory

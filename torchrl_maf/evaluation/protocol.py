@@ -1,0 +1,475 @@
+"""The evaluation protocol: score any policy the way the paper scores (per-aircraft outcomes).
+
+``evaluate`` runs ``n_runs`` scenarios side by side in one :class:`StormAirspaceEnv`, steps
+them without resets until every aircraft has an outcome, and reads the per-aircraft metrics
+of the simulator. The outcome of an aircraft is exactly one of ``reached``,
+``aircraft_los``, ``storm_los``, ``left_airspace``, ``timeout``: the five rates partition the
+``n_runs * n_aircraft`` aircraft-runs, as the paper's triples (aircraft LOS / storm LOS / goal
+reach) do.
+
+Seeding: the scenarios of a seed are the ones ``StormAirspaceEnv(num_envs=n_runs,
+seed=seed)`` draws on its first reset, whatever the method, ``sigma`` or ``max_batch`` (the
+scenario generator reads one stream that nothing else touches); position noise comes from a
+second stream per chunk of runs, seeded from ``(seed, first run of the chunk)``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+import platform
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from storm_airspace import AirspaceConfig, Scenario, load_scenario
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs.utils import step_mdp
+
+import torchrl_maf
+from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.envs.storm_airspace_env import make_config
+
+__all__ = ["evaluate", "EvaluationResult", "wilson_interval", "OUTCOME_KEYS", "FORMAT"]
+
+#: outcome key -> simulator outcome code; the keys partition the aircraft-runs
+OUTCOME_KEYS: dict[str, int] = {
+    "reached": 1,
+    "aircraft_los": 2,
+    "storm_los": 3,
+    "left_airspace": 4,
+    "timeout": 5,
+}
+FORMAT = "torchrl-maf/evaluation"
+FORMAT_VERSION = 1
+_REQUIRED = ("method", "config", "seed", "n_runs", "n_aircraft", "sigma", "counts", "rates",
+             "distance_ratio", "heading_changes", "timing", "version")
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion ``k / n`` (95 % by default).
+
+    Example:
+        >>> lo, hi = wilson_interval(5, 100)
+        >>> round(lo, 4), round(hi, 4)
+        (0.0215, 0.1118)
+    """
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"wilson_interval n={n!r} is invalid: expected an integer >= 1")
+    if not (0 <= k <= n):
+        raise ValueError(f"wilson_interval k={k!r} is invalid: expected 0 <= k <= n={n}")
+    p = k / n
+    z2 = z * z
+    den = 1 + z2 / n
+    centre = (p + z2 / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ---------------------------------------------------------------------------- result
+@dataclass
+class EvaluationResult:
+    """The scores of one method on one setting (preset or scenario, sigma, seed).
+
+    Attributes:
+        method: the method's name (``"straight"``, ``"policy:iddpg_maf"``, ...).
+        preset: the preset name, if the config came from one.
+        scenario: the replayed scenario (file-format dict) or None for random scenarios.
+        config: the AirspaceConfig as a dict (sigma included).
+        seed, n_runs, n_aircraft, sigma: the setting.
+        counts: aircraft-runs per outcome key (they sum to ``n_runs * n_aircraft``).
+        rates: per outcome key (and ``total_los``) ``{"rate", "ci_low", "ci_high"}``, 95 %
+            Wilson intervals.
+        distance_ratio: flown distance / (straight entry-to-exit distance minus the exit
+            radius, i.e. what a straight flight needs) over the reached aircraft,
+            ``{"mean", "sd", "n"}``.
+        heading_changes: heading changes of at least 1 deg per aircraft, ``{"mean", "sd"}``.
+        steps: steps until every scenario was done.
+        timing: decision time per aircraft and step (``decision_ms_mean``,
+            ``decision_ms_p95``), wall time, and the policy's own statistics (e.g. FMT*'s
+            planning time); the only fields that differ between identical runs.
+        version: package version; ``extra`` free-form additions (e.g. trajectories).
+    """
+
+    method: str
+    config: dict
+    seed: int
+    n_runs: int
+    n_aircraft: int
+    sigma: float
+    counts: dict
+    rates: dict
+    distance_ratio: dict
+    heading_changes: dict
+    timing: dict
+    version: str
+    preset: str | None = None
+    scenario: dict | None = None
+    steps: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n_aircraft_runs(self) -> int:
+        return self.n_runs * self.n_aircraft
+
+    def rate(self, key: str) -> float:
+        """The rate (fraction) of an outcome key or ``"total_los"``."""
+        if key not in self.rates:
+            raise ValueError(f"unknown rate {key!r}; allowed: {sorted(self.rates)}")
+        return float(self.rates[key]["rate"])
+
+    def to_dict(self, *, timing: bool = True) -> dict:
+        """A JSON-ready dict; ``timing=False`` drops the fields that vary between runs."""
+        d = {
+            "format": FORMAT, "format_version": FORMAT_VERSION,
+            "method": self.method, "preset": self.preset, "scenario": self.scenario,
+            "config": _jsonable(self.config), "seed": self.seed, "n_runs": self.n_runs,
+            "n_aircraft": self.n_aircraft, "sigma": self.sigma, "steps": self.steps,
+            "counts": dict(self.counts), "rates": _jsonable(self.rates),
+            "distance_ratio": _jsonable(self.distance_ratio),
+            "heading_changes": _jsonable(self.heading_changes),
+            "timing": _jsonable(self.timing), "version": self.version,
+            "extra": _jsonable(self.extra),
+        }
+        if not timing:
+            d.pop("timing")
+        return d
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result as JSON (parents created); returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def from_dict(cls, d: Any, *, where: str = "result") -> EvaluationResult:
+        """Validate and rebuild a result; a bad dict raises ValueError naming the problem."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"{where}: expected a JSON object, got {type(d).__name__}")
+        if d.get("format") != FORMAT:
+            raise ValueError(f"{where}: 'format' is {d.get('format')!r}; expected {FORMAT!r} "
+                             "(not an evaluation result file)")
+        if d.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{where}: format_version {d.get('format_version')!r} is not "
+                             f"supported; expected {FORMAT_VERSION}")
+        missing = [k for k in _REQUIRED if k not in d]
+        if missing:
+            raise ValueError(f"{where}: missing field(s) {missing}")
+        counts = d["counts"]
+        if not isinstance(counts, Mapping) or set(counts) != set(OUTCOME_KEYS):
+            raise ValueError(f"{where}: 'counts' must have exactly the keys "
+                             f"{sorted(OUTCOME_KEYS)}, got {counts!r}")
+        for k, v in counts.items():
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{where}: counts[{k!r}]={v!r} is not an integer >= 0")
+        for k in ("n_runs", "n_aircraft"):
+            if isinstance(d[k], bool) or not isinstance(d[k], int) or d[k] < 1:
+                raise ValueError(f"{where}: {k}={d[k]!r} is not an integer >= 1")
+        total = d["n_runs"] * d["n_aircraft"]
+        if sum(counts.values()) != total:
+            raise ValueError(f"{where}: the outcome counts sum to {sum(counts.values())}, not "
+                             f"to n_runs * n_aircraft = {total}")
+        rates = d["rates"]
+        if not isinstance(rates, Mapping) or not set(OUTCOME_KEYS) <= set(rates):
+            raise ValueError(f"{where}: 'rates' must hold {sorted(OUTCOME_KEYS)}")
+        for k, r in rates.items():
+            if not isinstance(r, Mapping) or not all(
+                    isinstance(r.get(f), (int, float)) and 0 <= r.get(f) <= 1
+                    for f in ("rate", "ci_low", "ci_high")):
+                raise ValueError(f"{where}: rates[{k!r}] must have rate, ci_low, ci_high in "
+                                 f"[0, 1], got {r!r}")
+        try:
+            AirspaceConfig.from_dict(d["config"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}: bad 'config': {err}") from None
+        return cls(
+            method=str(d["method"]), preset=d.get("preset"), scenario=d.get("scenario"),
+            config=dict(d["config"]), seed=int(d["seed"]), n_runs=int(d["n_runs"]),
+            n_aircraft=int(d["n_aircraft"]), sigma=float(d["sigma"]),
+            steps=int(d.get("steps", 0)), counts=dict(counts), rates=dict(rates),
+            distance_ratio=dict(d["distance_ratio"]), heading_changes=dict(d["heading_changes"]),
+            timing=dict(d["timing"]), version=str(d["version"]), extra=dict(d.get("extra") or {}),
+        )
+
+    @classmethod
+    def load(cls, path: str | Path) -> EvaluationResult:
+        """Read a result JSON; a missing, unparsable or malformed file raises ValueError."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"result file {str(path)!r} does not exist")
+        try:
+            d = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"result file {str(path)!r} is not valid JSON: {err}") from None
+        return cls.from_dict(d, where=f"result file {str(path)!r}")
+
+    def summary(self) -> str:
+        """One line: aircraft LOS / storm LOS / goal reach in %."""
+        r = self.rates
+        return (f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} "
+                f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
+                f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
+                f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
+                f"timeout {self.counts['timeout']}; distance ratio "
+                f"{self.distance_ratio['mean']:.2f} +- {self.distance_ratio['sd']:.2f})")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+# ---------------------------------------------------------------------------- protocol
+def _is_factory(policy: Any) -> bool:
+    """A policy factory is a callable (not a module) whose first parameter is named ``env``."""
+    if isinstance(policy, torch.nn.Module) or not callable(policy):
+        return False
+    try:
+        params = list(inspect.signature(policy).parameters)
+    except (TypeError, ValueError):
+        return False
+    return bool(params) and params[0] == "env"
+
+
+def _resolve_scenario(scenario: Any) -> Scenario | None:
+    if scenario is None or isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, Path)):
+        return load_scenario(scenario)
+    if isinstance(scenario, Mapping):
+        return Scenario.from_dict(scenario)
+    raise ValueError(f"scenario={scenario!r} is invalid: expected a path, a dict in the "
+                     "scenario file format, a storm_airspace.Scenario or None")
+
+
+def _check_positive_int(name: str, v: Any, allow_none: bool = False) -> None:
+    if v is None and allow_none:
+        return
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ValueError(f"evaluate {name}={v!r} is invalid: expected an integer >= 1"
+                         + (" or None" if allow_none else ""))
+
+
+def evaluate(
+    policy: Any,
+    *,
+    scenario: Any = None,
+    preset: str | None = None,
+    config: AirspaceConfig | Mapping | None = None,
+    n_runs: int = 100,
+    seed: int = 0,
+    sigma: float | None = None,
+    max_batch: int | None = None,
+    method: str | None = None,
+    record_runs: tuple[int, ...] = (0,),
+    device: str | torch.device = "cpu",
+) -> EvaluationResult:
+    """Score a policy over ``n_runs`` scenarios with the paper's per-aircraft protocol.
+
+    Args:
+        policy: anything that maps a TensorDict of the env to one with
+            ``("agents", "action")``: a TensorDictModule, a TensorDictSequential with a
+            filter on it, a planner. Or a factory ``policy(env)`` (a callable whose first
+            parameter is named ``env``), called once per chunk with the env it will drive.
+        scenario: replay this scenario in every run (path, file-format dict or Scenario);
+            with ``sigma = 0`` all runs are then identical.
+        preset: a scenario family of ``storm_airspace.PRESETS`` (``"paper-n8"``, ...).
+        config: an AirspaceConfig or a dict of its fields (applied on top of ``preset``).
+        n_runs: scenarios (runs).
+        seed: fixes the scenarios (the same for every method) and the position noise.
+        sigma: position noise (overrides the config's).
+        max_batch: at most this many runs side by side (None: all at once).
+        method: name stored in the result (default: the policy's class name).
+        record_runs: runs whose trajectories are stored in ``result.extra["trajectories"]``
+            (for the report's trajectory plots); ``()`` for none.
+        device: torch device of the env's tensors.
+
+    Returns:
+        The :class:`EvaluationResult`.
+
+    Example:
+        >>> from torchrl_maf.planners import StraightLinePolicy
+        >>> res = evaluate(lambda env: StraightLinePolicy(config=env.config),
+        ...                preset="paper-n4", n_runs=4, seed=0)
+        >>> sum(res.counts.values()) == 4 * 4
+        True
+    """
+    _check_positive_int("n_runs", n_runs)
+    _check_positive_int("max_batch", max_batch, allow_none=True)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"evaluate seed={seed!r} is invalid: expected an integer >= 0")
+    if sigma is not None and not (isinstance(sigma, (int, float)) and math.isfinite(sigma)
+                                  and sigma >= 0):
+        raise ValueError(f"evaluate sigma={sigma!r} is invalid: expected a number >= 0 or None")
+    if not (isinstance(policy, torch.nn.Module) or callable(policy)):
+        raise ValueError(f"evaluate policy={policy!r} is invalid: expected a TensorDictModule, "
+                         "a callable on a TensorDict, or a factory policy(env)")
+    sc = _resolve_scenario(scenario)
+    overrides = {} if sigma is None else {"sigma": float(sigma)}
+    cfg = make_config(config, preset=preset, **overrides)
+    if sc is not None:
+        cfg = sc.config(cfg)
+    record = sorted({int(r) for r in record_runs if 0 <= int(r) < n_runs})
+    factory = _is_factory(policy)
+    chunk = n_runs if max_batch is None else min(max_batch, n_runs)
+    scen_rng = np.random.default_rng(int(seed))
+    metrics: list[dict] = []
+    decision_ms: list[float] = []
+    trajectories: dict[str, dict] = {}
+    steps_max = 0
+    stats = None
+    tic = time.perf_counter()
+    for start in range(0, n_runs, chunk):
+        b = min(chunk, n_runs - start)
+        env = StormAirspaceEnv(cfg, num_envs=b, scenario=sc, device=device)
+        # scenarios from the one stream of this seed, noise from a stream of this chunk
+        env.sim.rng = scen_rng
+        td = env.reset()
+        env.sim.rng = np.random.default_rng([int(seed), start])
+        pol = policy(env) if factory else policy
+        if hasattr(pol, "reset_stats"):
+            pol.reset_stats()
+        rec = [r - start for r in record if start <= r < start + b]
+        traj = {r: [] for r in rec}
+        with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+            steps = 0
+            while True:
+                for r in rec:
+                    traj[r].append(_snapshot(env, r))
+                if bool(td["done"].all()):
+                    break
+                n_dec = int(td["agents", "active"].sum())
+                t0 = time.perf_counter()
+                out = pol(td)
+                dt = time.perf_counter() - t0
+                if isinstance(out, TensorDictBase):
+                    td = out
+                if n_dec:
+                    decision_ms.append(1e3 * dt / n_dec)
+                td = step_mdp(env.step(td))
+                steps += 1
+                if steps > cfg.episode_steps + 1:  # pragma: no cover - the sim caps episodes
+                    raise RuntimeError("evaluation did not terminate within the step cap")
+        steps_max = max(steps_max, steps)
+        metrics.append(env.sim.metrics())
+        for r in rec:
+            trajectories[str(start + r)] = _trajectory(env, r, traj[r])
+        if hasattr(pol, "evaluation_stats"):
+            stats = _merge_stats(stats, pol.evaluation_stats())
+    wall = time.perf_counter() - tic
+    m = {k: np.concatenate([x[k] for x in metrics]) for k in metrics[0]}
+    return _result(
+        m, cfg=cfg, method=method or _method_name(policy), preset=preset,
+        scenario=None if sc is None else sc.to_dict(), seed=int(seed), n_runs=n_runs,
+        steps=steps_max, decision_ms=np.asarray(decision_ms), wall=wall, stats=stats,
+        trajectories=trajectories,
+    )
+
+
+def _method_name(policy: Any) -> str:
+    if _is_factory(policy):
+        return getattr(policy, "__name__", "policy")
+    return type(policy).__name__
+
+
+def _merge_stats(old: dict | None, new: dict) -> dict:
+    if old is None:
+        return dict(new)
+    # chunks: counts add up, means are weighted by the plan counts, maxima take the max
+    out = dict(new)
+    n0, n1 = old.get("plans", 0), new.get("plans", 0)
+    for k, v in new.items():
+        if k not in old or not isinstance(v, (int, float)):
+            continue
+        if k.endswith("_mean") and n0 + n1:
+            out[k] = (old[k] * n0 + v * n1) / (n0 + n1)
+        elif k.endswith(("_max", "_p95")):
+            out[k] = max(old[k], v)
+        elif isinstance(v, int) and k not in ("n_samples",):
+            out[k] = old[k] + v
+    if isinstance(new.get("plans_by_reason"), dict):
+        out["plans_by_reason"] = {k: old.get("plans_by_reason", {}).get(k, 0) + v
+                                  for k, v in new["plans_by_reason"].items()}
+    return out
+
+
+def _snapshot(env: StormAirspaceEnv, r: int) -> dict:
+    sim = env.sim
+    return {"pos": sim.pos[r].copy(), "active": sim.active[r].copy(),
+            "storm_center": sim.storm_center[r].copy()}
+
+
+def _trajectory(env: StormAirspaceEnv, r: int, snaps: list[dict]) -> dict:
+    sim = env.sim
+    pos = np.stack([s["pos"] for s in snaps])  # [T, N, 2]
+    active = np.stack([s["active"] for s in snaps])
+    pos = np.where(active[..., None], pos, np.nan)
+    return {
+        "pos": np.round(pos, 2).tolist(),
+        "storm_center": np.round(np.stack([s["storm_center"] for s in snaps]), 2).tolist(),
+        "storm_a": sim.s_a[r].tolist(), "storm_b": sim.s_b[r].tolist(),
+        "storm_angle_rad": sim.s_ang[r].tolist(),
+        "entry": sim.entry[r].tolist(), "exit": sim.exit[r].tolist(),
+        "outcome": sim.outcome[r].tolist(),
+        "separation_nm": sim.cfg.separation_nm, "storm_buffer_nm": sim.cfg.storm_buffer_nm,
+    }
+
+
+def _result(m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall,
+            stats, trajectories) -> EvaluationResult:
+    outcome = m["outcome"].reshape(-1)
+    if (outcome == 0).any():  # pragma: no cover - the step cap ends every aircraft
+        raise RuntimeError("some aircraft have no outcome at the end of the evaluation")
+    n = int(outcome.size)
+    counts = {k: int((outcome == code).sum()) for k, code in OUTCOME_KEYS.items()}
+    rates = {}
+    for k, c in counts.items():
+        lo, hi = wilson_interval(c, n)
+        rates[k] = {"rate": c / n, "ci_low": lo, "ci_high": hi}
+    los = counts["aircraft_los"] + counts["storm_los"]
+    lo, hi = wilson_interval(los, n)
+    rates["total_los"] = {"rate": los / n, "ci_low": lo, "ci_high": hi}
+    reached = outcome == OUTCOME_KEYS["reached"]
+    # the simulator takes an aircraft out within exit_radius_nm of its exit, so the distance
+    # a straight flight needs is the straight distance minus that radius (ratio 1 = straight)
+    need = np.maximum(m["straight_nm"].reshape(-1) - cfg.exit_radius_nm, 1e-9)
+    ratio = (m["flown_nm"].reshape(-1) / need)[reached]
+    hc = m["heading_changes"].reshape(-1).astype(np.float64)
+    timing = {
+        "decision_ms_mean": float(decision_ms.mean()) if decision_ms.size else 0.0,
+        "decision_ms_p95": float(np.percentile(decision_ms, 95)) if decision_ms.size else 0.0,
+        "wall_s": float(wall),
+        "machine": platform.machine(),
+        "torch_threads": torch.get_num_threads(),
+    }
+    if stats is not None:
+        timing["policy"] = stats
+    return EvaluationResult(
+        method=method, preset=preset, scenario=scenario, config=cfg.to_dict(), seed=seed,
+        n_runs=n_runs, n_aircraft=cfg.n_aircraft, sigma=float(cfg.sigma), steps=int(steps),
+        counts=counts, rates=rates,
+        distance_ratio={"mean": float(ratio.mean()) if ratio.size else float("nan"),
+                        "sd": float(ratio.std(ddof=1)) if ratio.size > 1 else 0.0,
+                        "n": int(ratio.size)},
+        heading_changes={"mean": float(hc.mean()), "sd": float(hc.std(ddof=1)) if n > 1 else 0.0},
+        timing=timing, version=torchrl_maf.__version__,
+        extra={"trajectories": trajectories} if trajectories else {},
+    )
