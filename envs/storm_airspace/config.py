@@ -153,7 +153,9 @@ class AirspaceConfig:
             if n == 2 and not (lo <= v[0] <= v[1] <= hi):
                 raise _err(name, v, f"expected (low, high) with {lo} <= low <= high <= {hi}")
 
-        rng("size_nm", 0, math.inf)
+        # width and height in any order: (low, high) ranges are the other tuple fields
+        if len(self.size_nm) != 2 or not all(math.isfinite(x) for x in self.size_nm):
+            raise _err("size_nm", self.size_nm, "expected 2 finite numbers (width, height)")
         if min(self.size_nm) < 20:
             raise _err("size_nm", self.size_nm, "both sides must be at least 20 NM")
         positive("n_aircraft", integer=True)
