@@ -57,6 +57,12 @@ def _check_variant(variant: str) -> str:
     return variant
 
 
+def _softmax(x: torch.Tensor) -> torch.Tensor:
+    # torch.softmax over a last dimension of 4 is ~100x slower on CPU than these three ops
+    e = torch.exp(x - x.amax(-1, keepdim=True))
+    return e / e.sum(-1, keepdim=True)
+
+
 class _MAFNetCore(FilterCore):
     def __init__(
         self,
@@ -137,9 +143,9 @@ class _MAFNetCore(FilterCore):
         z = self.trunk(x)
         choices = torch.cat([a, anchors], -1)  # [..., K + 1]: keep, or aim at slot j
         l1, l3 = self.head1(z), self.head3(z)
-        h1 = (torch.softmax(l1, -1) * choices).sum(-1, keepdim=True)
+        h1 = (_softmax(l1) * choices).sum(-1, keepdim=True)
         h2 = a + self.residual_scale * torch.tanh(self.head2(z))
-        c3 = (torch.softmax(l3, -1) * choices).sum(-1, keepdim=True)
+        c3 = (_softmax(l3) * choices).sum(-1, keepdim=True)
         h3 = (a + self.zeta * c3) / (1.0 + self.zeta)
         g_u, g_n, g_d = g[..., 0:1], g[..., 1:2], g[..., 2:3]
         out = self.route(a, h1, h2, h3, g_u, g_n, g_d, self.variant)
