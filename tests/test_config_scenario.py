@@ -1,0 +1,255 @@
+"""AirspaceConfig validation, presets, and the scenario file format (YAML / JSON)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from storm_airspace import (
+    PRESETS,
+    AirspaceConfig,
+    AirspaceSim,
+    Scenario,
+    load_scenario,
+    preset_config,
+)
+
+from conftest import scene, storm
+
+# ---------------------------------------------------------------------------- config
+
+BAD_CONFIGS = [
+    ("size_nm", (10.0, 10.0)),
+    ("size_nm", "abc"),
+    ("size_nm", (100.0, 100.0, 100.0)),
+    ("size_nm", (math.nan, 100.0)),
+    ("size_nm", ("a", "b")),
+    ("n_aircraft", 0),
+    ("n_aircraft", 2.5),
+    ("n_aircraft", True),
+    ("n_aircraft", "3"),
+    ("speed_kt", -1.0),
+    ("speed_kt", math.nan),
+    ("speed_kt", "fast"),
+    ("dt_s", 0.0),
+    ("max_steps", 0),
+    ("max_steps", 1.5),
+    ("max_steps", True),
+    ("max_turn_deg", 0.0),
+    ("max_turn_deg", 200.0),
+    ("max_turn_deg", "x"),
+    ("separation_nm", 0.0),
+    ("separation_nm", math.inf),
+    ("storm_buffer_nm", -1.0),
+    ("storm_buffer_nm", math.nan),
+    ("n_storms", -1),
+    ("n_storms", 1.5),
+    ("storm_semi_major_nm", (30.0, 10.0)),
+    ("storm_semi_major_nm", (0.01, 1.0)),
+    ("storm_semi_major_nm", (10.0,)),
+    ("storm_axis_ratio", (0.5, 1.5)),
+    ("storm_speed_kt", (-1.0, 5.0)),
+    ("storm_update_steps", 0),
+    ("n_probes", 3),
+    ("n_probes", 4.0),
+    ("probe_range_nm", 0.0),
+    ("mask_samples_per_bin", 0),
+    ("mask_margin_nm", -1.0),
+    ("mask_margin_nm", math.nan),
+    ("desired_buffer_deg", 200.0),
+    ("desired_buffer_deg", -1.0),
+    ("sigma", -0.1),
+    ("sigma", math.inf),
+    ("entry_spread_steps", -1),
+    ("entry_spread_steps", 200),  # not below the 150-step cap
+    ("entry_spread_steps", True),
+    ("exit_radius_nm", 0.0),
+    ("route_length_frac", (0.01, 0.5)),
+    ("route_length_frac", (0.5, 0.4)),
+    ("route_length_frac", (0.9, 1.4)),  # 280 NM cannot be flown in the steps left
+    ("conflict_fraction", 1.5),
+    ("conflict_fraction", "x"),
+    ("storm_on_route_fraction", -0.1),
+    ("n_obs_storms", -1),
+    ("n_obs_aircraft", 1.5),
+    ("reward_weights", (1.0, 2.0, 3.0)),
+    ("reward_weights", (math.nan, 0.0, 0.0, 0.0, 0.0)),
+    ("terminate_on_violation", "yes"),
+    ("terminate_on_violation", 1),
+]
+
+
+@pytest.mark.parametrize("field,value", BAD_CONFIGS, ids=[f"{f}={v!r}" for f, v in BAD_CONFIGS])
+def test_bad_config_raises_value_error_naming_field(field, value):
+    with pytest.raises(ValueError) as err:
+        AirspaceConfig(**{field: value})
+    msg = str(err.value)
+    # the field that carries the blame; route length is also blamed for a too-late entry
+    assert field in msg or (field == "entry_spread_steps" and "route_length_frac" in msg), msg
+
+
+def test_default_config_and_derived_values():
+    cfg = AirspaceConfig()
+    assert cfg.step_nm == pytest.approx(400 * 12 / 3600)
+    assert cfg.episode_steps == 150
+    assert cfg.bin_width_deg == 30.0
+    assert AirspaceConfig(size_nm=(400.0, 400.0), entry_spread_steps=80).episode_steps == 300
+    # yaml/hydra lists become tuples, so configs stay hashable and comparable
+    assert AirspaceConfig(size_nm=[200, 200]) == AirspaceConfig()
+    hash(AirspaceConfig(reward_weights=[-0.5, -1, -10, -8, 10]))
+
+
+def test_replace_rejects_unknown_fields_and_lists_allowed():
+    with pytest.raises(ValueError, match="n_aircrafts.*allowed"):
+        AirspaceConfig().replace(n_aircrafts=3)
+    assert AirspaceConfig.from_dict({"n_aircraft": 3}).n_aircraft == 3
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_preset_builds_and_draws_scenarios(name):
+    cfg = preset_config(name)
+    sim = AirspaceSim(cfg, num_envs=2, seed=0)
+    sim.reset()
+    w, h = cfg.size_nm
+    assert sim.pos.shape == (2, cfg.n_aircraft, 2)
+    for p in (sim.entry, sim.exit):
+        assert np.all((p >= -1e-9) & (p <= np.array([w, h]) + 1e-9))
+    # routes within the configured straight length
+    length = np.hypot(*(sim.exit - sim.entry).transpose(2, 0, 1))
+    lo, hi = cfg.route_length_frac
+    assert np.all(length >= lo * max(w, h) - 1e-6) and np.all(length <= hi * max(w, h) + 1e-6)
+    assert np.all(sim.entry_step <= cfg.entry_spread_steps + 2 * cfg.n_aircraft * 8)
+
+
+def test_preset_table_sizes_and_unknown_preset():
+    assert [preset_config(f"paper-n{n}").n_aircraft for n in (4, 6, 8)] == [4, 6, 8]
+    assert preset_config("scale-600").size_nm == (600.0, 600.0)
+    assert preset_config("scale-600").n_aircraft == 45
+    assert preset_config("paper-n8", sigma=0.5).sigma == 0.5
+    with pytest.raises(ValueError, match="paper-n9.*allowed"):
+        preset_config("paper-n9")
+
+
+# ---------------------------------------------------------------------------- scenarios
+
+
+def _good() -> dict:
+    return {
+        "size_nm": [200, 150],
+        "aircraft": [
+            {"entry": [0, 50], "exit": [200, 100], "entry_step": 0},
+            {"entry": [100, 0], "exit": [100, 150], "entry_step": 3},
+        ],
+        "storms": [{"center": [100, 75], "velocity_kt": [-60, 0], "semi_major_nm": 20,
+                    "semi_minor_nm": 12, "angle_deg": 30}],
+    }
+
+
+def test_scenario_round_trips_through_dict_yaml_and_json(tmp_path):
+    sc = Scenario.from_dict(_good())
+    assert (sc.n_aircraft, sc.n_storms) == (2, 1)
+    again = Scenario.from_dict(sc.to_dict())
+    for path in (tmp_path / "s.yaml", tmp_path / "s.json"):
+        sc.save(path)
+        loaded = load_scenario(path)
+        for other in (again, loaded):
+            assert other.size_nm == sc.size_nm
+            np.testing.assert_array_equal(other.entry, sc.entry)
+            np.testing.assert_array_equal(other.exit, sc.exit)
+            np.testing.assert_array_equal(other.entry_step, sc.entry_step)
+            np.testing.assert_array_equal(other.storm_velocity_kt, sc.storm_velocity_kt)
+            np.testing.assert_array_equal(other.storm_angle_deg, sc.storm_angle_deg)
+
+
+def test_scenario_sets_counts_and_size_of_the_config():
+    sc = Scenario.from_dict(_good())
+    sim = AirspaceSim(AirspaceConfig(), scenario=sc)
+    assert (sim.N, sim.S, sim.cfg.size_nm) == (2, 1, (200.0, 150.0))
+    sim.reset()
+    # an aircraft enters at its entry point heading straight for its exit (compass radians)
+    np.testing.assert_allclose(sim.pos[0, 0], [0, 50])
+    assert sim.hdg[0, 1] == pytest.approx(0.0)  # due north
+    assert sim.hdg[0, 0] == pytest.approx(math.atan2(200, 50))
+
+
+def _edit(path, value):
+    d = _good()
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return d
+
+
+BAD_SCENARIOS = [
+    (("aircraft", 1, "exit"), KeyError, "aircraft[1]"),
+    (("storms", 0, "center"), KeyError, "storms[0]"),
+    (("aircraft",), KeyError, "aircraft"),
+    (("aircraft", 0, "entry"), [250, 50], "aircraft[0].entry"),
+    (("aircraft", 1, "exit"), [100, -3], "aircraft[1].exit"),
+    (("aircraft", 0, "entry"), [1, 2, 3], "aircraft[0].entry"),
+    (("aircraft", 0, "entry"), "west", "aircraft[0].entry"),
+    (("aircraft", 0, "exit"), [0, 50], "aircraft[0]"),  # entry and exit coincide
+    (("aircraft", 1, "entry_step"), "3", "aircraft[1].entry_step"),
+    (("aircraft", 1, "entry_step"), -1, "aircraft[1].entry_step"),
+    (("storms", 0, "semi_major_nm"), "big", "storms[0].semi_major_nm"),
+    (("storms", 0, "semi_minor_nm"), 30, "storms[0]"),  # exceeds the major axis
+    (("storms", 0, "velocity_kt"), [1, None], "storms[0].velocity_kt"),
+    (("storms", 0, "angle_deg"), math.nan, "storms[0].angle_deg"),
+    (("size_nm",), [200, -1], "size_nm"),
+    (("aircraft",), [], "aircraft"),
+    (("storms",), {"center": [1, 1]}, "storms"),
+    (("extra",), 1, "extra"),
+]
+
+
+@pytest.mark.parametrize("path,value,named", BAD_SCENARIOS,
+                         ids=[f"{'.'.join(map(str, p))}" for p, _, _ in BAD_SCENARIOS])
+def test_bad_scenario_dict_raises_naming_the_entry(path, value, named):
+    with pytest.raises(ValueError) as err:
+        Scenario.from_dict(_edit(path, value))
+    assert named in str(err.value)
+
+
+@pytest.mark.parametrize("suffix", [".yaml", ".json"])
+def test_bad_scenario_file_names_file_and_entry(tmp_path, suffix):
+    d = _edit(("aircraft", 1, "exit"), [500, 0])
+    path = tmp_path / f"bad{suffix}"
+    if suffix == ".json":
+        path.write_text(json.dumps(d))
+    else:
+        import yaml
+
+        path.write_text(yaml.safe_dump(d))
+    with pytest.raises(ValueError) as err:
+        load_scenario(path)
+    assert "aircraft[1].exit" in str(err.value) and "bad" in str(err.value)
+
+
+@pytest.mark.parametrize("name,text", [
+    ("broken.yaml", "size_nm: [200, 200\naircraft: ["),
+    ("broken.json", "{\"size_nm\": [200, 200], \"aircraft\": "),
+    ("list.yaml", "- 1\n- 2\n"),
+    ("scenario.txt", "size_nm: [200, 200]"),
+])
+def test_unparsable_or_wrong_kind_of_file_raises_value_error(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ValueError) as err:
+        load_scenario(path)
+    assert name in str(err.value)
+
+
+def test_missing_scenario_file():
+    with pytest.raises(FileNotFoundError, match="nowhere.yaml"):
+        load_scenario("/nonexistent/nowhere.yaml")
+
+
+def test_scene_helper_builds_a_scenario():
+    sc = scene([((0, 100), (200, 100)), ((100, 0), (100, 200), 5)], [storm((50, 50), 10)])
+    assert sc.entry_step.tolist() == [0, 5] and sc.n_storms == 1
