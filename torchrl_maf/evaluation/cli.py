@@ -33,20 +33,35 @@ def _list(text: str, what: str) -> list[str]:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="torchrl-maf evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("--methods", default="straight,mvp,fmt",
-                   help="comma-separated: straight, mvp, fmt, policy:NAME, or registered names")
-    p.add_argument("--presets", default="paper-n4,paper-n6,paper-n8",
-                   help=f"comma-separated presets, from {sorted(PRESETS)}")
-    p.add_argument("--scenario", default=None,
-                   help="a scenario file (YAML/JSON) to replay instead of the presets")
-    p.add_argument("--sigma", default=None,
-                   help="comma-separated position-noise levels (default: the preset's, 0)")
+    p.add_argument(
+        "--methods",
+        default="straight,mvp,fmt",
+        help="comma-separated: straight, mvp, fmt, policy:NAME, or registered names",
+    )
+    p.add_argument(
+        "--presets",
+        default="paper-n4,paper-n6,paper-n8",
+        help=f"comma-separated presets, from {sorted(PRESETS)}",
+    )
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help="a scenario file (YAML/JSON) to replay instead of the presets",
+    )
+    p.add_argument(
+        "--sigma",
+        default=None,
+        help="comma-separated position-noise levels (default: the preset's, 0)",
+    )
     p.add_argument("--runs", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-batch", type=int, default=None, help="runs side by side at most")
     p.add_argument("--out", required=True, help="directory of the result JSONs")
-    p.add_argument("--record-runs", default="0",
-                   help="comma-separated runs whose trajectories are kept ('' for none)")
+    p.add_argument(
+        "--record-runs",
+        default="0",
+        help="comma-separated runs whose trajectories are kept ('' for none)",
+    )
     return p
 
 
@@ -79,10 +94,15 @@ def main(argv: list[str] | None = None) -> int:
         for sigma in sigmas:
             for m in methods:
                 res = evaluate(
-                    factories[m], preset=name if kind == "preset" else None,
+                    factories[m],
+                    preset=name if kind == "preset" else None,
                     scenario=args.scenario if kind == "scenario" else None,
-                    n_runs=args.runs, seed=args.seed, sigma=sigma, max_batch=args.max_batch,
-                    method=m, record_runs=record,
+                    n_runs=args.runs,
+                    seed=args.seed,
+                    sigma=sigma,
+                    max_batch=args.max_batch,
+                    method=m,
+                    record_runs=record,
                 )
                 path = res.save(out / result_filename(m, name, res.sigma))
                 print(f"{res.summary()}  [{res.timing['wall_s']:.1f} s] -> {path}", flush=True)

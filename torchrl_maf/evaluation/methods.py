@@ -51,8 +51,10 @@ def register_method(name: str, factory: Callable[[Any], Any], *, overwrite: bool
         True
     """
     if not isinstance(name, str) or not name or name.startswith("policy:") or "," in name:
-        raise ValueError(f"method name {name!r} is invalid: expected a non-empty string without "
-                         "commas that does not start with 'policy:'")
+        raise ValueError(
+            f"method name {name!r} is invalid: expected a non-empty string without "
+            "commas that does not start with 'policy:'"
+        )
     if not callable(factory):
         raise ValueError(f"factory for method {name!r} is not callable: {factory!r}")
     if name in METHODS and not overwrite:
@@ -70,7 +72,7 @@ def resolve_method(name: str) -> Callable[[Any], Any]:
     if not isinstance(name, str):
         raise ValueError(f"method {name!r} is invalid: expected a string")
     if name.startswith("policy:"):
-        policy_name = name[len("policy:"):]
+        policy_name = name[len("policy:") :]
         if not policy_name:
             raise ValueError("method 'policy:' needs a name, e.g. 'policy:iddpg_maf'")
         return _pretrained_factory(policy_name)
@@ -84,8 +86,10 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
 
     loader = getattr(torchrl_maf, "load_pretrained_policy", None)
     if loader is None:
-        raise ValueError(f"method 'policy:{policy_name}' needs torchrl_maf.load_pretrained_policy, "
-                         "which this installation does not provide")
+        raise ValueError(
+            f"method 'policy:{policy_name}' needs torchrl_maf.load_pretrained_policy, "
+            "which this installation does not provide"
+        )
 
     def factory(env):
         import inspect

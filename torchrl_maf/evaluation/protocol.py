@@ -20,7 +20,7 @@ import json
 import math
 import platform
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,8 +48,20 @@ OUTCOME_KEYS: dict[str, int] = {
 }
 FORMAT = "torchrl-maf/evaluation"
 FORMAT_VERSION = 1
-_REQUIRED = ("method", "config", "seed", "n_runs", "n_aircraft", "sigma", "counts", "rates",
-             "distance_ratio", "heading_changes", "timing", "version")
+_REQUIRED = (
+    "method",
+    "config",
+    "seed",
+    "n_runs",
+    "n_aircraft",
+    "sigma",
+    "counts",
+    "rates",
+    "distance_ratio",
+    "heading_changes",
+    "timing",
+    "version",
+)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -127,14 +139,23 @@ class EvaluationResult:
     def to_dict(self, *, timing: bool = True) -> dict:
         """A JSON-ready dict; ``timing=False`` drops the fields that vary between runs."""
         d = {
-            "format": FORMAT, "format_version": FORMAT_VERSION,
-            "method": self.method, "preset": self.preset, "scenario": self.scenario,
-            "config": _jsonable(self.config), "seed": self.seed, "n_runs": self.n_runs,
-            "n_aircraft": self.n_aircraft, "sigma": self.sigma, "steps": self.steps,
-            "counts": dict(self.counts), "rates": _jsonable(self.rates),
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "method": self.method,
+            "preset": self.preset,
+            "scenario": self.scenario,
+            "config": _jsonable(self.config),
+            "seed": self.seed,
+            "n_runs": self.n_runs,
+            "n_aircraft": self.n_aircraft,
+            "sigma": self.sigma,
+            "steps": self.steps,
+            "counts": dict(self.counts),
+            "rates": _jsonable(self.rates),
             "distance_ratio": _jsonable(self.distance_ratio),
             "heading_changes": _jsonable(self.heading_changes),
-            "timing": _jsonable(self.timing), "version": self.version,
+            "timing": _jsonable(self.timing),
+            "version": self.version,
             "extra": _jsonable(self.extra),
         }
         if not timing:
@@ -154,18 +175,24 @@ class EvaluationResult:
         if not isinstance(d, Mapping):
             raise ValueError(f"{where}: expected a JSON object, got {type(d).__name__}")
         if d.get("format") != FORMAT:
-            raise ValueError(f"{where}: 'format' is {d.get('format')!r}; expected {FORMAT!r} "
-                             "(not an evaluation result file)")
+            raise ValueError(
+                f"{where}: 'format' is {d.get('format')!r}; expected {FORMAT!r} "
+                "(not an evaluation result file)"
+            )
         if d.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{where}: format_version {d.get('format_version')!r} is not "
-                             f"supported; expected {FORMAT_VERSION}")
+            raise ValueError(
+                f"{where}: format_version {d.get('format_version')!r} is not "
+                f"supported; expected {FORMAT_VERSION}"
+            )
         missing = [k for k in _REQUIRED if k not in d]
         if missing:
             raise ValueError(f"{where}: missing field(s) {missing}")
         counts = d["counts"]
         if not isinstance(counts, Mapping) or set(counts) != set(OUTCOME_KEYS):
-            raise ValueError(f"{where}: 'counts' must have exactly the keys "
-                             f"{sorted(OUTCOME_KEYS)}, got {counts!r}")
+            raise ValueError(
+                f"{where}: 'counts' must have exactly the keys "
+                f"{sorted(OUTCOME_KEYS)}, got {counts!r}"
+            )
         for k, v in counts.items():
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{where}: counts[{k!r}]={v!r} is not an integer >= 0")
@@ -174,28 +201,42 @@ class EvaluationResult:
                 raise ValueError(f"{where}: {k}={d[k]!r} is not an integer >= 1")
         total = d["n_runs"] * d["n_aircraft"]
         if sum(counts.values()) != total:
-            raise ValueError(f"{where}: the outcome counts sum to {sum(counts.values())}, not "
-                             f"to n_runs * n_aircraft = {total}")
+            raise ValueError(
+                f"{where}: the outcome counts sum to {sum(counts.values())}, not "
+                f"to n_runs * n_aircraft = {total}"
+            )
         rates = d["rates"]
         if not isinstance(rates, Mapping) or not set(OUTCOME_KEYS) <= set(rates):
             raise ValueError(f"{where}: 'rates' must hold {sorted(OUTCOME_KEYS)}")
         for k, r in rates.items():
             if not isinstance(r, Mapping) or not all(
-                    isinstance(r.get(f), (int, float)) and 0 <= r.get(f) <= 1
-                    for f in ("rate", "ci_low", "ci_high")):
-                raise ValueError(f"{where}: rates[{k!r}] must have rate, ci_low, ci_high in "
-                                 f"[0, 1], got {r!r}")
+                isinstance(r.get(f), (int, float)) and 0 <= r.get(f) <= 1
+                for f in ("rate", "ci_low", "ci_high")
+            ):
+                raise ValueError(
+                    f"{where}: rates[{k!r}] must have rate, ci_low, ci_high in [0, 1], got {r!r}"
+                )
         try:
             AirspaceConfig.from_dict(d["config"])
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: bad 'config': {err}") from None
         return cls(
-            method=str(d["method"]), preset=d.get("preset"), scenario=d.get("scenario"),
-            config=dict(d["config"]), seed=int(d["seed"]), n_runs=int(d["n_runs"]),
-            n_aircraft=int(d["n_aircraft"]), sigma=float(d["sigma"]),
-            steps=int(d.get("steps", 0)), counts=dict(counts), rates=dict(rates),
-            distance_ratio=dict(d["distance_ratio"]), heading_changes=dict(d["heading_changes"]),
-            timing=dict(d["timing"]), version=str(d["version"]), extra=dict(d.get("extra") or {}),
+            method=str(d["method"]),
+            preset=d.get("preset"),
+            scenario=d.get("scenario"),
+            config=dict(d["config"]),
+            seed=int(d["seed"]),
+            n_runs=int(d["n_runs"]),
+            n_aircraft=int(d["n_aircraft"]),
+            sigma=float(d["sigma"]),
+            steps=int(d.get("steps", 0)),
+            counts=dict(counts),
+            rates=dict(rates),
+            distance_ratio=dict(d["distance_ratio"]),
+            heading_changes=dict(d["heading_changes"]),
+            timing=dict(d["timing"]),
+            version=str(d["version"]),
+            extra=dict(d.get("extra") or {}),
         )
 
     @classmethod
@@ -213,12 +254,14 @@ class EvaluationResult:
     def summary(self) -> str:
         """One line: aircraft LOS / storm LOS / goal reach in %."""
         r = self.rates
-        return (f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} "
-                f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
-                f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
-                f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
-                f"timeout {self.counts['timeout']}; distance ratio "
-                f"{self.distance_ratio['mean']:.2f} +- {self.distance_ratio['sd']:.2f})")
+        return (
+            f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} "
+            f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
+            f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
+            f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
+            f"timeout {self.counts['timeout']}; distance ratio "
+            f"{self.distance_ratio['mean']:.2f} +- {self.distance_ratio['sd']:.2f})"
+        )
 
 
 def _jsonable(x: Any) -> Any:
@@ -256,16 +299,20 @@ def _resolve_scenario(scenario: Any) -> Scenario | None:
         return load_scenario(scenario)
     if isinstance(scenario, Mapping):
         return Scenario.from_dict(scenario)
-    raise ValueError(f"scenario={scenario!r} is invalid: expected a path, a dict in the "
-                     "scenario file format, a storm_airspace.Scenario or None")
+    raise ValueError(
+        f"scenario={scenario!r} is invalid: expected a path, a dict in the "
+        "scenario file format, a storm_airspace.Scenario or None"
+    )
 
 
 def _check_positive_int(name: str, v: Any, allow_none: bool = False) -> None:
     if v is None and allow_none:
         return
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise ValueError(f"evaluate {name}={v!r} is invalid: expected an integer >= 1"
-                         + (" or None" if allow_none else ""))
+        raise ValueError(
+            f"evaluate {name}={v!r} is invalid: expected an integer >= 1"
+            + (" or None" if allow_none else "")
+        )
 
 
 def evaluate(
@@ -316,12 +363,15 @@ def evaluate(
     _check_positive_int("max_batch", max_batch, allow_none=True)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"evaluate seed={seed!r} is invalid: expected an integer >= 0")
-    if sigma is not None and not (isinstance(sigma, (int, float)) and math.isfinite(sigma)
-                                  and sigma >= 0):
+    if sigma is not None and not (
+        isinstance(sigma, (int, float)) and math.isfinite(sigma) and sigma >= 0
+    ):
         raise ValueError(f"evaluate sigma={sigma!r} is invalid: expected a number >= 0 or None")
     if not (isinstance(policy, torch.nn.Module) or callable(policy)):
-        raise ValueError(f"evaluate policy={policy!r} is invalid: expected a TensorDictModule, "
-                         "a callable on a TensorDict, or a factory policy(env)")
+        raise ValueError(
+            f"evaluate policy={policy!r} is invalid: expected a TensorDictModule, "
+            "a callable on a TensorDict, or a factory policy(env)"
+        )
     sc = _resolve_scenario(scenario)
     overrides = {} if sigma is None else {"sigma": float(sigma)}
     cfg = make_config(config, preset=preset, **overrides)
@@ -377,9 +427,17 @@ def evaluate(
     wall = time.perf_counter() - tic
     m = {k: np.concatenate([x[k] for x in metrics]) for k in metrics[0]}
     return _result(
-        m, cfg=cfg, method=method or _method_name(policy), preset=preset,
-        scenario=None if sc is None else sc.to_dict(), seed=int(seed), n_runs=n_runs,
-        steps=steps_max, decision_ms=np.asarray(decision_ms), wall=wall, stats=stats,
+        m,
+        cfg=cfg,
+        method=method or _method_name(policy),
+        preset=preset,
+        scenario=None if sc is None else sc.to_dict(),
+        seed=int(seed),
+        n_runs=n_runs,
+        steps=steps_max,
+        decision_ms=np.asarray(decision_ms),
+        wall=wall,
+        stats=stats,
         trajectories=trajectories,
     )
 
@@ -406,15 +464,20 @@ def _merge_stats(old: dict | None, new: dict) -> dict:
         elif isinstance(v, int) and k not in ("n_samples",):
             out[k] = old[k] + v
     if isinstance(new.get("plans_by_reason"), dict):
-        out["plans_by_reason"] = {k: old.get("plans_by_reason", {}).get(k, 0) + v
-                                  for k, v in new["plans_by_reason"].items()}
+        out["plans_by_reason"] = {
+            k: old.get("plans_by_reason", {}).get(k, 0) + v
+            for k, v in new["plans_by_reason"].items()
+        }
     return out
 
 
 def _snapshot(env: StormAirspaceEnv, r: int) -> dict:
     sim = env.sim
-    return {"pos": sim.pos[r].copy(), "active": sim.active[r].copy(),
-            "storm_center": sim.storm_center[r].copy()}
+    return {
+        "pos": sim.pos[r].copy(),
+        "active": sim.active[r].copy(),
+        "storm_center": sim.storm_center[r].copy(),
+    }
 
 
 def _trajectory(env: StormAirspaceEnv, r: int, snaps: list[dict]) -> dict:
@@ -425,16 +488,20 @@ def _trajectory(env: StormAirspaceEnv, r: int, snaps: list[dict]) -> dict:
     return {
         "pos": np.round(pos, 2).tolist(),
         "storm_center": np.round(np.stack([s["storm_center"] for s in snaps]), 2).tolist(),
-        "storm_a": sim.s_a[r].tolist(), "storm_b": sim.s_b[r].tolist(),
+        "storm_a": sim.s_a[r].tolist(),
+        "storm_b": sim.s_b[r].tolist(),
         "storm_angle_rad": sim.s_ang[r].tolist(),
-        "entry": sim.entry[r].tolist(), "exit": sim.exit[r].tolist(),
+        "entry": sim.entry[r].tolist(),
+        "exit": sim.exit[r].tolist(),
         "outcome": sim.outcome[r].tolist(),
-        "separation_nm": sim.cfg.separation_nm, "storm_buffer_nm": sim.cfg.storm_buffer_nm,
+        "separation_nm": sim.cfg.separation_nm,
+        "storm_buffer_nm": sim.cfg.storm_buffer_nm,
     }
 
 
-def _result(m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall,
-            stats, trajectories) -> EvaluationResult:
+def _result(
+    m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall, stats, trajectories
+) -> EvaluationResult:
     outcome = m["outcome"].reshape(-1)
     if (outcome == 0).any():  # pragma: no cover - the step cap ends every aircraft
         raise RuntimeError("some aircraft have no outcome at the end of the evaluation")
@@ -463,13 +530,24 @@ def _result(m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_m
     if stats is not None:
         timing["policy"] = stats
     return EvaluationResult(
-        method=method, preset=preset, scenario=scenario, config=cfg.to_dict(), seed=seed,
-        n_runs=n_runs, n_aircraft=cfg.n_aircraft, sigma=float(cfg.sigma), steps=int(steps),
-        counts=counts, rates=rates,
-        distance_ratio={"mean": float(ratio.mean()) if ratio.size else float("nan"),
-                        "sd": float(ratio.std(ddof=1)) if ratio.size > 1 else 0.0,
-                        "n": int(ratio.size)},
+        method=method,
+        preset=preset,
+        scenario=scenario,
+        config=cfg.to_dict(),
+        seed=seed,
+        n_runs=n_runs,
+        n_aircraft=cfg.n_aircraft,
+        sigma=float(cfg.sigma),
+        steps=int(steps),
+        counts=counts,
+        rates=rates,
+        distance_ratio={
+            "mean": float(ratio.mean()) if ratio.size else float("nan"),
+            "sd": float(ratio.std(ddof=1)) if ratio.size > 1 else 0.0,
+            "n": int(ratio.size),
+        },
         heading_changes={"mean": float(hc.mean()), "sd": float(hc.std(ddof=1)) if n > 1 else 0.0},
-        timing=timing, version=torchrl_maf.__version__,
+        timing=timing,
+        version=torchrl_maf.__version__,
         extra={"trajectories": trajectories} if trajectories else {},
     )

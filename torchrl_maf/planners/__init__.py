@@ -5,4 +5,15 @@ from .fmt import FMTPolicy, FMTStarPlanner, Plan, StormForecast, fmt_radius
 from .mvp import MVPPolicy
 from .straight import StraightLinePolicy
 
-__all__ = ["FMTPolicy", "FMTStarPlanner", "MVPPolicy", "Plan", "StormForecast", "fmt_radius", "PlannerPolicy", "StraightLinePolicy", "TrafficPicture", "decode_state"]
+__all__ = [
+    "FMTPolicy",
+    "FMTStarPlanner",
+    "MVPPolicy",
+    "Plan",
+    "StormForecast",
+    "fmt_radius",
+    "PlannerPolicy",
+    "StraightLinePolicy",
+    "TrafficPicture",
+    "decode_state",
+]

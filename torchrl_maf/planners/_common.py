@@ -87,8 +87,17 @@ def decode_state(state: np.ndarray, cfg: AirspaceConfig) -> TrafficPicture:
     ang = (np.arctan2(st[..., 6], st[..., 7]) / 2) % np.pi
     t = np.rint(state[:, -1] * cfg.episode_steps).astype(np.int64)
     return TrafficPicture(
-        pos=pos, hdg=hdg, exit=exit_, active=ac[..., 6] > 0.5, waiting=ac[..., 7] > 0.5,
-        storm_center=center, storm_v=v, storm_a=a, storm_b=b, storm_ang=ang, t=t,
+        pos=pos,
+        hdg=hdg,
+        exit=exit_,
+        active=ac[..., 6] > 0.5,
+        waiting=ac[..., 7] > 0.5,
+        storm_center=center,
+        storm_v=v,
+        storm_a=a,
+        storm_b=b,
+        storm_ang=ang,
+        t=t,
     )
 
 

@@ -171,21 +171,27 @@ class FMTStarPlanner:
                 f"config={config!r} is invalid: expected a storm_airspace.AirspaceConfig or None"
             )
         if not isinstance(n_samples, int) or isinstance(n_samples, bool) or n_samples < 10:
-            raise ValueError(f"FMTStarPlanner n_samples={n_samples!r} is invalid: expected an "
-                             "integer >= 10")
+            raise ValueError(
+                f"FMTStarPlanner n_samples={n_samples!r} is invalid: expected an integer >= 10"
+            )
         if not (isinstance(eta, (int, float)) and eta > 0):
             raise ValueError(f"FMTStarPlanner eta={eta!r} is invalid: expected a number > 0")
         if radius_nm is not None and not (isinstance(radius_nm, (int, float)) and radius_nm > 0):
-            raise ValueError(f"FMTStarPlanner radius_nm={radius_nm!r} is invalid: expected a "
-                             "number > 0 or None")
-        for name, v in (("separation_margin_nm", separation_margin_nm),
-                        ("storm_margin_nm", storm_margin_nm),
-                        ("boundary_margin_nm", boundary_margin_nm)):
+            raise ValueError(
+                f"FMTStarPlanner radius_nm={radius_nm!r} is invalid: expected a number > 0 or None"
+            )
+        for name, v in (
+            ("separation_margin_nm", separation_margin_nm),
+            ("storm_margin_nm", storm_margin_nm),
+            ("boundary_margin_nm", boundary_margin_nm),
+        ):
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"FMTStarPlanner {name}={v!r} is invalid: expected a number >= 0")
         if max_edge_turn_deg is not None and not (0 < max_edge_turn_deg <= 180):
-            raise ValueError(f"FMTStarPlanner max_edge_turn_deg={max_edge_turn_deg!r} is "
-                             "invalid: expected 0 < value <= 180, or None")
+            raise ValueError(
+                f"FMTStarPlanner max_edge_turn_deg={max_edge_turn_deg!r} is "
+                "invalid: expected 0 < value <= 180, or None"
+            )
         self.config = config or AirspaceConfig()
         cfg = self.config
         w, h = cfg.size_nm
@@ -193,13 +199,15 @@ class FMTStarPlanner:
         self.n_samples = n_samples
         self.eta = float(eta)
         area = (w - 2 * m) * (h - 2 * m)
-        self.radius_nm = float(radius_nm) if radius_nm is not None else fmt_radius(
-            n_samples, area, eta=self.eta)
+        self.radius_nm = (
+            float(radius_nm) if radius_nm is not None else fmt_radius(n_samples, area, eta=self.eta)
+        )
         self.separation_margin_nm = float(separation_margin_nm)
         self.storm_margin_nm = float(storm_margin_nm)
         self.max_edge_turn_deg = max_edge_turn_deg
-        self._cos_turn = (-2.0 if max_edge_turn_deg is None
-                          else math.cos(math.radians(max_edge_turn_deg)))
+        self._cos_turn = (
+            -2.0 if max_edge_turn_deg is None else math.cos(math.radians(max_edge_turn_deg))
+        )
         rng = np.random.default_rng(seed)
         self.samples = rng.uniform([m, m], [w - m, h - m], size=(n_samples, 2))
         # neighbour lists of the samples, padded to the largest degree
@@ -246,8 +254,9 @@ class FMTStarPlanner:
             q = to_ellipse_frame(pts[:, :, None, :] - c, storms.ang)
             g = cfg.storm_buffer_nm + self.storm_margin_nm
             # the ellipse with both semi-axes grown by g contains the g-offset of the cell
-            hit |= (((q[..., 0] / (storms.a + g)) ** 2 + (q[..., 1] / (storms.b + g)) ** 2)
-                    < 1.0).any(-1)
+            hit |= (
+                ((q[..., 0] / (storms.a + g)) ** 2 + (q[..., 1] / (storms.b + g)) ** 2) < 1.0
+            ).any(-1)
         if others is not None and others.shape[0]:
             idx = taus - t_others0
             inside = (idx >= 0) & (idx < others.shape[1])
@@ -340,8 +349,16 @@ class FMTStarPlanner:
                 y = Ys[rows, j]
                 c_new = cand[rows, j]
                 free = self._edges_free(
-                    P[y], P[X], t0 + cost[y] / V, t0 + c_new / V, din[y], goal, storms,
-                    others, t_others0, horizon,
+                    P[y],
+                    P[X],
+                    t0 + cost[y] / V,
+                    t0 + c_new / V,
+                    din[y],
+                    goal,
+                    storms,
+                    others,
+                    t_others0,
+                    horizon,
                 )
                 if free.any():
                     xs, ys = X[free], y[free]
@@ -365,8 +382,14 @@ class FMTStarPlanner:
         if not success:
             wps = np.concatenate([wps, goal[None]])
         positions = _resample(wps, V, cfg.exit_radius_nm - 0.5)
-        return Plan(waypoints=wps, positions=positions, t0=int(t0), success=success,
-                    plan_time_s=time.perf_counter() - tic, expanded=expanded)
+        return Plan(
+            waypoints=wps,
+            positions=positions,
+            t0=int(t0),
+            success=success,
+            plan_time_s=time.perf_counter() - tic,
+            expanded=expanded,
+        )
 
 
 class FMTPolicy(PlannerPolicy):
@@ -425,9 +448,14 @@ class FMTPolicy(PlannerPolicy):
             config = env.config
         super().__init__(config=config, state_key=state_key, action_key=action_key)
         self.planner = FMTStarPlanner(
-            config=self.config, n_samples=n_samples, eta=eta, radius_nm=radius_nm,
-            separation_margin_nm=separation_margin_nm, storm_margin_nm=storm_margin_nm,
-            max_edge_turn_deg=max_edge_turn_deg, boundary_margin_nm=boundary_margin_nm,
+            config=self.config,
+            n_samples=n_samples,
+            eta=eta,
+            radius_nm=radius_nm,
+            separation_margin_nm=separation_margin_nm,
+            storm_margin_nm=storm_margin_nm,
+            max_edge_turn_deg=max_edge_turn_deg,
+            boundary_margin_nm=boundary_margin_nm,
             seed=seed,
         )
         for name, v in (("replan_tol_nm", replan_tol_nm), ("forecast_tol_nm", forecast_tol_nm)):
@@ -437,9 +465,12 @@ class FMTPolicy(PlannerPolicy):
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"FMTPolicy {name}={v!r} is invalid: expected an integer >= 1")
         if replan_every_steps is not None and (
-                not isinstance(replan_every_steps, int) or replan_every_steps < 1):
-            raise ValueError(f"FMTPolicy replan_every_steps={replan_every_steps!r} is invalid: "
-                             "expected an integer >= 1 or None")
+            not isinstance(replan_every_steps, int) or replan_every_steps < 1
+        ):
+            raise ValueError(
+                f"FMTPolicy replan_every_steps={replan_every_steps!r} is invalid: "
+                "expected an integer >= 1 or None"
+            )
         self.replan_tol_nm = float(replan_tol_nm)
         self.forecast_tol_nm = float(forecast_tol_nm)
         self.retry_steps = retry_steps
@@ -491,8 +522,12 @@ class FMTPolicy(PlannerPolicy):
 
     def _forecast_of(self, pic: TrafficPicture, e: int) -> StormForecast:
         return StormForecast(
-            t_now=int(pic.t[e]), center=pic.storm_center[e], velocity=pic.storm_v[e],
-            a=pic.storm_a[e], b=pic.storm_b[e], ang=pic.storm_ang[e],
+            t_now=int(pic.t[e]),
+            center=pic.storm_center[e],
+            velocity=pic.storm_v[e],
+            a=pic.storm_a[e],
+            b=pic.storm_b[e],
+            ang=pic.storm_ang[e],
             update_steps=self.config.storm_update_steps,
         )
 
@@ -526,8 +561,13 @@ class FMTPolicy(PlannerPolicy):
             others = act.copy()
             others[i] = False
             plan = self.planner.plan(
-                pic.pos[e, i], float(pic.hdg[e, i]), pic.exit[e, i], t0=t, storms=fc,
-                others=self._pos[e, others], t_others0=0,
+                pic.pos[e, i],
+                float(pic.hdg[e, i]),
+                pic.exit[e, i],
+                t0=t,
+                storms=fc,
+                others=self._pos[e, others],
+                t_others0=0,
             )
             self.plan_times_s.append(plan.plan_time_s)
             self.replans[reason[i]] += 1

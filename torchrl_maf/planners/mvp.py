@@ -65,7 +65,8 @@ def mvp_dv(d, v_rel, radius, lookahead, resolution_factor, eps=1e-3):
     m = d + v_rel * t_cpa[..., None]
     d_cpa = np.hypot(m[..., 0], m[..., 1])
     half = np.sqrt(np.maximum(radius * radius - d_cpa * d_cpa, 0.0)) / np.sqrt(
-        np.maximum(vr2, 1e-12))
+        np.maximum(vr2, 1e-12)
+    )
     t_in, t_out = t_cpa - half, t_cpa + half
     conflict = moving & (d_cpa < radius) & (t_in < lookahead) & (t_out > 0)
     # head-on guard (BlueSky): a vanishing miss vector is replaced by one perpendicular to d,
@@ -77,7 +78,9 @@ def mvp_dv(d, v_rel, radius, lookahead, resolution_factor, eps=1e-3):
     r_m = resolution_factor * radius
     outside = (r_m < dist) & (d_cpa < dist)
     with np.errstate(invalid="ignore"):
-        err = np.cos(np.arcsin(np.clip(r_m / dist, -1, 1)) - np.arcsin(np.clip(d_cpa / dist, -1, 1)))
+        err = np.cos(
+            np.arcsin(np.clip(r_m / dist, -1, 1)) - np.arcsin(np.clip(d_cpa / dist, -1, 1))
+        )
     err = np.where(outside, np.maximum(err, 1e-3), 1.0)
     gain = np.where(outside, r_m / err - d_cpa, r_m - d_cpa)
     tc = np.maximum(np.abs(t_cpa), 0.5)  # |t_cpa| as in BlueSky, kept off 0 during intrusions
@@ -145,13 +148,17 @@ class MVPPolicy(PlannerPolicy):
         action_key: tuple = ("agents", "action"),
     ) -> None:
         super().__init__(config=config, state_key=state_key, action_key=action_key)
-        for name, v, lo in (("lookahead_s", lookahead_s, 0.0),
-                            ("resolution_factor", resolution_factor, 1.0)):
+        for name, v, lo in (
+            ("lookahead_s", lookahead_s, 0.0),
+            ("resolution_factor", resolution_factor, 1.0),
+        ):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > lo):
                 raise ValueError(f"MVPPolicy {name}={v!r} is invalid: expected a number > {lo}")
-        for name, v in (("separation_margin_nm", separation_margin_nm),
-                        ("storm_margin_nm", storm_margin_nm),
-                        ("boundary_guard_nm", boundary_guard_nm)):
+        for name, v in (
+            ("separation_margin_nm", separation_margin_nm),
+            ("storm_margin_nm", storm_margin_nm),
+            ("boundary_guard_nm", boundary_guard_nm),
+        ):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"MVPPolicy {name}={v!r} is invalid: expected a number >= 0")
         self.lookahead_s = float(lookahead_s)
@@ -174,10 +181,12 @@ class MVPPolicy(PlannerPolicy):
             pref = v_pref[..., axis]
             near_hi = p > hi - g
             near_lo = p < lo + g
-            v[..., axis] = np.where(near_hi, np.minimum(v[..., axis], np.maximum(pref, 0.0)),
-                                    v[..., axis])
-            v[..., axis] = np.where(near_lo, np.maximum(v[..., axis], np.minimum(pref, 0.0)),
-                                    v[..., axis])
+            v[..., axis] = np.where(
+                near_hi, np.minimum(v[..., axis], np.maximum(pref, 0.0)), v[..., axis]
+            )
+            v[..., axis] = np.where(
+                near_lo, np.maximum(v[..., axis], np.minimum(pref, 0.0)), v[..., axis]
+            )
         return v
 
     def act(self, pic: TrafficPicture) -> np.ndarray:
@@ -192,21 +201,24 @@ class MVPPolicy(PlannerPolicy):
         # aircraft intruders: d[e, i, j] = p_j - p_i
         d = pic.pos[:, None, :, :] - pic.pos[:, :, None, :]
         v_rel = v_cur[:, None, :, :] - v_own[:, :, None, :]
-        dv, conf = mvp_dv(d, v_rel, cfg.separation_nm + self.separation_margin_nm, look,
-                          self.resolution_factor)
+        dv, conf = mvp_dv(
+            d, v_rel, cfg.separation_nm + self.separation_margin_nm, look, self.resolution_factor
+        )
         pair = pic.active[:, :, None] & pic.active[:, None, :] & ~np.eye(N, dtype=bool)
         total = (dv * pair[..., None]).sum(2)
         # storm intruders at the nearest boundary point of each ellipse
         if pic.storm_center.shape[1]:
             rel = pic.pos[:, :, None, :] - pic.storm_center[:, None, :, :]  # [E, N, S, 2]
             ang = pic.storm_ang[:, None, :]
-            q = nearest_ellipse_point(to_ellipse_frame(rel, ang), pic.storm_a[:, None, :],
-                                      pic.storm_b[:, None, :])
+            q = nearest_ellipse_point(
+                to_ellipse_frame(rel, ang), pic.storm_a[:, None, :], pic.storm_b[:, None, :]
+            )
             point = pic.storm_center[:, None, :, :] + _from_ellipse_frame(q, ang)
             ds = point - pic.pos[:, :, None, :]
             vs = pic.storm_v[:, None, :, :] - v_own[:, :, None, :]
-            dvs, _ = mvp_dv(ds, vs, cfg.storm_buffer_nm + self.storm_margin_nm, look,
-                            self.resolution_factor)
+            dvs, _ = mvp_dv(
+                ds, vs, cfg.storm_buffer_nm + self.storm_margin_nm, look, self.resolution_factor
+            )
             total = total + dvs.sum(2)
         v_new = self._boundary_guard(pic.pos, v_own - total, v_own)
         heading = np.arctan2(v_new[..., 0], v_new[..., 1])

@@ -1,0 +1,382 @@
+"""``torchrl-maf report``: Markdown tables shaped like the paper's, and figures, from JSONs.
+
+Example::
+
+    torchrl-maf report docs/results/baselines --out docs/results/baselines.md
+
+Tables: Table 2 (aircraft LOS / storm LOS / goal reach per N and method, the paper's numbers
+beside ours), Table 3 (the ``scale-*`` presets), Table 4 (sigma sweeps) and the MAF-Net
+ablation, each rate with its 95 % Wilson interval. Figures (PNG, beside the Markdown by
+default): grouped bars per N, each sigma sweep, and the trajectories of one run per method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from .paper import ABLATION, PAPER_METHOD, TABLE2, TABLE3, TABLE4
+from .protocol import EvaluationResult
+
+__all__ = ["main", "load_results", "render_report", "method_key", "method_label"]
+
+_LABELS = {
+    "straight": "Straight line",
+    "mvp": "MVP",
+    "fmt": "FMT*",
+    "ddpg": "DDPG",
+    "iddpg": "IDDPG",
+    "iddpg_maf": "IDDPG-MAF",
+    "maf_h1": "IDDPG-MAF_H1",
+    "maf_h2": "IDDPG-MAF_H2",
+    "maf_h3": "IDDPG-MAF_H3",
+    "maf_full": "IDDPG-MAF_Full",
+}
+_ORDER = [
+    "straight",
+    "mvp",
+    "fmt",
+    "ddpg",
+    "iddpg",
+    "iddpg_maf",
+    "maf_h1",
+    "maf_h2",
+    "maf_h3",
+    "maf_full",
+]
+_PAPER_PRESETS = {"paper-n4": 4, "paper-n6": 6, "paper-n8": 8}
+
+
+def method_key(method: str) -> str:
+    """Normalised key of a method name: ``"policy:IDDPG-MAF"`` -> ``"iddpg_maf"``."""
+    m = method.split(":", 1)[1] if method.startswith("policy:") else method
+    m = m.strip().lower().replace("-", "_").replace(" ", "_")
+    for prefix in ("iddpg_maf_", "iddpg_"):
+        tail = m[len(prefix) :]
+        if m.startswith(prefix) and tail in ("h1", "h2", "h3", "full"):
+            return f"maf_{tail}"
+    return m
+
+
+def method_label(method: str) -> str:
+    """Display name of a method (its key's label, or the name itself)."""
+    return _LABELS.get(method_key(method), method)
+
+
+def _order(method: str) -> tuple:
+    k = method_key(method)
+    return (_ORDER.index(k) if k in _ORDER else len(_ORDER), method)
+
+
+def load_results(paths: Iterable[str | Path]) -> list[EvaluationResult]:
+    """Result JSONs from files and directories (``DIR/*.json``, not recursive).
+
+    A path that does not exist, a directory without JSON, or a file that is not a valid
+    result raises ValueError naming it.
+    """
+    files: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            found = sorted(p.glob("*.json"))
+            if not found:
+                raise ValueError(f"directory {str(p)!r} holds no result JSON (*.json)")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise ValueError(f"{str(p)!r} is neither a result file nor a directory")
+    return [EvaluationResult.load(f) for f in files]
+
+
+def _pct(res: EvaluationResult, key: str) -> str:
+    r = res.rates[key]
+    return f"{100 * r['rate']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
+
+
+def _dr(res: EvaluationResult) -> str:
+    d = res.distance_ratio
+    if not d.get("n"):
+        return "—"
+    return f"{d['mean']:.2f} ± {d['sd']:.2f}"
+
+
+def _fmt_paper(vals: Sequence[float | None]) -> str:
+    return " / ".join("—" if v is None else f"{v:g}" for v in vals)
+
+
+def _dedupe(results: list[EvaluationResult]) -> list[EvaluationResult]:
+    # the last file wins for one (method, setting, sigma, seed, runs)
+    seen = {}
+    for r in results:
+        setting = r.preset or (r.scenario and "scenario") or "custom"
+        seen[(r.method, setting, r.sigma, r.seed, r.n_runs, r.n_aircraft)] = r
+    return list(seen.values())
+
+
+def _table2(results) -> list[str]:
+    rows = [r for r in results if r.preset in _PAPER_PRESETS and r.sigma == 0]
+    if not rows:
+        return []
+    out = [
+        "## Table 2: aircraft LOS / storm LOS / goal reach per number of aircraft",
+        "",
+        "Rates in % of aircraft-runs with 95 % Wilson intervals; *paper* is the paper's "
+        "Table 2 row of the same method (aircraft LOS / storm LOS / goal reach).",
+        "",
+        "| N | Method | Aircraft LOS % | Storm LOS % | Goal reach % | Paper (A / S / G) "
+        "| Left / timeout % | Distance ratio | Runs |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(rows, key=lambda r: (r.n_aircraft, _order(r.method))):
+        label = PAPER_METHOD.get(method_key(r.method))
+        paper = TABLE2.get((r.n_aircraft, label)) if label else None
+        other = 100 * (r.rate("left_airspace") + r.rate("timeout"))
+        out.append(
+            f"| {r.n_aircraft} | {method_label(r.method)} | {_pct(r, 'aircraft_los')} | "
+            f"{_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
+            f"{_fmt_paper(paper) if paper else '—'} | {other:.1f} | {_dr(r)} | "
+            f"{r.n_runs} |"
+        )
+    # the paper's rows of methods we have no result for, for reference
+    have = {(r.n_aircraft, PAPER_METHOD.get(method_key(r.method))) for r in rows}
+    missing = [k for k in sorted(TABLE2) if k not in have and k[0] in {r.n_aircraft for r in rows}]
+    if missing:
+        out += [
+            "",
+            "Paper rows without a result here: "
+            + "; ".join(f"N={n} {m} {_fmt_paper(TABLE2[(n, m)])}" for n, m in missing)
+            + ".",
+        ]
+    return out + [""]
+
+
+def _table3(results) -> list[str]:
+    rows = [r for r in results if r.preset in TABLE3 and r.sigma == 0]
+    if not rows:
+        return []
+    out = [
+        "## Table 3: larger airspaces (goal reach)",
+        "",
+        "*Paper* is IDDPG-MAF's goal reach in the paper's Table 3.",
+        "",
+        "| Airspace (NM) | N | Method | Goal reach % | Aircraft LOS % | Storm LOS % | "
+        "Paper goal reach % (IDDPG-MAF) | Runs |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(rows, key=lambda r: (TABLE3[r.preset][0], _order(r.method))):
+        side, _, paper = TABLE3[r.preset]
+        out.append(
+            f"| {side}×{side} | {r.n_aircraft} | {method_label(r.method)} | "
+            f"{_pct(r, 'reached')} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
+            f"{paper} | {r.n_runs} |"
+        )
+    return out + [""]
+
+
+def _sweeps(results) -> dict[tuple[str, str], list[EvaluationResult]]:
+    groups = defaultdict(list)
+    for r in results:
+        groups[(r.method, r.preset or "scenario")].append(r)
+    return {
+        k: sorted(v, key=lambda r: r.sigma)
+        for k, v in groups.items()
+        if len({r.sigma for r in v}) > 1
+    }
+
+
+def _table4(results) -> list[str]:
+    sweeps = _sweeps(results)
+    if not sweeps:
+        return []
+    out = [
+        "## Table 4: position uncertainty (sigma sweep)",
+        "",
+        "*Paper* is IDDPG-MAF in the paper's Table 4 (aircraft LOS / storm LOS / goal "
+        "reach %, distance ratio).",
+        "",
+    ]
+    for (method, setting), rows in sorted(sweeps.items(), key=lambda kv: _order(kv[0][0])):
+        out += [
+            f"### {method_label(method)} on {setting}",
+            "",
+            "| sigma | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
+            "Paper (A / S / G, ratio) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            p = TABLE4.get(round(r.sigma, 3))
+            paper = f"{_fmt_paper(p[:3])}, {p[3]:.2f} ± {p[4]:.2f}" if p else "—"
+            out.append(
+                f"| {r.sigma:g} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
+                f"{_pct(r, 'reached')} | {_dr(r)} | {paper} |"
+            )
+        out.append("")
+    return out
+
+
+def _ablation(results) -> list[str]:
+    rows = [r for r in results if method_key(r.method) in ABLATION and r.sigma == 0]
+    if not rows:
+        return []
+    out = [
+        "## Ablation: MAF-Net heads",
+        "",
+        "*Paper* values are those the paper's text gives (aircraft LOS / storm LOS / goal "
+        "reach %, distance ratio); — where it gives none.",
+        "",
+        "| Setting | Variant | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
+        "Paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(rows, key=lambda r: (r.preset or "", _order(r.method))):
+        p = ABLATION[method_key(r.method)]
+        paper = _fmt_paper(p[:3]) + (f", {p[3]:.2f} ± {p[4]:.2f}" if p[3] is not None else "")
+        out.append(
+            f"| {r.preset or 'scenario'} | {method_label(r.method)} | "
+            f"{_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
+            f"{_dr(r)} | {paper} |"
+        )
+    return out + [""]
+
+
+def _other(results) -> list[str]:
+    out = [
+        "## All results",
+        "",
+        "Every result file: the full outcome partition (counts of aircraft-runs), heading "
+        "changes per aircraft, decision time per aircraft and step (mean / 95th "
+        "percentile), and the evaluation's wall time on the machine that ran it.",
+        "",
+        "| Method | Setting | sigma | Seed | Reached | Aircraft LOS | Storm LOS | Left | "
+        "Timeout | Heading changes | Decision ms (mean / p95) | Wall s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(results, key=lambda r: (r.preset or "", r.sigma, _order(r.method))):
+        c, t = r.counts, r.timing
+        out.append(
+            f"| {method_label(r.method)} | {r.preset or 'scenario'} | {r.sigma:g} | {r.seed} | "
+            f"{c['reached']} | {c['aircraft_los']} | {c['storm_los']} | {c['left_airspace']} | "
+            f"{c['timeout']} | {r.heading_changes['mean']:.1f} | "
+            f"{t.get('decision_ms_mean', 0):.3f} / {t.get('decision_ms_p95', 0):.3f} | "
+            f"{t.get('wall_s', 0):.1f} |"
+        )
+    plans = [
+        r
+        for r in results
+        if isinstance(r.timing.get("policy"), dict) and "plan_time_ms_mean" in r.timing["policy"]
+    ]
+    if plans:
+        out += [
+            "",
+            "Planning time per aircraft plan (FMT*):",
+            "",
+            "| Setting | Plans | Failed | Mean ms | p95 ms | Max ms |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in sorted(plans, key=lambda r: (r.preset or "", r.sigma)):
+            p = r.timing["policy"]
+            out.append(
+                f"| {r.preset or 'scenario'} sigma {r.sigma:g} | {p['plans']} | "
+                f"{p['failed_plans']} | {p['plan_time_ms_mean']:.1f} | "
+                f"{p['plan_time_ms_p95']:.1f} | {p['plan_time_ms_max']:.1f} |"
+            )
+    return out + [""]
+
+
+def render_report(
+    results: list[EvaluationResult],
+    *,
+    figures_dir: str | Path | None = None,
+    relative_to: str | Path | None = None,
+    title: str = "Evaluation report",
+    intro: str = "",
+    trajectory_preset: str | None = None,
+) -> str:
+    """The Markdown report; with ``figures_dir`` the figures are drawn and linked.
+
+    Args:
+        results: loaded results (see :func:`load_results`).
+        figures_dir: where the PNGs go (None: no figures).
+        relative_to: the directory the Markdown lives in (figure links are relative to it).
+        title, intro: heading and a paragraph under it.
+        trajectory_preset: the setting whose run 0 is drawn for every method (default: the
+            largest paper preset present).
+    """
+    if not results:
+        raise ValueError("no results to report")
+    results = _dedupe(results)
+    lines = [f"# {title}", ""]
+    if intro:
+        lines += [intro, ""]
+    n_files = len(results)
+    lines += [
+        f"{n_files} result(s); package version(s) "
+        f"{', '.join(sorted({r.version for r in results}))}; seeds "
+        f"{', '.join(str(s) for s in sorted({r.seed for r in results}))}.",
+        "",
+    ]
+    for part in (_table2, _table3, _table4, _ablation):
+        lines += part(results)
+    if figures_dir is not None:
+        from .plots import draw_figures
+
+        figs = draw_figures(results, Path(figures_dir), trajectory_preset=trajectory_preset)
+        if figs:
+            base = Path(relative_to) if relative_to is not None else None
+            lines += ["## Figures", ""]
+            for caption, path in figs:
+                link = _relpath(path, base)
+                lines += [f"![{caption}]({link})", "", f"*{caption}*", ""]
+    lines += _other(results)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _relpath(path: Path, base: Path | None) -> str:
+    if base is None:
+        return path.as_posix()
+    import os
+
+    return Path(os.path.relpath(path.resolve(), base.resolve())).as_posix()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="torchrl-maf report", description=__doc__.split("\n")[0])
+    p.add_argument("inputs", nargs="+", help="result JSON files or directories of them")
+    p.add_argument("--out", required=True, help="the Markdown file to write")
+    p.add_argument(
+        "--figures",
+        default=None,
+        help="directory of the PNGs (default: beside --out, named after it)",
+    )
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--title", default="Evaluation report")
+    p.add_argument("--intro", default="", help="a paragraph under the title")
+    p.add_argument("--trajectory-preset", default=None)
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    try:
+        results = load_results(args.inputs)
+        figs = None if args.no_figures else Path(args.figures or out.with_suffix(""))
+        text = render_report(
+            results,
+            figures_dir=figs,
+            relative_to=out.parent,
+            title=args.title,
+            intro=args.intro,
+            trajectory_preset=args.trajectory_preset,
+        )
+    except ValueError as err:
+        print(f"torchrl-maf report: {err}", file=sys.stderr)
+        return 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out} ({len(results)} results)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
