@@ -206,9 +206,8 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         dynamic_ncols=True,
     )
     t_iter = time.time()
-    for i, data in enumerate(collector):
-        if i >= remaining:
-            break
+    losses = []
+    for i, data in enumerate(collector if remaining > 0 else []):
         t_collect = time.time() - t_iter
         stats = tracker.update(data)
         tracker.reset()  # the next batch starts from fresh scenarios
@@ -281,6 +280,8 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         )
         if cfg.checkpoint.every and it % cfg.checkpoint.every == 0:
             checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
+        if i + 1 >= remaining:  # stop before the collector draws a batch we would not use
+            break
         t_iter = time.time()
     bar.close()
     collector.shutdown()

@@ -1,0 +1,205 @@
+"""The training recipe end to end (tiny sizes), checkpoints and resume, policy files, figures."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from torchrl_maf.training import (
+    ALGORITHMS,
+    list_pretrained,
+    load_checkpoint,
+    load_policy,
+    read_progress,
+    rollout_rates,
+    save_checkpoint,
+)
+from torchrl_maf_recipes.train import CONF, check_config, main, run
+
+TINY = [
+    "schedule=tiny",
+    "env.preset=paper-n4",
+    "eval.runs=2",
+    "eval.final_runs=2",
+    "progress_bar=false",
+    "logger.backend=none",
+    "figures=false",
+    "network.num_cells=16",
+]
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        return compose("train", overrides=[*TINY, *overrides])
+
+
+@pytest.fixture(scope="module")
+def maf_ckpt(tmp_path_factory):
+    """An (untrained) MAF-Net checkpoint, so the maf algorithms run without the shipped one."""
+    from torchrl_maf.filters import MAFNet, save_checkpoint as save_maf
+
+    path = tmp_path_factory.mktemp("maf") / "maf.pt"
+    save_maf(MAFNet(), path)
+    return str(path)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_algorithm_trains_end_to_end(algorithm, maf_ckpt, tmp_path):
+    extra = [f"algorithm.filter_path={maf_ckpt}"] if "maf" in algorithm else []
+    res = run(_cfg(f"algorithm={algorithm}", *extra), run_dir=tmp_path)
+    assert res["counters"]["iteration"] == 2 and res["counters"]["updates"] > 0
+    rows = read_progress(tmp_path)
+    assert len(rows) == 2 and all(math.isfinite(r["loss_value"]) for r in rows[1:])
+    has_cost = algorithm not in ("ddpg", "iddpg")
+    assert ("loss_cost_value" in rows[-1]) == has_cost
+    ev = res["eval"]
+    assert 0.0 <= ev["reached"] + ev["aircraft_los"] + ev["storm_los"] <= 1.0
+    policy = load_policy(tmp_path / "policy.pt")
+    assert policy.filter_name == _cfg(f"algorithm={algorithm}").algorithm.filter
+    assert (tmp_path / "checkpoint.pt").is_file()
+
+
+def test_filter_is_a_config_choice(tmp_path):
+    res = run(_cfg("algorithm=iddpg", "algorithm.filter=projection"), run_dir=tmp_path)
+    assert load_policy(tmp_path / "policy.pt").filter_name == "projection"
+    assert res["counters"]["updates"] > 0
+
+
+def test_resumed_run_gives_the_same_next_iteration_losses(tmp_path):
+    common = ["algorithm=iddpg_lag", "schedule.iterations=3", "checkpoint.save_buffer=true"]
+    straight = run(_cfg(*common), run_dir=tmp_path / "straight")
+    run(_cfg(*common, "stop_after=2"), run_dir=tmp_path / "first")
+    resumed = run(
+        _cfg(*common, f"resume={tmp_path / 'first' / 'checkpoint.pt'}"),
+        run_dir=tmp_path / "resumed",
+    )
+    assert resumed["counters"]["iteration"] == 3
+    assert len(resumed["losses"]) == len(straight["losses"]) > 0
+    for a, b in zip(resumed["losses"], straight["losses"], strict=True):
+        for k in ("loss_actor", "loss_value", "loss_cost_value", "lagrangian"):
+            assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-7), k
+    ck = load_checkpoint(tmp_path / "first")
+    assert {"loss", "opt_actor", "opt_critic", "noise", "counters", "rng"} <= set(ck)
+    assert ck["counters"]["iteration"] == 2
+    assert any(k.startswith("target_value_network_params") for k in ck["loss"])
+    assert "lagrange.lagrangian" in ck["loss"]
+
+
+def test_checkpoint_write_is_atomic(tmp_path):
+    path = tmp_path / "ck.pt"
+    save_checkpoint(path, {"a": torch.ones(2)})
+
+    class Unpicklable:
+        def __reduce__(self):
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        save_checkpoint(path, {"a": Unpicklable()})
+    assert torch.equal(load_checkpoint(path)["a"], torch.ones(2))  # old one intact
+    assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]  # no temporary left behind
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("schedule.n_envs=0", "schedule.n_envs"),
+        ("schedule.lr_actor=-1", "schedule.lr_actor"),
+        ("algorithm.filter=bogus", "algorithm.filter"),
+        ("algorithm.lagrange.type=magic", "lagrange.type"),
+        ("cost_limit=2", "cost_limit"),
+        ("logger.backend=tensorboard", "logger.backend"),
+    ],
+)
+def test_bad_config_values_fail_up_front(override, match):
+    with pytest.raises(ValueError, match=match):
+        check_config(_cfg("algorithm=iddpg_lag", override))
+
+
+def test_cli_reports_bad_overrides_without_training(capsys, tmp_path):
+    assert main([*TINY, "schedule.n_envs=0", f"run_dir={tmp_path}"]) == 2
+    assert "schedule.n_envs=0" in capsys.readouterr().err
+    assert main([*TINY, "env.n_aircraft=0", f"run_dir={tmp_path}"]) == 2
+    assert "n_aircraft" in capsys.readouterr().err
+    assert main([*TINY, "algorithm=nope", f"run_dir={tmp_path}"]) != 0  # hydra's own error
+    assert not (tmp_path / "progress.csv").exists()
+
+
+def test_cli_train_and_plot_curves(tmp_path, capsys):
+    from torchrl_maf.plotting import main as plot_main
+
+    assert main([*TINY, "algorithm=iddpg", "figures=true", f"run_dir={tmp_path}"]) == 0
+    out = capsys.readouterr().out
+    assert "goal reach" in out and (tmp_path / "learning_curves.png").is_file()
+    assert plot_main([str(tmp_path), "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").stat().st_size > 1000
+    assert plot_main([str(tmp_path / "nowhere")]) == 2
+
+
+def test_policy_file_round_trip_matches_actions(tmp_path):
+    from torchrl_maf.envs import StormAirspaceEnv
+
+    run(_cfg("algorithm=iddpg"), run_dir=tmp_path)
+    policy = load_policy(tmp_path / "policy.pt")
+    again = load_policy(tmp_path / "policy.pt")
+    env = StormAirspaceEnv(num_envs=2, n_aircraft=4, seed=3)
+    td = env.reset()
+    a = policy(td.clone())["agents", "action"]
+    b = again(td.clone())["agents", "action"]
+    assert torch.equal(a, b) and a.abs().max() <= 1
+    with pytest.raises(ValueError, match="does not exist"):
+        load_policy(tmp_path / "missing.pt")
+
+
+def test_unknown_pretrained_name():
+    import torchrl_maf
+
+    with pytest.raises(ValueError, match="unknown pretrained policy"):
+        torchrl_maf.load_pretrained_policy("no-such-policy")
+
+
+@pytest.mark.parametrize("name", list_pretrained())
+def test_shipped_policies_load_and_fly(name):
+    import torchrl_maf
+    from torchrl_maf.envs import StormAirspaceEnv
+
+    policy = torchrl_maf.load_pretrained_policy(name)
+    env = StormAirspaceEnv(policy.env_config, num_envs=4, seed=7)
+    rates = rollout_rates(policy, env)
+    assert 0.0 <= rates["reached"] <= 1.0
+    assert set(policy.info) >= {"algorithm", "eval", "frames", "wall_s"}
+
+
+@pytest.mark.slow
+def test_shipped_iddpg_maf_meets_the_paper_targets():
+    """100 evaluation runs on paper-n8: reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %."""
+    import torchrl_maf
+    from torchrl_maf.envs import StormAirspaceEnv
+
+    policy = torchrl_maf.load_pretrained_policy("iddpg_maf-paper-n8")
+    env = StormAirspaceEnv(policy.env_config, num_envs=100, seed=0)
+    rates = rollout_rates(policy, env)
+    assert rates["reached"] >= 0.95
+    assert rates["aircraft_los"] <= 0.01
+    assert rates["storm_los"] <= 0.02
+
+
+@pytest.mark.slow
+def test_iddpg_learns_on_paper_n4(tmp_path):
+    """A short CPU run improves the goal-reach rate over the untrained policy."""
+    res = run(
+        _cfg(
+            "algorithm=iddpg",
+            "schedule=cpu",
+            "schedule.iterations=40",
+            "schedule.n_envs=16",
+            "eval.final_runs=50",
+        ),
+        run_dir=tmp_path,
+    )
+    rows = read_progress(tmp_path)
+    assert res["eval"]["reached"] > max(0.3, rows[0]["reached"])
