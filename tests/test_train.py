@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from torchrl_maf_recipes.train import CONF, check_config, main, run
 
 from torchrl_maf.training import (
     ALGORITHMS,
@@ -17,7 +18,6 @@ from torchrl_maf.training import (
     rollout_rates,
     save_checkpoint,
 )
-from torchrl_maf_recipes.train import CONF, check_config, main, run
 
 TINY = [
     "schedule=tiny",
@@ -39,7 +39,8 @@ def _cfg(*overrides):
 @pytest.fixture(scope="module")
 def maf_ckpt(tmp_path_factory):
     """An (untrained) MAF-Net checkpoint, so the maf algorithms run without the shipped one."""
-    from torchrl_maf.filters import MAFNet, save_checkpoint as save_maf
+    from torchrl_maf.filters import MAFNet
+    from torchrl_maf.filters import save_checkpoint as save_maf
 
     path = tmp_path_factory.mktemp("maf") / "maf.pt"
     save_maf(MAFNet(), path)
