@@ -1,0 +1,168 @@
+"""The time-dependent action mask on hand-made scenes, and its conservativeness.
+
+Bins are absolute compass headings: bin k covers [30k, 30k + 30) deg, so east (90 deg) is
+the first heading of bin 3 and bin 2 ends just short of it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
+
+from conftest import scene_sim, storm
+
+UNSAFE, UNDESIRED, DESIRED = 0.0, 0.5, 1.0
+
+
+def test_head_on_pair_blocks_the_bins_toward_each_other():
+    # A flies east from x=75, B flies west from x=125, both on y=100: 50 NM apart
+    sim = scene_sim([((75.0, 100.0), (200.0, 100.0)), ((125.0, 100.0), (0.0, 100.0))],
+                    n_storms=0)
+    m = sim.action_mask()[0]
+    assert m[0, 2] == UNSAFE and m[0, 3] == UNSAFE  # A: 60..120 deg, toward B
+    assert m[1, 8] == UNSAFE and m[1, 9] == UNSAFE  # B: 240..300 deg, toward A
+    # lateral escapes stay open: A north (bin 0) or south (bin 5), B likewise
+    for k in (0, 5, 6, 11):
+        assert m[0, k] > UNSAFE and m[1, k] > UNSAFE
+    # flying away is safe for both
+    assert m[0, 8] > UNSAFE and m[1, 3] > UNSAFE
+
+
+def test_head_on_pair_far_apart_is_all_clear():
+    sim = scene_sim([((0.0, 100.0), (200.0, 100.0)), ((200.0, 100.0), (0.0, 100.0))],
+                    n_storms=0)
+    m = sim.action_mask()[0]
+    assert np.all(m > UNSAFE)  # 200 NM apart: beyond the 30 NM look-ahead of either
+    assert m[0, 2] == DESIRED and m[0, 3] == DESIRED and m[0, 0] == UNDESIRED
+
+
+def test_crossing_pair_blocks_the_current_heading_but_not_the_turn_away():
+    # A east from (80, 100), B north from (100, 80): both reach (100, 100) after 15 steps
+    sim = scene_sim([((80.0, 100.0), (200.0, 100.0)), ((100.0, 80.0), (100.0, 200.0))],
+                    n_storms=0)
+    m = sim.action_mask()[0]
+    assert sim.candidate_bin(np.zeros((1, 2))).tolist() == [[3, 0]]
+    assert m[0, 3] == UNSAFE and m[1, 0] == UNSAFE
+    # A turning north flies parallel to B 20 NM west of it; B turning west passes behind A
+    assert m[0, 0] > UNSAFE and m[0, 11] > UNSAFE
+    assert m[1, 9] > UNSAFE
+    # the scene is a real conflict: flown straight, both lose separation
+    for _ in range(20):
+        sim.step(np.zeros((1, 2)))
+    assert sim.outcome.tolist() == [[2, 2]]
+
+
+def test_storm_across_the_route_blocks_bins_into_it():
+    # aircraft east along y=100 from x=20; a static storm of radius 10 NM at (60, 100)
+    sim = scene_sim([((20.0, 100.0), (180.0, 100.0))], [storm((60.0, 100.0), 10.0)])
+    m = sim.action_mask()[0, 0]
+    assert m[2] == UNSAFE and m[3] == UNSAFE  # 60..120 deg: into the storm
+    assert m[0] > UNSAFE and m[5] > UNSAFE and m[6] > UNSAFE and m[9] > UNSAFE
+    # the storm clear of the route: the two bins around the exit bearing are desired
+    sim = scene_sim([((20.0, 100.0), (180.0, 100.0))], [storm((60.0, 170.0), 10.0)])
+    m = sim.action_mask()[0, 0]
+    assert m[2] == DESIRED and m[3] == DESIRED
+    assert set(np.delete(m, [2, 3]).tolist()) == {UNDESIRED}
+
+
+def test_moving_storm_is_judged_where_it_will_be():
+    # aircraft east along y=100 from x=50; a storm of radius 8 NM at (70, 116): grown by the
+    # buffer and margin (14 NM) it clears the route by 2 NM if static, but moving south at
+    # 90 kt it covers the route when the aircraft gets there (15 steps later)
+    route = [((50.0, 100.0), (180.0, 100.0))]
+    here = dict(center=(70.0, 116.0), a=8.0)
+    static = scene_sim(route, [storm(**here)]).action_mask()[0, 0]
+    south = scene_sim(route, [storm(**here, velocity_kt=(0.0, -90.0))]).action_mask()[0, 0]
+    north = scene_sim(route, [storm(**here, velocity_kt=(0.0, 90.0))]).action_mask()[0, 0]
+    assert static[3] > UNSAFE and north[3] > UNSAFE
+    assert south[3] == UNSAFE
+    assert static[2] == UNSAFE  # turning north-east flies into it either way
+
+
+def test_finished_and_waiting_aircraft_do_not_block_others():
+    # B waits (enters at step 100) on A's route: not an obstacle yet
+    sim = scene_sim([((20.0, 100.0), (180.0, 100.0)), ((40.0, 100.0), (40.0, 0.0), 100)],
+                    n_storms=0)
+    assert np.all(sim.action_mask()[0, 0] > UNSAFE)
+
+
+def test_candidate_bin_of_actions():
+    sim = scene_sim([((20.0, 100.0), (180.0, 100.0))], n_storms=0)  # heading exactly 90
+    a = np.array([[-1.0]]), np.array([[0.0]]), np.array([[0.999]]), np.array([[-0.01]])
+    assert [int(sim.candidate_bin(x)[0, 0]) for x in a] == [2, 3, 3, 2]
+
+
+# ---------------------------------------------------------------------------- conservativeness
+
+_STATE = ("t", "pos", "hdg", "entry", "exit", "entry_step", "outcome", "active",
+          "first_violation", "flown_nm", "heading_changes", "s_c0", "s_v", "s_a", "s_b", "s_ang",
+          "storm_dist")
+
+
+def _random_scene(rng, n=6, s=3, size=120.0) -> Scenario:
+    """A crowded box: aircraft anywhere, storms of the configured sizes and speeds."""
+    ac = []
+    for _ in range(n):
+        e = rng.uniform(10, size - 10, 2)
+        x = rng.uniform(0, size, 2)
+        while np.hypot(*(x - e)) < 30:
+            x = rng.uniform(0, size, 2)
+        ac.append({"entry": e.tolist(), "exit": x.tolist(), "entry_step": 0})
+    st = []
+    for _ in range(s):
+        a = rng.uniform(10, 25)
+        speed, course = rng.uniform(50, 90), rng.uniform(0, 2 * np.pi)
+        st.append({"center": rng.uniform(0, size, 2).tolist(),
+                   "velocity_kt": [speed * np.sin(course), speed * np.cos(course)],
+                   "semi_major_nm": a, "semi_minor_nm": a * rng.uniform(0.4, 0.8),
+                   "angle_deg": rng.uniform(0, 180)})
+    return Scenario.from_dict({"size_nm": [size, size], "aircraft": ac, "storms": st})
+
+
+def _check_state(seed: int):
+    """Mask of one random state, then every (aircraft, sample heading) flown straight in its
+    own copy of the state for the look-ahead. Returns (safe, violated) per copy."""
+    rng = np.random.default_rng(seed)
+    sc = _random_scene(rng)
+    cfg = AirspaceConfig(terminate_on_violation=False, max_steps=200, entry_spread_steps=0)
+    base = AirspaceSim(cfg, num_envs=1, scenario=sc)
+    base.reset()
+    for _ in range(seed % 5):  # every phase of the storms' 5-step jumps
+        base.step(np.zeros((1, base.N)))
+    mask = base.action_mask()[0]
+    B, K = base.B, base._mask_h.size
+    alive = np.flatnonzero(base.outcome[0] == 0)
+    E = alive.size * K
+    big = AirspaceSim(base.cfg, num_envs=E, scenario=sc)
+    for name in _STATE:
+        setattr(big, name, np.repeat(getattr(base, name), E, axis=0).copy())
+    row = np.arange(E)
+    ii = np.repeat(alive, K)
+    kk = np.tile(np.arange(K), alive.size)
+    big.hdg[row, ii] = base._mask_h[kk]  # fly this sample heading from the next step on
+    steps = int(cfg.probe_range_nm / cfg.step_nm)
+    violated = np.zeros(E, bool)
+    for _ in range(steps):
+        was = big.active[row, ii].copy()
+        _, cost = big.step(np.zeros((E, base.N)))
+        violated |= was & (cost[row, ii] > 0)
+    return mask[ii, kk // (K // B)] > 0, violated
+
+
+def test_safe_bins_never_lead_to_loss_of_separation():
+    safe_total = unsafe_hits = 0
+    for seed in range(40):
+        safe, violated = _check_state(seed)
+        assert not (safe & violated).any(), f"seed {seed}: a safe bin led to a LOS"
+        safe_total += safe.sum()
+        unsafe_hits += (~safe & violated).sum()
+    # the states are crowded enough for the test to mean something
+    assert safe_total > 1000 and unsafe_hits > 1000
+
+
+@pytest.mark.slow
+def test_safe_bins_never_lead_to_loss_of_separation_many_states():
+    for seed in range(40, 600):
+        safe, violated = _check_state(seed)
+        assert not (safe & violated).any(), f"seed {seed}: a safe bin led to a LOS"
