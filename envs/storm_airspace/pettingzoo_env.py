@@ -351,9 +351,13 @@ class StormAirspaceParallelEnv(ParallelEnv):
 
 def _interactive_backend() -> bool:
     import matplotlib
-    from matplotlib.backends import BackendFilter, backend_registry
 
-    interactive = backend_registry.list_builtin(BackendFilter.INTERACTIVE)
+    try:  # matplotlib >= 3.9
+        from matplotlib.backends import BackendFilter, backend_registry
+
+        interactive = backend_registry.list_builtin(BackendFilter.INTERACTIVE)
+    except ImportError:  # older matplotlib
+        from matplotlib.rcsetup import interactive_bk as interactive
     return matplotlib.get_backend().lower() in {b.lower() for b in interactive}
 
 
