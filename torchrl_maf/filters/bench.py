@@ -3,7 +3,7 @@
 The actor is the shared IDDPG actor of the recipes, ``MultiAgentMLP(obs_dim, 1, N,
 centralized=False, share_params=True, depth=2, num_cells=256)``; both run on the same batch of
 real simulator observations and masks (``num_envs`` scenarios of ``N`` aircraft). Times are
-medians over ``--repeats`` calls, with and without autograd (collection runs without, the
+medians over ``--repeats`` interleaved calls, with and without autograd (collection runs without, the
 actor update with). Target: ratio <= 1.
 
     torchrl-maf bench filter                      # num_envs 256, N 8, one thread
@@ -26,17 +26,6 @@ from torchrl.modules import MultiAgentMLP
 
 from .geometry import ACTION_KEY, MASK_KEY, OBSERVATION_KEY
 from .registry import FILTERS, make_filter
-
-
-def _median_ms(fn, repeats: int, warmup: int = 5) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
 
 
 def run(
@@ -81,26 +70,35 @@ def run(
     td = actor(td)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
 
-    def timed(module, grad: bool) -> float:
-        def call():
-            with torch.set_grad_enabled(grad):
-                module(td.clone(False))
-            sync()
+    mods = {"actor": actor, **{n: make_filter(n, config=cfg).to(device) for n in filters}}
 
-        return _median_ms(call, repeats)
+    def call(module, grad: bool) -> float:
+        t0 = time.perf_counter()
+        with torch.set_grad_enabled(grad):
+            module(td.clone(False))
+        sync()
+        return time.perf_counter() - t0
 
+    # interleaved: on a shared machine every module sees the same load, so ratios hold
+    times = {(n, g): [] for n in mods for g in (False, True)}
+    for i in range(repeats + 5):
+        for n, mod in mods.items():
+            for g in (False, True):
+                t = call(mod, g)
+                if i >= 5:  # warm-up
+                    times[(n, g)].append(t)
+    med = {k: 1e3 * statistics.median(v) for k, v in times.items()}
     res = {
         "num_envs": num_envs,
         "n_aircraft": n_aircraft,
         "threads": threads,
         "device": device,
         "repeats": repeats,
-        "actor_ms": {"no_grad": timed(actor, False), "grad": timed(actor, True)},
+        "actor_ms": {"no_grad": med[("actor", False)], "grad": med[("actor", True)]},
         "filters": {},
     }
     for name in filters:
-        f = make_filter(name, config=cfg).to(device)
-        r = {m: timed(f, m == "grad") for m in ("no_grad", "grad")}
+        r = {"no_grad": med[(name, False)], "grad": med[(name, True)]}
         r.update({f"ratio_{m}": r[m] / res["actor_ms"][m] for m in ("no_grad", "grad")})
         res["filters"][name] = r
     return res
