@@ -78,6 +78,11 @@ def check_config(cfg: DictConfig) -> None:
         )
 
 
+def row_eval(row: dict) -> dict:
+    """The periodic evaluation in a log row, if this row has one."""
+    return {k[5:]: v for k, v in row.items() if k.startswith("eval_")}
+
+
 def env_config(cfg: DictConfig):
     over = dict(OmegaConf.to_container(cfg.env.overrides, resolve=True) or {})
     if cfg.env.n_aircraft is not None:
@@ -189,6 +194,22 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
             },
         )
 
+    def export(info: dict) -> None:  # the small policy file, written with every checkpoint
+        export_policy(
+            run_dir / "policy.pt",
+            actor=nets["actor"],
+            actor_kwargs=dict(
+                obs_dim=obs_dim,
+                n_agents=env.n_agents,
+                share_params=bool(alg.share_params),
+                **net_kw,
+            ),
+            filter_name=str(alg.filter),
+            filt=filt,
+            env_config=ecfg.to_dict(),
+            info=info,
+        )
+
     def evaluate(n_runs: int) -> dict:
         e = eval_env if n_runs == cfg.eval.runs else StormAirspaceEnv(ecfg, num_envs=n_runs)
         e.set_seed(cfg.eval.seed)
@@ -280,6 +301,14 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         )
         if cfg.checkpoint.every and it % cfg.checkpoint.every == 0:
             checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
+            export(
+                {
+                    "algorithm": str(alg.name),
+                    "eval": row_eval(row),
+                    "eval_runs": cfg.eval.runs,
+                    **{k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
+                }
+            )
         if i + 1 >= remaining:  # stop before the collector draws a batch we would not use
             break
         t_iter = time.time()
@@ -295,17 +324,7 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         "eval_runs": cfg.eval.final_runs,
         **{k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
     }
-    export_policy(
-        run_dir / "policy.pt",
-        actor=nets["actor"],
-        actor_kwargs=dict(
-            obs_dim=obs_dim, n_agents=env.n_agents, share_params=bool(alg.share_params), **net_kw
-        ),
-        filter_name=str(alg.filter),
-        filt=filt,
-        env_config=ecfg.to_dict(),
-        info=info,
-    )
+    export(info)
     print(
         f"\nfinal evaluation of {alg.name} on {cfg.eval.final_runs} scenarios "
         f"({counters['episodes']} training episodes, {counters['frames']} frames, "

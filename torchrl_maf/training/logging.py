@@ -70,10 +70,19 @@ class RunLogger:
             )
 
     def log(self, row: dict[str, Any], step: int) -> None:
+        new = [k for k in row if k not in (self._fields or [])]
         if self._fields is None:
             self._fields = list(row)
             with self.path.open("w", newline="") as f:
                 csv.writer(f).writerow(self._fields)
+        elif new:  # a column appears later (evaluation rows): rewrite with the wider header
+            with self.path.open() as f:
+                old = list(csv.DictReader(f))
+            self._fields += new
+            with self.path.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=self._fields, restval="")
+                w.writeheader()
+                w.writerows(old)
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in self._fields])
         if self.logger is not None:

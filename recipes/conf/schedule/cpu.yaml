@@ -13,5 +13,5 @@ tau: 0.01
 gamma: 0.95
 sigma_init: 1.0
 sigma_end: 0.03
-anneal_frac: 0.6          # fraction of the run over which sigma decays linearly
+anneal_frac: 0.3          # fraction of the run over which sigma decays linearly
 grad_clip: 10.0
