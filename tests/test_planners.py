@@ -1,0 +1,224 @@
+"""Classical baselines: state decoding, straight line, MVP, space-time FMT*."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from storm_airspace import AirspaceConfig, Scenario
+from torchrl.envs.utils import step_mdp
+
+from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.planners import (
+    FMTPolicy,
+    FMTStarPlanner,
+    MVPPolicy,
+    StormForecast,
+    StraightLinePolicy,
+    decode_state,
+    fmt_radius,
+)
+
+HEAD_ON = {
+    "size_nm": [100, 100],
+    "aircraft": [
+        {"entry": [0, 50], "exit": [100, 50], "entry_step": 0},
+        {"entry": [100, 50], "exit": [0, 50], "entry_step": 0},
+    ],
+    "storms": [],
+}
+
+
+def _fly(env, policy):
+    """Roll out to the end; returns the [T, E, N, 2] positions and the final outcomes."""
+    td = env.reset()
+    pos = [env.sim.pos.copy()]
+    active = [env.sim.active.copy()]
+    with torch.no_grad():
+        while not td["done"].all():
+            td = step_mdp(env.step(policy(td)))
+            pos.append(env.sim.pos.copy())
+            active.append(env.sim.active.copy())
+    return np.stack(pos), np.stack(active), env.sim.outcome.copy()
+
+
+def test_decode_state_matches_the_simulator():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=3, seed=1)
+    td = env.reset()
+    for _ in range(7):
+        td = step_mdp(env.step(StraightLinePolicy(config=env.config)(td)))
+    pic = decode_state(td["state"].numpy(), env.config)
+    sim = env.sim
+    np.testing.assert_allclose(pic.pos, sim.pos, atol=1e-3)
+    np.testing.assert_allclose(pic.exit, sim.exit, atol=1e-3)
+    dh = (pic.hdg - sim.hdg + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dh).max() < 1e-4
+    np.testing.assert_allclose(pic.storm_center, sim.storm_center, atol=1e-3)
+    np.testing.assert_allclose(pic.storm_v, sim.s_v, atol=1e-5)
+    np.testing.assert_allclose(pic.storm_a, sim.s_a, atol=1e-4)
+    da = (pic.storm_ang - sim.s_ang + np.pi / 2) % np.pi - np.pi / 2
+    assert np.abs(da).max() < 1e-4
+    assert (pic.t == sim.t).all()
+    assert (pic.active == sim.active).all()
+
+
+def test_decode_state_rejects_a_config_of_another_size():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=1, seed=0)
+    with pytest.raises(ValueError, match="n_aircraft=8"):
+        decode_state(env.reset()["state"].numpy(), AirspaceConfig(n_aircraft=8))
+
+
+def test_straight_line_turns_toward_the_exit_clipped():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=2, seed=0)
+    td = env.reset()
+    env.sim.hdg[:] = (env.sim.hdg + np.pi / 2) % (2 * np.pi)  # 90 deg off: the turn saturates
+    td = env._output()
+    a = StraightLinePolicy(config=env.config)(td)["agents", "action"]
+    assert a.shape == (2, 4, 1)
+    assert torch.allclose(a.abs(), torch.ones_like(a))
+    assert (a < 0).all()  # turned right of the exit bearing: turn left
+
+
+def test_mvp_turns_both_aircraft_of_a_head_on_pair_away_and_keeps_them_apart():
+    cfg = AirspaceConfig(max_steps=150)
+    env = StormAirspaceEnv(cfg, scenario=HEAD_ON, num_envs=1)
+    pos, active, outcome = _fly(env, MVPPolicy(config=env.config))
+    both = active[:, 0, 0] & active[:, 0, 1]
+    gap = np.hypot(*(pos[:, 0, 0] - pos[:, 0, 1]).T)[both]
+    assert gap.min() > env.config.separation_nm
+    assert (outcome == 1).all(), outcome
+    # both left the shared line y = 50, to opposite sides (each turned away from the other)
+    dev0 = pos[:, 0, 0, 1] - 50
+    dev1 = pos[:, 0, 1, 1] - 50
+    assert np.abs(dev0).max() > 2.5 and np.abs(dev1).max() > 2.5
+    assert np.sign(dev0[np.argmax(np.abs(dev0))]) == -np.sign(dev1[np.argmax(np.abs(dev1))])
+    # the control: flying straight, the same pair loses separation
+    env = StormAirspaceEnv(cfg, scenario=HEAD_ON, num_envs=1)
+    _, _, outcome = _fly(env, StraightLinePolicy(config=env.config))
+    assert (outcome == 2).all()
+
+
+def test_mvp_without_conflicts_flies_to_the_exit():
+    cfg = AirspaceConfig(max_steps=150)
+    one = {**HEAD_ON, "aircraft": HEAD_ON["aircraft"][:1]}
+    env = StormAirspaceEnv(cfg, scenario=one, num_envs=1)
+    pos, _, outcome = _fly(env, MVPPolicy(config=env.config))
+    assert outcome[0, 0] == 1
+    assert np.abs(pos[:, 0, 0, 1] - 50).max() < 1e-6
+
+
+def test_planner_arguments_are_validated():
+    with pytest.raises(ValueError, match="lookahead_s"):
+        MVPPolicy(lookahead_s=-1)
+    with pytest.raises(ValueError, match="n_samples"):
+        FMTStarPlanner(n_samples=3)
+    with pytest.raises(ValueError, match="max_edge_turn_deg"):
+        FMTStarPlanner(n_samples=50, max_edge_turn_deg=0)
+    with pytest.raises(ValueError, match="config"):
+        StraightLinePolicy(config={"n_aircraft": 3})
+
+
+def test_fmt_radius_matches_janson_formula():
+    # n = 2000 in a 200 x 200 NM box with eta = 0.1 gives about 11 NM (DOMAIN.md)
+    assert fmt_radius(2000, 200 * 200) == pytest.approx(10.8, abs=0.1)
+    assert fmt_radius(500, 200 * 200) > fmt_radius(2000, 200 * 200)
+
+
+def _grown_inside(p, center, a, b, ang, grow):
+    from storm_airspace.geometry import to_ellipse_frame
+
+    q = to_ellipse_frame(p - center, ang)
+    return (q[..., 0] / (a + grow)) ** 2 + (q[..., 1] / (b + grow)) ** 2 < 1
+
+
+def test_fmt_finds_a_path_around_a_static_storm():
+    cfg = AirspaceConfig(n_aircraft=1, n_storms=1)
+    planner = FMTStarPlanner(config=cfg, n_samples=800, seed=0)
+    storms = StormForecast(0, np.array([[100.0, 90.0]]), np.zeros((1, 2)), np.array([20.0]),
+                           np.array([15.0]), np.array([0.3]))
+    # 160 NM (120 steps): a detour still arrives before the 150-step cap
+    start, goal = np.array([100.0, 10.0]), np.array([100.0, 170.0])
+    plan = planner.plan(start, 0.0, goal, t0=0, storms=storms)
+    assert plan.success
+    assert not _grown_inside(plan.positions, storms.center[0], 20.0, 15.0, 0.3,
+                             cfg.storm_buffer_nm).any()
+    np.testing.assert_allclose(plan.positions[0], start)
+    # constant speed: consecutive planned positions one step's flight apart (or less at turns)
+    step = np.hypot(*np.diff(plan.positions, axis=0).T)
+    assert step.max() <= cfg.step_nm + 1e-6
+    length = np.hypot(*np.diff(plan.waypoints, axis=0).T).sum()
+    assert 160.0 < length < 160.0 * 1.3
+    assert plan.plan_time_s > 0
+
+
+def test_fmt_avoids_a_moving_storm_at_its_forecast_positions():
+    cfg = AirspaceConfig(n_aircraft=1, n_storms=1)
+    planner = FMTStarPlanner(config=cfg, n_samples=800, seed=1)
+    # the cell crosses the straight route from the west, arriving when the aircraft would
+    v = np.array([[0.3, 0.0]])  # NM per step (90 kt)
+    storms = StormForecast(0, np.array([[100.0 - 0.3 * 60, 90.0]]), v, np.array([18.0]),
+                           np.array([12.0]), np.array([0.0]), update_steps=5)
+    plan = planner.plan(np.array([100.0, 10.0]), 0.0, np.array([100.0, 170.0]), t0=0,
+                        storms=storms)
+    assert plan.success
+    steps = np.arange(plan.positions.shape[0])
+    centers = storms.at(steps)[:, 0]
+    assert not _grown_inside(plan.positions, centers, 18.0, 12.0, 0.0, cfg.storm_buffer_nm).any()
+    # the straight route would have hit it
+    straight = np.stack([np.full(steps.size, 100.0), 10.0 + cfg.step_nm * steps], -1)
+    assert _grown_inside(straight, centers, 18.0, 12.0, 0.0, cfg.storm_buffer_nm).any()
+
+
+def test_fmt_respects_an_earlier_aircraft_plan():
+    cfg = AirspaceConfig(n_aircraft=2, n_storms=0)
+    planner = FMTStarPlanner(config=cfg, n_samples=800, seed=0)
+    # the earlier aircraft's plan: due east along y = 100 from step 0 (as its Plan.positions)
+    k_first = np.arange(121)
+    others = np.stack([20.0 + cfg.step_nm * k_first, np.full(k_first.size, 100.0)], -1)[None]
+    start, goal = np.array([100.0, 20.0]), np.array([100.0, 180.0])
+    second = planner.plan(start, 0.0, goal, t0=0, others=others, t_others0=0)
+    assert second.success
+    k = min(second.positions.shape[0], others.shape[1])
+    # flown straight, the second would meet the first at the crossing (both 80 NM away)
+    straight = np.stack([np.full(k, 100.0), 20.0 + cfg.step_nm * np.arange(k)], -1)
+    assert np.hypot(*(straight - others[0, :k]).T).min() < cfg.separation_nm
+
+    def closest(plan):
+        k = min(plan.positions.shape[0], others.shape[1])
+        return np.hypot(*(plan.positions[:k] - others[0, :k]).T).min()
+
+    assert closest(second) >= cfg.separation_nm + planner.separation_margin_nm - 1e-6
+
+
+def test_fmt_policy_flies_a_crossing_pair_and_a_storm_without_loss():
+    scenario = Scenario.from_dict({
+        "size_nm": [200, 200],
+        "aircraft": [{"entry": [0, 100], "exit": [200, 100], "entry_step": 0},
+                     {"entry": [100, 0], "exit": [100, 200], "entry_step": 0}],
+        "storms": [{"center": [150, 100], "velocity_kt": [0, 0], "semi_major_nm": 15,
+                    "semi_minor_nm": 10, "angle_deg": 0}],
+    })
+    env = StormAirspaceEnv(AirspaceConfig(max_steps=200), scenario=scenario, num_envs=1)
+    policy = FMTPolicy(env=env, n_samples=600)
+    pos, active, outcome = _fly(env, policy)
+    assert (outcome == 1).all(), outcome
+    stats = policy.evaluation_stats()
+    assert stats["plans"] >= 2 and stats["plan_time_ms_mean"] > 0
+    assert stats["plans_by_reason"]["entry"] == 2
+
+
+def test_fmt_policy_replans_when_the_storm_forecast_changes():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=1, seed=3)
+    policy = FMTPolicy(env=env, n_samples=300)
+    td = env.reset()
+    while not td["agents", "active"].any():
+        td = step_mdp(env.step(policy(td)))
+    policy(td)
+    before = policy.replans["forecast"]
+    # the cells turn out to be elsewhere than forecast: a new forecast, every flyer replans
+    state = td["state"].clone()
+    n = 8 * env.config.n_aircraft
+    state[:, n : n + 2] += 0.05  # shift the first storm by 5 NM
+    td.set("state", state)
+    policy(td)
+    assert policy.replans["forecast"] - before == int(td["agents", "active"].sum())
