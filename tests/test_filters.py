@@ -94,6 +94,11 @@ def test_keys_can_be_overridden(maf):
     assert torch.equal(out["a_raw"], out["a"]) and out["a_safe"].shape == (5, 1)
     with pytest.raises(ValueError, match="in_keys"):
         IdentityFilter(in_keys=["a"])
+    g = MAFNet.from_pretrained().set_keys(
+        action="a", action_mask="m", observation="o", action_raw="r"
+    )
+    out = g(td.clone())
+    assert torch.equal(out["r"], td["a"]) and out["a"].shape == (5, 1)
 
 
 def test_identity_is_identity():

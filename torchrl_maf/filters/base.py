@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import torch
 from storm_airspace import AirspaceConfig, obs_layout
 from tensordict.nn import TensorDictModule
+from tensordict.utils import unravel_key
 from torch import nn
 
 from .geometry import (
@@ -96,6 +97,11 @@ class ActionFilter(TensorDictModule):
 
     Attributes:
         differentiable: whether gradients flow from the filtered to the raw action.
+
+    Example:
+        >>> f = IdentityFilter().set_keys(action=("group", "act"), action_raw=("group", "raw"))
+        >>> f.in_keys[0], f.out_keys
+        (('group', 'act'), [('group', 'raw'), ('group', 'act')])
     """
 
     differentiable: bool = True
@@ -109,6 +115,23 @@ class ActionFilter(TensorDictModule):
     ) -> None:
         in_keys, out_keys = _keys(in_keys, out_keys)
         super().__init__(core, in_keys=in_keys, out_keys=out_keys)
+
+    def set_keys(
+        self, *, action=None, action_mask=None, observation=None, action_raw=None
+    ) -> ActionFilter:
+        """Rename the keys read and written (returns self); ``action`` is both the key read
+        and the key the filtered action is written to."""
+        ins, outs = list(self.in_keys), list(self.out_keys)
+        if action is not None:
+            ins[0] = outs[1] = unravel_key(action)
+        if action_mask is not None:
+            ins[1] = unravel_key(action_mask)
+        if observation is not None:
+            ins[2] = unravel_key(observation)
+        if action_raw is not None:
+            outs[0] = unravel_key(action_raw)
+        self.in_keys, self.out_keys = ins, outs
+        return self
 
     @property
     def config_layout(self) -> dict:

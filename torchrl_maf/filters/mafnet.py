@@ -140,7 +140,7 @@ class _MAFNetCore(FilterCore):
             ],
             -1,
         )
-        z = self.trunk(x)
+        z = self.trunk(x.to(self.head1.weight.dtype))
         choices = torch.cat([a, anchors], -1)  # [..., K + 1]: keep, or aim at slot j
         l1, l3 = self.head1(z), self.head3(z)
         h1 = (_softmax(l1) * choices).sum(-1, keepdim=True)
