@@ -257,10 +257,10 @@ PRESETS: dict[str, dict] = {
     "paper-n6": dict(n_aircraft=6),
     "paper-n8": dict(n_aircraft=8),
     "scale-200": _scale_preset(200, 5, 3),
-    "scale-300": _scale_preset(300, 12, 7),
-    "scale-400": _scale_preset(400, 20, 12),
-    "scale-500": _scale_preset(500, 30, 19),
-    "scale-600": _scale_preset(600, 45, 27),
+    "scale-300": _scale_preset(300, 12, 5),
+    "scale-400": _scale_preset(400, 20, 6),
+    "scale-500": _scale_preset(500, 30, 8),
+    "scale-600": _scale_preset(600, 45, 9),
 }
 
 

@@ -191,7 +191,9 @@ class Scenario:
         base = base or AirspaceConfig()
         steps = base.max_steps
         if steps is None:
-            steps = max(base.replace(size_nm=self.size_nm).episode_steps,
+            # the scaled default cap of this box; computed here rather than through
+            # base.replace(size_nm=...), which would validate generator-only fields
+            steps = max(int(math.ceil(150 * max(self.size_nm) / 200.0)),
                         int(self.entry_step.max()) + 1)
         return base.replace(size_nm=self.size_nm, n_aircraft=self.n_aircraft,
                             n_storms=self.n_storms, max_steps=steps,
@@ -292,7 +294,12 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
             e = _boundary_point(rng.random(1), w, h)[0]
             cand = _boundary_point(rng.random(64), w, h)
             d = np.hypot(*(cand - e).T)
-            ok = (d >= lo) & (d <= hi) & (_side(cand, w, h) != _side(e[None], w, h)[0])
+            mid = 0.5 * (cand + e)
+            inner = np.minimum.reduce([mid[:, 0], w - mid[:, 0], mid[:, 1], h - mid[:, 1]])
+            # different sides, and not hugging the boundary (an exit at a corner next to the
+            # entry side would otherwise count as another side)
+            ok = ((d >= lo) & (d <= hi) & (_side(cand, w, h) != _side(e[None], w, h)[0])
+                  & (inner >= 0.12 * min(w, h)))
             if ok.any():
                 entry[i], exit_[i] = e, cand[np.flatnonzero(ok)[0]]
                 break
