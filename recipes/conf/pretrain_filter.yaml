@@ -1,7 +1,7 @@
 # torchrl-maf pretrain-filter: pre-train MAF-Net on simulator states (recipes/pretrain_filter.py).
 # Override anything on the command line, e.g.
 #   torchrl-maf pretrain-filter train.steps=500 data.n_states=50000
-#   torchrl-maf pretrain-filter env.max_turn_deg=15 checkpoint=mafnet_15deg.pt
+#   torchrl-maf pretrain-filter +env.max_turn_deg=15 checkpoint=mafnet_15deg.pt
 #   torchrl-maf pretrain-filter logger.backend=wandb      # offline unless logger.wandb_mode=online
 
 env: {}                   # AirspaceConfig fields of the config trained for (the mask layout:

@@ -302,7 +302,7 @@ class MAFNet(ActionFilter):
             raise ValueError(
                 f"checkpoint {ck['_path']} was trained for mask layout {theirs}, but the config "
                 f"asks for {mine}; pre-train one for it with `torchrl-maf pretrain-filter "
-                f"env.n_probes={mine['n_bins']} env.max_turn_deg={mine['max_turn_deg']}`"
+                f"+env.n_probes={mine['n_bins']} +env.max_turn_deg={mine['max_turn_deg']}`"
             )
         net = cls(
             config=config,
