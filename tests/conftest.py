@@ -23,14 +23,20 @@ def scene(aircraft, storms=(), size=(200.0, 200.0)) -> Scenario:
 
 def storm(center, a, b=None, velocity_kt=(0.0, 0.0), angle_deg=0.0) -> dict:
     """A storm entry of the scenario file format (semi-axes in NM)."""
-    return {"center": list(center), "velocity_kt": list(velocity_kt), "semi_major_nm": a,
-            "semi_minor_nm": a if b is None else b, "angle_deg": angle_deg}
+    return {
+        "center": list(center),
+        "velocity_kt": list(velocity_kt),
+        "semi_major_nm": a,
+        "semi_minor_nm": a if b is None else b,
+        "angle_deg": angle_deg,
+    }
 
 
 def scene_sim(aircraft, storms=(), size=(200.0, 200.0), num_envs=1, **cfg) -> AirspaceSim:
     """A reset AirspaceSim replaying a hand-made scene."""
-    sim = AirspaceSim(AirspaceConfig(**cfg), num_envs=num_envs,
-                      scenario=scene(aircraft, storms, size))
+    sim = AirspaceSim(
+        AirspaceConfig(**cfg), num_envs=num_envs, scenario=scene(aircraft, storms, size)
+    )
     sim.reset()
     return sim
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import scene, storm
 from storm_airspace import (
     PRESETS,
     AirspaceConfig,
@@ -15,8 +16,6 @@ from storm_airspace import (
     load_scenario,
     preset_config,
 )
-
-from conftest import scene, storm
 
 # ---------------------------------------------------------------------------- config
 
@@ -142,8 +141,15 @@ def _good() -> dict:
             {"entry": [0, 50], "exit": [200, 100], "entry_step": 0},
             {"entry": [100, 0], "exit": [100, 150], "entry_step": 3},
         ],
-        "storms": [{"center": [100, 75], "velocity_kt": [-60, 0], "semi_major_nm": 20,
-                    "semi_minor_nm": 12, "angle_deg": 30}],
+        "storms": [
+            {
+                "center": [100, 75],
+                "velocity_kt": [-60, 0],
+                "semi_major_nm": 20,
+                "semi_minor_nm": 12,
+                "angle_deg": 30,
+            }
+        ],
     }
 
 
@@ -208,8 +214,9 @@ BAD_SCENARIOS = [
 ]
 
 
-@pytest.mark.parametrize("path,value,named", BAD_SCENARIOS,
-                         ids=[f"{'.'.join(map(str, p))}" for p, _, _ in BAD_SCENARIOS])
+@pytest.mark.parametrize(
+    "path,value,named", BAD_SCENARIOS, ids=[f"{'.'.join(map(str, p))}" for p, _, _ in BAD_SCENARIOS]
+)
 def test_bad_scenario_dict_raises_naming_the_entry(path, value, named):
     with pytest.raises(ValueError) as err:
         Scenario.from_dict(_edit(path, value))
@@ -231,12 +238,15 @@ def test_bad_scenario_file_names_file_and_entry(tmp_path, suffix):
     assert "aircraft[1].exit" in str(err.value) and "bad" in str(err.value)
 
 
-@pytest.mark.parametrize("name,text", [
-    ("broken.yaml", "size_nm: [200, 200\naircraft: ["),
-    ("broken.json", "{\"size_nm\": [200, 200], \"aircraft\": "),
-    ("list.yaml", "- 1\n- 2\n"),
-    ("scenario.txt", "size_nm: [200, 200]"),
-])
+@pytest.mark.parametrize(
+    "name,text",
+    [
+        ("broken.yaml", "size_nm: [200, 200\naircraft: ["),
+        ("broken.json", '{"size_nm": [200, 200], "aircraft": '),
+        ("list.yaml", "- 1\n- 2\n"),
+        ("scenario.txt", "size_nm: [200, 200]"),
+    ],
+)
 def test_unparsable_or_wrong_kind_of_file_raises_value_error(tmp_path, name, text):
     path = tmp_path / name
     path.write_text(text)

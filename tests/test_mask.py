@@ -8,17 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
-
 from conftest import scene_sim, storm
+from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
 UNSAFE, UNDESIRED, DESIRED = 0.0, 0.5, 1.0
 
 
 def test_head_on_pair_blocks_the_bins_toward_each_other():
     # A flies east from x=75, B flies west from x=125, both on y=100: 50 NM apart
-    sim = scene_sim([((75.0, 100.0), (200.0, 100.0)), ((125.0, 100.0), (0.0, 100.0))],
-                    n_storms=0)
+    sim = scene_sim([((75.0, 100.0), (200.0, 100.0)), ((125.0, 100.0), (0.0, 100.0))], n_storms=0)
     m = sim.action_mask()[0]
     assert m[0, 2] == UNSAFE and m[0, 3] == UNSAFE  # A: 60..120 deg, toward B
     assert m[1, 8] == UNSAFE and m[1, 9] == UNSAFE  # B: 240..300 deg, toward A
@@ -30,8 +28,7 @@ def test_head_on_pair_blocks_the_bins_toward_each_other():
 
 
 def test_head_on_pair_far_apart_is_all_clear():
-    sim = scene_sim([((0.0, 100.0), (200.0, 100.0)), ((200.0, 100.0), (0.0, 100.0))],
-                    n_storms=0)
+    sim = scene_sim([((0.0, 100.0), (200.0, 100.0)), ((200.0, 100.0), (0.0, 100.0))], n_storms=0)
     m = sim.action_mask()[0]
     assert np.all(m > UNSAFE)  # 200 NM apart: beyond the 30 NM look-ahead of either
     assert m[0, 2] == DESIRED and m[0, 3] == DESIRED and m[0, 0] == UNDESIRED
@@ -39,8 +36,7 @@ def test_head_on_pair_far_apart_is_all_clear():
 
 def test_crossing_pair_blocks_the_current_heading_but_not_the_turn_away():
     # A east from (80, 100), B north from (100, 80): both reach (100, 100) after 15 steps
-    sim = scene_sim([((80.0, 100.0), (200.0, 100.0)), ((100.0, 80.0), (100.0, 200.0))],
-                    n_storms=0)
+    sim = scene_sim([((80.0, 100.0), (200.0, 100.0)), ((100.0, 80.0), (100.0, 200.0))], n_storms=0)
     m = sim.action_mask()[0]
     assert sim.candidate_bin(np.zeros((1, 2))).tolist() == [[3, 0]]
     assert m[0, 3] == UNSAFE and m[1, 0] == UNSAFE
@@ -82,8 +78,9 @@ def test_moving_storm_is_judged_where_it_will_be():
 
 def test_finished_and_waiting_aircraft_do_not_block_others():
     # B waits (enters at step 100) on A's route: not an obstacle yet
-    sim = scene_sim([((20.0, 100.0), (180.0, 100.0)), ((40.0, 100.0), (40.0, 0.0), 100)],
-                    n_storms=0)
+    sim = scene_sim(
+        [((20.0, 100.0), (180.0, 100.0)), ((40.0, 100.0), (40.0, 0.0), 100)], n_storms=0
+    )
     assert np.all(sim.action_mask()[0, 0] > UNSAFE)
 
 
@@ -95,9 +92,25 @@ def test_candidate_bin_of_actions():
 
 # ---------------------------------------------------------------------------- conservativeness
 
-_STATE = ("t", "pos", "hdg", "entry", "exit", "entry_step", "outcome", "active",
-          "first_violation", "flown_nm", "heading_changes", "s_c0", "s_v", "s_a", "s_b", "s_ang",
-          "storm_dist")
+_STATE = (
+    "t",
+    "pos",
+    "hdg",
+    "entry",
+    "exit",
+    "entry_step",
+    "outcome",
+    "active",
+    "first_violation",
+    "flown_nm",
+    "heading_changes",
+    "s_c0",
+    "s_v",
+    "s_a",
+    "s_b",
+    "s_ang",
+    "storm_dist",
+)
 
 
 def _random_scene(rng, n=6, s=3, size=120.0) -> Scenario:
@@ -113,10 +126,15 @@ def _random_scene(rng, n=6, s=3, size=120.0) -> Scenario:
     for _ in range(s):
         a = rng.uniform(10, 25)
         speed, course = rng.uniform(50, 90), rng.uniform(0, 2 * np.pi)
-        st.append({"center": rng.uniform(0, size, 2).tolist(),
-                   "velocity_kt": [speed * np.sin(course), speed * np.cos(course)],
-                   "semi_major_nm": a, "semi_minor_nm": a * rng.uniform(0.4, 0.8),
-                   "angle_deg": rng.uniform(0, 180)})
+        st.append(
+            {
+                "center": rng.uniform(0, size, 2).tolist(),
+                "velocity_kt": [speed * np.sin(course), speed * np.cos(course)],
+                "semi_major_nm": a,
+                "semi_minor_nm": a * rng.uniform(0.4, 0.8),
+                "angle_deg": rng.uniform(0, 180),
+            }
+        )
     return Scenario.from_dict({"size_nm": [size, size], "aircraft": ac, "storms": st})
 
 

@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+from conftest import scene, scene_sim, storm, zeros
 from storm_airspace import (
     AIRCRAFT_LOS,
     FLYING,
@@ -18,8 +19,6 @@ from storm_airspace import (
     preset_config,
 )
 
-from conftest import scene, scene_sim, storm, zeros
-
 STEP = 400 * 12 / 3600  # NM per step at the default speed and time step
 
 
@@ -28,8 +27,16 @@ def _rollout(sim, rng, steps):
     obs, rew, cost = [], [], []
     for _ in range(steps):
         o = sim.observe()
-        obs.append(np.concatenate([o["observation"].reshape(sim.E, -1), o["action_mask"].reshape(
-            sim.E, -1), o["state"]], -1))
+        obs.append(
+            np.concatenate(
+                [
+                    o["observation"].reshape(sim.E, -1),
+                    o["action_mask"].reshape(sim.E, -1),
+                    o["state"],
+                ],
+                -1,
+            )
+        )
         r, c = sim.step(rng.uniform(-1, 1, (sim.E, sim.N)))
         rew.append(r)
         cost.append(c)
@@ -52,8 +59,9 @@ def test_observe_shapes_dtypes_and_layout():
     # probes are normalised distances in [0, 1]; heading is a unit vector
     pr = o["observation"][..., ly["probes"]]
     assert pr.min() >= 0 and pr.max() <= 1
-    np.testing.assert_allclose(np.linalg.norm(o["observation"][..., ly["heading"]], axis=-1), 1,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        np.linalg.norm(o["observation"][..., ly["heading"]], axis=-1), 1, rtol=1e-6
+    )
     np.testing.assert_array_equal(o["observation"][..., ly["active"]][..., 0], o["active"])
 
 
@@ -64,7 +72,7 @@ def test_same_seed_same_actions_identical_rollout():
         sim = AirspaceSim(cfg, num_envs=4, seed=7)
         sim.reset()
         runs.append(_rollout(sim, np.random.default_rng(1), 40))
-    for a, b in zip(*runs):
+    for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -91,8 +99,9 @@ def test_partial_reset_restarts_only_the_masked_envs():
     assert sim.t.tolist() == [0, 30, 0, 30]
     for name in ("pos", "hdg", "outcome", "active", "flown_nm", "s_c0", "entry", "storm_dist"):
         np.testing.assert_array_equal(getattr(sim, name)[~mask], before[name][~mask])
-    np.testing.assert_array_equal(sim.pos[mask][sim.active[mask]],
-                                  sim.entry[mask][sim.active[mask]])
+    np.testing.assert_array_equal(
+        sim.pos[mask][sim.active[mask]], sim.entry[mask][sim.active[mask]]
+    )
     assert np.all(sim.flown_nm[mask] == 0) and np.all(sim.outcome[mask] == FLYING)
     # the kept envs go on exactly as an untouched copy would
     ref = AirspaceSim(preset_config("paper-n4"), num_envs=4, seed=0)
@@ -105,8 +114,9 @@ def test_partial_reset_restarts_only_the_masked_envs():
 
 def _parallel_pair(gap, **cfg):
     """Two aircraft side by side flying north, ``gap`` NM apart (constant)."""
-    return scene_sim([((100.0, 10.0), (100.0, 190.0)), ((100.0 + gap, 10.0), (100.0 + gap, 190.0))],
-                     **cfg)
+    return scene_sim(
+        [((100.0, 10.0), (100.0, 190.0)), ((100.0 + gap, 10.0), (100.0 + gap, 190.0))], **cfg
+    )
 
 
 @pytest.mark.parametrize("gap,los", [(4.99, True), (5.01, False)])
@@ -148,8 +158,9 @@ def test_storm_los_exactly_at_the_buffer(offset, los, shape):
 
 
 def test_storm_moves_in_jumps_every_update_period():
-    sim = scene_sim([((10.0, 10.0), (10.0, 190.0))], [storm((100.0, 100.0), 10.0,
-                                                              velocity_kt=(60.0, 0.0))])
+    sim = scene_sim(
+        [((10.0, 10.0), (10.0, 190.0))], [storm((100.0, 100.0), 10.0, velocity_kt=(60.0, 0.0))]
+    )
     c = []
     for _ in range(11):
         c.append(sim.storm_center[0, 0, 0])
@@ -233,8 +244,12 @@ def test_leaving_the_airspace_and_timeout():
         sim.step(zeros(sim))
     assert sim.outcome[0, 0] == 4
     # a circling aircraft times out at the cap
-    sim = scene_sim([((100.0, 100.0), (190.0, 100.0))], max_steps=50, entry_spread_steps=0,
-                    route_length_frac=(0.05, 0.3))
+    sim = scene_sim(
+        [((100.0, 100.0), (190.0, 100.0))],
+        max_steps=50,
+        entry_spread_steps=0,
+        route_length_frac=(0.05, 0.3),
+    )
     for _ in range(50):
         sim.step(np.full((1, 1), 0.4))
     assert sim.outcome[0, 0] == TIMEOUT and sim.done.all()
@@ -260,14 +275,16 @@ def test_no_termination_keeps_flying_and_costs_every_violating_step():
 
 
 def test_scenario_replay_is_identical_on_every_reset():
-    sc = scene([((0.0, 50.0), (200.0, 120.0)), ((60.0, 0.0), (140.0, 200.0), 4)],
-               [storm((120.0, 90.0), 18.0, 9.0, velocity_kt=(-50.0, 20.0), angle_deg=40.0)])
+    sc = scene(
+        [((0.0, 50.0), (200.0, 120.0)), ((60.0, 0.0), (140.0, 200.0), 4)],
+        [storm((120.0, 90.0), 18.0, 9.0, velocity_kt=(-50.0, 20.0), angle_deg=40.0)],
+    )
     sim = AirspaceSim(AirspaceConfig(), num_envs=2, scenario=sc, seed=0)
     runs = []
     for _ in range(2):
         sim.reset()
         runs.append(_rollout(sim, np.random.default_rng(5), 60))
-    for a, b in zip(*runs):
+    for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, b)
     # both envs start the same episode too (their random actions differ afterwards)
     np.testing.assert_array_equal(runs[0][0][0, 0], runs[0][0][0, 1])

@@ -158,6 +158,10 @@ class AirspaceSim:
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Start new scenarios in the envs where ``mask`` [E] is True (all if None)."""
         idx = np.arange(self.E) if mask is None else np.flatnonzero(mask)
+        # fresh arrays, not in-place writes: the last step's outcomes and flags may have been
+        # handed out as zero-copy views (torch.from_numpy) and must keep their values
+        for name in ("outcome", "active", "first_violation", "t"):
+            setattr(self, name, getattr(self, name).copy())
         for e in idx:
             sc = self.scenario if self.scenario is not None else generate_scenario(self.cfg, self.rng)
             self._load(e, sc)
