@@ -49,7 +49,7 @@ def test_same_seed_and_actions_give_the_same_episode():
         assert r1 == r2 and te1 == te2 and tr1 == tr2
         for k in o1:
             np.testing.assert_array_equal(o1[k], o2[k])
-            np.testing.assert_array_equal(i1[k]["action_mask"], i2[k]["action_mask"])
+            np.testing.assert_array_equal(i1[k]["heading_mask"], i2[k]["heading_mask"])
         assert envs[0].agents == envs[1].agents
     np.testing.assert_array_equal(envs[0].state(), envs[1].state())
     # another seed gives another scenario
@@ -77,10 +77,10 @@ def test_spaces_infos_and_state():
         space = env.observation_space(agent)
         assert space.shape == (env.sim.obs_dim,) and obs[agent].dtype == np.float32
         info = infos[agent]
-        assert set(info) >= {"action_mask", "outcome", "active", "cost"}
-        assert info["action_mask"].shape == (12,)
-        assert set(np.unique(info["action_mask"])) <= {0.0, 0.5, 1.0}
-        assert info["outcome"] == "flying"
+        assert set(info) >= {"heading_mask", "outcome", "active", "cost"}
+        assert info["heading_mask"].shape == (12,)
+        assert set(np.unique(info["heading_mask"])) <= {0.0, 0.5, 1.0}
+        assert info["outcome"] == 0
     state = env.state()
     assert state.shape == env.state_space.shape == (env.sim.state_dim,)
     assert env.metadata["name"] == "storm_airspace_v0"
@@ -133,7 +133,7 @@ def test_agents_that_end_leave_agents_and_stay_gone():
         assert set(obs) == set(rewards) == set(terms) == set(truncs) == set(infos) == set(before)
         ended = {a for a in before if terms[a] or truncs[a]}
         for a in ended:
-            assert infos[a]["outcome"] != "flying" and infos[a]["active"] is False
+            assert infos[a]["outcome"] != 0 and infos[a]["active"] is False
         assert set(env.agents) == set(before) - ended
         assert not finished & set(env.agents)
         if ended and env.agents:
@@ -160,7 +160,7 @@ def test_loss_of_separation_terminates_with_cost_and_penalty():
     assert terms == {"aircraft_0": True, "aircraft_1": True}
     assert truncs == {"aircraft_0": False, "aircraft_1": False}
     for a in terms:
-        assert infos[a]["outcome"] == "aircraft_los" and infos[a]["cost"] == 1.0
+        assert infos[a]["outcome"] == 2 and infos[a]["cost"] == 1.0
         assert rewards[a] < -9  # the separation penalty of -10
 
 
@@ -174,7 +174,7 @@ def test_step_cap_truncates():
     for _ in range(10):
         _, _, terms, truncs, infos = env.step({})
     assert truncs == {"aircraft_0": True} and terms == {"aircraft_0": False}
-    assert infos["aircraft_0"]["outcome"] == "timeout" and env.agents == []
+    assert infos["aircraft_0"]["outcome"] == 5 and env.agents == []
 
 
 def test_scenario_replay_gives_the_same_episode_each_reset():
@@ -233,3 +233,14 @@ def test_bad_actions_raise():
         env.step({"aircraft_9": np.zeros(1)})
     with pytest.raises(ValueError, match="aircraft_7"):
         env.observation_space("aircraft_7")
+
+
+def test_aec_api_and_torchrl_wrapper_accept_the_env():
+    """The infos carry no discrete 'action_mask' and no strings, so standard tools work."""
+    from pettingzoo.test import api_test
+    from pettingzoo.utils.conversions import parallel_to_aec
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    api_test(parallel_to_aec(parallel_env(preset="paper-n4", seed=0)), num_cycles=30)
+    td = PettingZooWrapper(parallel_env(preset="paper-n4", seed=0)).rollout(5)
+    assert td.batch_size[0] >= 1

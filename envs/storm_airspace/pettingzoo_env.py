@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from .config import OUTCOMES, AirspaceConfig, preset_config
+from .config import AirspaceConfig, preset_config
 from .scenario import Scenario, load_scenario
 from .sim import FLYING, TIMEOUT, AirspaceSim
 
@@ -113,8 +113,8 @@ class StormAirspaceParallelEnv(ParallelEnv):
     * ``observation_space(agent)``: a float32 ``Box`` of the local observation vector
       (layout: ``storm_airspace.obs_layout``).
     * ``action_space(agent)``: ``Box(-1, 1, (1,), float32)``.
-    * ``infos[agent]``: ``action_mask`` (float32 [n_probes]: 0 unsafe, 0.5 undesired, 1
-      desired heading bin), ``outcome`` (a name of ``storm_airspace.OUTCOMES``), ``active``
+    * ``infos[agent]``: ``heading_mask`` (float32 [n_probes]: 0 unsafe, 0.5 undesired, 1
+      desired heading bin), ``outcome`` (a code of ``storm_airspace.OUTCOMES``), ``active``
       (entered and not yet finished) and ``cost`` (1.0 in a step with loss of separation).
     * ``terminations``: the aircraft reached its exit, lost separation or left the airspace;
       ``truncations``: the episode's step cap ended it.
@@ -137,7 +137,7 @@ class StormAirspaceParallelEnv(ParallelEnv):
         ['aircraft_0', 'aircraft_1']
         >>> actions = {a: env.action_space(a).sample() for a in env.agents}
         >>> obs, rewards, terminations, truncations, infos = env.step(actions)
-        >>> infos["aircraft_0"]["action_mask"].shape
+        >>> infos["aircraft_0"]["heading_mask"].shape
         (12,)
     """
 
@@ -289,8 +289,10 @@ class StormAirspaceParallelEnv(ParallelEnv):
         oc = self.sim.outcome[0]
         return {
             self.possible_agents[i]: {
-                "action_mask": mask[i].copy(),
-                "outcome": OUTCOMES[int(oc[i])],
+                # not "action_mask": PettingZoo's AEC tools and TorchRL's wrapper read that
+                # key as a mask over a discrete action space
+                "heading_mask": mask[i].copy(),
+                "outcome": int(oc[i]),
                 "active": bool(active[i]),
                 "cost": float(cost[i]),
             }
