@@ -134,14 +134,21 @@ def _grown_inside(p, center, a, b, ang, grow):
 def test_fmt_finds_a_path_around_a_static_storm():
     cfg = AirspaceConfig(n_aircraft=1, n_storms=1)
     planner = FMTStarPlanner(config=cfg, n_samples=800, seed=0)
-    storms = StormForecast(0, np.array([[100.0, 90.0]]), np.zeros((1, 2)), np.array([20.0]),
-                           np.array([15.0]), np.array([0.3]))
+    storms = StormForecast(
+        0,
+        np.array([[100.0, 90.0]]),
+        np.zeros((1, 2)),
+        np.array([20.0]),
+        np.array([15.0]),
+        np.array([0.3]),
+    )
     # 160 NM (120 steps): a detour still arrives before the 150-step cap
     start, goal = np.array([100.0, 10.0]), np.array([100.0, 170.0])
     plan = planner.plan(start, 0.0, goal, t0=0, storms=storms)
     assert plan.success
-    assert not _grown_inside(plan.positions, storms.center[0], 20.0, 15.0, 0.3,
-                             cfg.storm_buffer_nm).any()
+    assert not _grown_inside(
+        plan.positions, storms.center[0], 20.0, 15.0, 0.3, cfg.storm_buffer_nm
+    ).any()
     np.testing.assert_allclose(plan.positions[0], start)
     # constant speed: consecutive planned positions one step's flight apart (or less at turns)
     step = np.hypot(*np.diff(plan.positions, axis=0).T)
@@ -156,10 +163,16 @@ def test_fmt_avoids_a_moving_storm_at_its_forecast_positions():
     planner = FMTStarPlanner(config=cfg, n_samples=800, seed=1)
     # the cell crosses the straight route from the west, arriving when the aircraft would
     v = np.array([[0.3, 0.0]])  # NM per step (90 kt)
-    storms = StormForecast(0, np.array([[100.0 - 0.3 * 60, 90.0]]), v, np.array([18.0]),
-                           np.array([12.0]), np.array([0.0]), update_steps=5)
-    plan = planner.plan(np.array([100.0, 10.0]), 0.0, np.array([100.0, 170.0]), t0=0,
-                        storms=storms)
+    storms = StormForecast(
+        0,
+        np.array([[100.0 - 0.3 * 60, 90.0]]),
+        v,
+        np.array([18.0]),
+        np.array([12.0]),
+        np.array([0.0]),
+        update_steps=5,
+    )
+    plan = planner.plan(np.array([100.0, 10.0]), 0.0, np.array([100.0, 170.0]), t0=0, storms=storms)
     assert plan.success
     steps = np.arange(plan.positions.shape[0])
     centers = storms.at(steps)[:, 0]
@@ -191,13 +204,24 @@ def test_fmt_respects_an_earlier_aircraft_plan():
 
 
 def test_fmt_policy_flies_a_crossing_pair_and_a_storm_without_loss():
-    scenario = Scenario.from_dict({
-        "size_nm": [200, 200],
-        "aircraft": [{"entry": [0, 100], "exit": [200, 100], "entry_step": 0},
-                     {"entry": [100, 0], "exit": [100, 200], "entry_step": 0}],
-        "storms": [{"center": [150, 100], "velocity_kt": [0, 0], "semi_major_nm": 15,
-                    "semi_minor_nm": 10, "angle_deg": 0}],
-    })
+    scenario = Scenario.from_dict(
+        {
+            "size_nm": [200, 200],
+            "aircraft": [
+                {"entry": [0, 100], "exit": [200, 100], "entry_step": 0},
+                {"entry": [100, 0], "exit": [100, 200], "entry_step": 0},
+            ],
+            "storms": [
+                {
+                    "center": [150, 100],
+                    "velocity_kt": [0, 0],
+                    "semi_major_nm": 15,
+                    "semi_minor_nm": 10,
+                    "angle_deg": 0,
+                }
+            ],
+        }
+    )
     env = StormAirspaceEnv(AirspaceConfig(max_steps=200), scenario=scenario, num_envs=1)
     policy = FMTPolicy(env=env, n_samples=600)
     pos, active, outcome = _fly(env, policy)

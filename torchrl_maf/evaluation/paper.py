@@ -9,7 +9,13 @@ from __future__ import annotations
 __all__ = ["TABLE2", "TABLE3", "TABLE4", "ABLATION", "PAPER_METHOD"]
 
 #: normalised method key -> the paper's row label
-PAPER_METHOD = {"fmt": "FMT", "ddpg": "DDPG", "iddpg": "IDDPG", "iddpg_maf": "IDDPG-MAF"}
+PAPER_METHOD = {
+    "fmt": "FMT",
+    "ddpg": "DDPG",
+    "iddpg": "IDDPG",
+    "iddpg_maf": "IDDPG-MAF",
+    "maf_full": "IDDPG-MAF",
+}
 
 #: (n_aircraft, paper method) -> (aircraft LOS, storm LOS, goal reach), %
 TABLE2 = {

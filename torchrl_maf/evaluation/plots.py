@@ -245,8 +245,12 @@ def draw_figures(
         }
     )
     if trajectory_preset is None and presets:
-        paper = [p for p in presets if p in _PAPER_PRESETS]
-        trajectory_preset = max(paper or presets, key=lambda p: _PAPER_PRESETS.get(p, 0))
+        # the setting flown by the most methods (ties: the most aircraft)
+        def score(p):
+            n_methods = len({r.method for r in results if r.preset == p and r.sigma == 0})
+            return n_methods, _PAPER_PRESETS.get(p, 0)
+
+        trajectory_preset = max(presets, key=score)
     if trajectory_preset is not None:
         rows = [r for r in results if r.preset == trajectory_preset and r.sigma == 0]
         title = f"Run 0 of {trajectory_preset}, seed {rows[0].seed if rows else '?'}"

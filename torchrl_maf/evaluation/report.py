@@ -304,7 +304,7 @@ def render_report(
         relative_to: the directory the Markdown lives in (figure links are relative to it).
         title, intro: heading and a paragraph under it.
         trajectory_preset: the setting whose run 0 is drawn for every method (default: the
-            largest paper preset present).
+            one flown by the most methods, ties broken by the number of aircraft).
     """
     if not results:
         raise ValueError("no results to report")
