@@ -241,6 +241,6 @@ def test_aec_api_and_torchrl_wrapper_accept_the_env():
     from pettingzoo.utils.conversions import parallel_to_aec
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
-    api_test(parallel_to_aec(parallel_env(preset="paper-n4", seed=0)), num_cycles=30)
-    td = PettingZooWrapper(parallel_env(preset="paper-n4", seed=0)).rollout(5)
+    api_test(parallel_to_aec(storm_airspace.parallel_env(preset="paper-n4", seed=0)), num_cycles=30)
+    td = PettingZooWrapper(storm_airspace.parallel_env(preset="paper-n4", seed=0)).rollout(5)
     assert td.batch_size[0] >= 1
