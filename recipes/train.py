@@ -34,6 +34,7 @@ from torchrl_maf.training import (
     RunLogger,
     check_algorithm,
     export_policy,
+    final_evaluation,
     load_checkpoint,
     make_filter,
     make_loss,
@@ -317,7 +318,14 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
 
     # ---- final evaluation, policy export, figures
-    final = evaluate(cfg.eval.final_runs)
+    final, result = final_evaluation(
+        policy,
+        config=ecfg,
+        n_runs=cfg.eval.final_runs,
+        seed=cfg.eval.seed,
+        method=str(alg.name),
+        out_dir=run_dir,
+    )
     info = {
         "algorithm": str(alg.name),
         "eval": final,
@@ -330,15 +338,13 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         f"({counters['episodes']} training episodes, {counters['frames']} frames, "
         f"{counters['wall_s'] / 60:.1f} min):"
     )
-    print(f"  {'goal reach':>12} {'aircraft LOS':>13} {'storm LOS':>10} {'reward':>8}")
-    print(
-        f"  {final['reached']:>12.1%} {final['aircraft_los']:>13.1%} "
-        f"{final['storm_los']:>10.1%} {final['episode_reward']:>8.2f}"
-    )
+    print(f"  {'goal reach':>12} {'aircraft LOS':>13} {'storm LOS':>10}")
+    print(f"  {final['reached']:>12.1%} {final['aircraft_los']:>13.1%} {final['storm_los']:>10.1%}")
     if cfg.figures:
         from torchrl_maf.plotting import plot_curves
 
         print(f"  figure: {plot_curves(run_dir, cost_limit=float(cfg.cost_limit))}")
+    print(f"  {result.summary()}")
     print(f"  run folder: {run_dir}  (total {(time.time() - t_start) / 60:.1f} min)")
     return {
         "eval": final,

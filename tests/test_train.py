@@ -181,7 +181,7 @@ def test_shipped_iddpg_maf_meets_the_paper_targets():
     import torchrl_maf
     from torchrl_maf.envs import StormAirspaceEnv
 
-    policy = torchrl_maf.load_pretrained_policy("iddpg_maf-paper-n8")
+    policy = torchrl_maf.load_pretrained_policy("iddpg_maf")
     env = StormAirspaceEnv(policy.env_config, num_envs=100, seed=0)
     rates = rollout_rates(policy, env)
     assert rates["reached"] >= 0.95

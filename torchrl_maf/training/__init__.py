@@ -12,7 +12,7 @@ from .components import (
     make_networks,
 )
 from .logging import RunLogger, read_progress
-from .metrics import EpisodeTracker, rollout_rates
+from .metrics import EpisodeTracker, final_evaluation, rollout_rates
 from .pretrained import export_policy, list_pretrained, load_policy, load_pretrained_policy
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "RunLogger",
     "check_algorithm",
     "export_policy",
+    "final_evaluation",
     "list_pretrained",
     "load_checkpoint",
     "load_policy",

@@ -107,3 +107,27 @@ def rollout_rates(policy, env, *, max_steps: int | None = None) -> dict[str, flo
     out = _rates(env.sim.outcome.reshape(-1))
     out["episode_reward"] = float(ret.mean())
     return out
+
+
+def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out_dir=None):
+    """The paper's protocol (torchrl_maf.evaluation.evaluate) on ``n_runs`` fixed scenarios.
+
+    Returns ``(rates, result)``: the rates dict of :func:`rollout_rates` form and the
+    :class:`~torchrl_maf.evaluation.EvaluationResult` (also written to ``out_dir/eval.json``).
+    """
+    import json
+    from pathlib import Path
+
+    from torchrl_maf.evaluation import evaluate
+
+    res = evaluate(policy, config=config, n_runs=n_runs, seed=seed, method=method, record_runs=())
+    r = res.rates
+    rates = {
+        "reached": r["reached"]["rate"],
+        "aircraft_los": r["aircraft_los"]["rate"],
+        "storm_los": r["storm_los"]["rate"],
+        "los": r["total_los"]["rate"],
+    }
+    if out_dir is not None:
+        Path(out_dir, "eval.json").write_text(json.dumps(res.to_dict(), indent=1))
+    return rates, res
