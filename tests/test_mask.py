@@ -64,13 +64,15 @@ def test_storm_across_the_route_blocks_bins_into_it():
 
 def test_moving_storm_is_judged_where_it_will_be():
     # aircraft east along y=100 from x=50; a storm of radius 8 NM at (70, 116): grown by the
-    # buffer and margin (14 NM) it clears the route by 2 NM if static, but moving south at
-    # 90 kt it covers the route when the aircraft gets there (15 steps later)
+    # 5 NM buffer and a 1 NM margin (14 NM) it clears the route by 2 NM if static, but moving
+    # south at 90 kt it covers the route when the aircraft gets there (15 steps later)
     route = [((50.0, 100.0), (180.0, 100.0))]
     here = dict(center=(70.0, 116.0), a=8.0)
-    static = scene_sim(route, [storm(**here)]).action_mask()[0, 0]
-    south = scene_sim(route, [storm(**here, velocity_kt=(0.0, -90.0))]).action_mask()[0, 0]
-    north = scene_sim(route, [storm(**here, velocity_kt=(0.0, 90.0))]).action_mask()[0, 0]
+
+    def mask(**kw):
+        return scene_sim(route, [storm(**here, **kw)], mask_margin_nm=1.0).action_mask()[0, 0]
+
+    static, south, north = mask(), mask(velocity_kt=(0.0, -90.0)), mask(velocity_kt=(0.0, 90.0))
     assert static[3] > UNSAFE and north[3] > UNSAFE
     assert south[3] == UNSAFE
     assert static[2] == UNSAFE  # turning north-east flies into it either way

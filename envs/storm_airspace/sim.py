@@ -554,7 +554,7 @@ class AirspaceSim:
         flat = d.reshape(-1, n)
         rows = np.arange(flat.shape[0])
         if n <= 16 or k > 4:  # sorting tiny rows is cheap; repeated argmin wins for few of many
-            idx = np.argsort(flat, axis=-1, kind="stable")[:, :k]
+            idx = np.argsort(flat, axis=-1)[:, :k]  # insertion sort at these sizes: stable
             val = flat[rows[:, None], idx]
         else:
             flat = flat.copy()

@@ -1,0 +1,302 @@
+"""``torchrl-maf bench env``: StormAirspaceEnv throughput and its ratio to TorchRL's floor.
+
+For each ``num_envs`` E and aircraft count N it times, in one process and interleaved:
+
+* ``step``: ``env.step(td)`` on a fixed action,
+* ``step_and_maybe_reset``: the loop a collector runs (finished scenarios restart),
+* the same two loops on a *floor* env: an EnvBase with the same batch, specs and key layout
+  whose ``_step`` returns zeros, i.e. what TorchRL itself costs per step,
+* the numpy simulator alone (``sim.step`` + ``sim.observe``) and, inside ``observe``, the
+  action mask and the probes, so the report can say where the time goes.
+
+Every scenario is first flown for ``--warmup`` steps so that the aircraft are in the air.
+Numbers are medians over ``--repeats`` blocks of ``--steps`` steps; agent-steps per second is
+``E * N`` divided by the median time of one step. N = 8 uses the ``paper-n8`` preset, N = 45
+the ``scale-600`` preset (600 NM box); other N use the default 200 NM box.
+
+    torchrl-maf bench env                                   # the full grid
+    torchrl-maf bench env --num-envs 256 --n-aircraft 8     # the target point only
+    torchrl-maf bench env --profile                         # cProfile of one step, E=256 N=8
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import pstats
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import EnvBase
+
+from .storm_airspace_env import GROUP, StormAirspaceEnv
+
+__all__ = ["FloorEnv", "make_env", "bench_point", "main"]
+
+#: aircraft count -> preset used for it
+PRESET_FOR_N = {4: "paper-n4", 6: "paper-n6", 8: "paper-n8", 45: "scale-600"}
+
+
+class FloorEnv(EnvBase):
+    """An EnvBase with the batch, specs and key layout of ``ref`` that returns zeros.
+
+    Its ``_step`` and ``_reset`` build the same nested TensorDict as
+    :class:`StormAirspaceEnv` (fresh tensors each call), with no simulation behind them:
+    the time of one of its steps is what TorchRL itself costs, the floor of any env.
+
+    Args:
+        ref: the env whose specs and layout to copy.
+
+    Example:
+        >>> env = StormAirspaceEnv(num_envs=2, n_aircraft=3)
+        >>> floor = FloorEnv(ref=env)
+        >>> td = floor.rand_step(floor.reset())
+        >>> float(td["next", "agents", "reward"].abs().sum())
+        0.0
+    """
+
+    def __init__(self, *, ref: StormAirspaceEnv) -> None:
+        super().__init__(device=ref.device, batch_size=ref.batch_size)
+        self.observation_spec = ref.observation_spec.clone()
+        self.action_spec = ref.action_spec.clone()
+        self.reward_spec = ref.reward_spec.clone()
+        self.done_spec = ref.done_spec.clone()
+        E = ref.batch_size[0]
+        self._shape_agents = (E, ref.n_agents)
+        obs = self.observation_spec
+        self._agent_keys = [
+            (k, obs[GROUP, k].shape, obs[GROUP, k].dtype) for k in obs[GROUP].keys()
+        ]
+        self._state = (obs["state"].shape, obs["state"].dtype)
+        self._reward = self.reward_spec[GROUP, "reward"].shape
+
+    def _zeros(self, reward: bool) -> TensorDict:
+        dev = self.device
+        agents = {k: torch.zeros(s, dtype=d, device=dev) for k, s, d in self._agent_keys}
+        if reward:
+            agents["reward"] = torch.zeros(self._reward, device=dev)
+        E = self.batch_size[0]
+        return TensorDict(
+            {
+                GROUP: TensorDict(agents, batch_size=self._shape_agents, device=dev),
+                "state": torch.zeros(self._state[0], dtype=self._state[1], device=dev),
+                "done": torch.zeros(E, 1, dtype=torch.bool, device=dev),
+                "terminated": torch.zeros(E, 1, dtype=torch.bool, device=dev),
+                "truncated": torch.zeros(E, 1, dtype=torch.bool, device=dev),
+            },
+            batch_size=self.batch_size,
+            device=dev,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        return self._zeros(reward=False)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._zeros(reward=True)
+
+    def _set_seed(self, seed: int | None) -> None:
+        pass
+
+
+def make_env(num_envs: int, n_aircraft: int, seed: int = 0) -> StormAirspaceEnv:
+    """The benchmarked env: the preset of ``PRESET_FOR_N`` or the default box with N aircraft."""
+    if n_aircraft in PRESET_FOR_N:
+        return StormAirspaceEnv(preset=PRESET_FOR_N[n_aircraft], num_envs=num_envs, seed=seed)
+    return StormAirspaceEnv(num_envs=num_envs, n_aircraft=n_aircraft, seed=seed)
+
+
+def _median_step_s(fn: Callable[[], None], steps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - t0) / steps
+
+
+def bench_point(
+    num_envs: int,
+    n_aircraft: int,
+    *,
+    steps: int = 20,
+    repeats: int = 5,
+    warmup: int = 30,
+    seed: int = 0,
+) -> dict:
+    """Time one (E, N) point; returns seconds per step of every loop and the ratios."""
+    env = make_env(num_envs, n_aircraft, seed)
+    floor = FloorEnv(ref=env)
+    gen = torch.Generator().manual_seed(seed)
+    shape = env.action_spec[GROUP, "action"].shape
+    action = (torch.rand(shape, generator=gen) * 0.6 - 0.3).float()  # gentle turns
+    a_np = action[..., 0].double().numpy()
+
+    td = env.reset()
+    td[GROUP, "action"] = action
+    for _ in range(warmup):  # aircraft in the air, conflicts and storms around them
+        _, td = env.step_and_maybe_reset(td)
+        td[GROUP, "action"] = action
+    state = {"env": td, "floor": floor.reset()}
+    state["floor"][GROUP, "action"] = action.clone()
+
+    def step(e, key):
+        def f():
+            e.step(state[key])
+
+        return f
+
+    def step_reset(e, key):
+        def f():
+            _, nxt = e.step_and_maybe_reset(state[key])
+            nxt[GROUP, "action"] = action
+            state[key] = nxt
+
+        return f
+
+    sim = env.sim
+    loops = {
+        "env_step": step(env, "env"),
+        "env_step_and_maybe_reset": step_reset(env, "env"),
+        "floor_step": step(floor, "floor"),
+        "floor_step_and_maybe_reset": step_reset(floor, "floor"),
+        "sim_step": lambda: sim.step(a_np),
+        "sim_observe": sim.observe,
+        "sim_action_mask": sim.action_mask,
+        "sim_probes": sim.probes,
+    }
+    times: dict[str, list[float]] = {k: [] for k in loops}
+    for _ in range(repeats):  # interleaved, so load changes hit every loop alike
+        for name, fn in loops.items():
+            times[name].append(_median_step_s(fn, steps))
+        if sim.done.all():  # the bare sim loops ran every scenario out: start again
+            sim.reset()
+    med = {k: statistics.median(v) for k, v in times.items()}
+    agents = num_envs * n_aircraft
+    return {
+        "num_envs": num_envs,
+        "n_aircraft": n_aircraft,
+        "preset": PRESET_FOR_N.get(n_aircraft),
+        "ms": {k: 1e3 * v for k, v in med.items()},
+        "agent_steps_per_s": {
+            "env_step": agents / med["env_step"],
+            "env_step_and_maybe_reset": agents / med["env_step_and_maybe_reset"],
+        },
+        "ratio_to_floor": {
+            "step": med["env_step"] / med["floor_step"],
+            "step_and_maybe_reset": med["env_step_and_maybe_reset"]
+            / med["floor_step_and_maybe_reset"],
+        },
+        "steps": steps,
+        "repeats": repeats,
+    }
+
+
+def profile_step(num_envs: int = 256, n_aircraft: int = 8, steps: int = 30, top: int = 25) -> str:
+    """cProfile of ``steps`` ``env.step`` calls, sorted by internal time."""
+    env = make_env(num_envs, n_aircraft)
+    td = env.reset()
+    td[GROUP, "action"] = torch.zeros(env.action_spec[GROUP, "action"].shape)
+    for _ in range(30):
+        env.step(td)
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(steps):
+        env.step(td)
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()
+
+
+def _table(results: Sequence[dict]) -> str:
+    head = (
+        "| E | N | env.step ms | floor ms | ratio | step+reset ratio | sim.step ms | "
+        "observe ms (mask, probes) | agent-steps/s (step) | agent-steps/s (step+reset) |"
+    )
+    rows = [head, "|" + "---|" * 10]
+    for r in results:
+        ms = r["ms"]
+        rows.append(
+            f"| {r['num_envs']} | {r['n_aircraft']} | {ms['env_step']:.2f} | "
+            f"{ms['floor_step']:.2f} | {r['ratio_to_floor']['step']:.1f} | "
+            f"{r['ratio_to_floor']['step_and_maybe_reset']:.1f} | {ms['sim_step']:.2f} | "
+            f"{ms['sim_observe']:.2f} ({ms['sim_action_mask']:.2f}, {ms['sim_probes']:.2f}) | "
+            f"{r['agent_steps_per_s']['env_step']:,.0f} | "
+            f"{r['agent_steps_per_s']['env_step_and_maybe_reset']:,.0f} |"
+        )
+    return "\n".join(rows)
+
+
+def _positive_ints(text: str) -> list[int]:
+    try:
+        vals = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers") from None
+    if any(v < 1 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected integers >= 1")
+    return vals
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="torchrl-maf bench env", description=__doc__.split("\n")[0])
+    p.add_argument(
+        "--num-envs",
+        type=_positive_ints,
+        default=[1, 64, 256, 1024],
+        help="comma-separated batch sizes (default 1,64,256,1024)",
+    )
+    p.add_argument(
+        "--n-aircraft",
+        type=_positive_ints,
+        default=[8, 45],
+        help="comma-separated aircraft counts (default 8,45)",
+    )
+    p.add_argument("--steps", type=int, default=20, help="steps per timed block")
+    p.add_argument("--repeats", type=int, default=5, help="timed blocks; medians are quoted")
+    p.add_argument("--warmup", type=int, default=30, help="steps flown before timing")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None, help="also write the results to this JSON file")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="print a cProfile of env.step at the first E and N instead",
+    )
+    args = p.parse_args(argv)
+    for name in ("steps", "repeats", "threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name}={getattr(args, name)}: expected an integer >= 1")
+    if args.warmup < 0:
+        p.error(f"--warmup={args.warmup}: expected an integer >= 0")
+    torch.set_num_threads(args.threads)
+    np.random.seed(args.seed)
+    if args.profile:
+        print(profile_step(args.num_envs[0], args.n_aircraft[0]))
+        return 0
+    results = []
+    for n in args.n_aircraft:
+        for e in args.num_envs:
+            r = bench_point(
+                e, n, steps=args.steps, repeats=args.repeats, warmup=args.warmup, seed=args.seed
+            )
+            results.append(r)
+            print(
+                f"E={e:5d} N={n:3d}: env.step {r['ms']['env_step']:8.2f} ms, floor "
+                f"{r['ms']['floor_step']:.2f} ms, ratio {r['ratio_to_floor']['step']:.1f}",
+                file=sys.stderr,
+                flush=True,
+            )
+    print(_table(results))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"argv": sys.argv, "results": results}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
