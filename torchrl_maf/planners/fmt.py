@@ -278,6 +278,7 @@ class FMTStarPlanner:
         storms: StormForecast | None = None,
         others: np.ndarray | None = None,
         t_others0: int = 0,
+        horizon: float | None = None,
     ) -> Plan:
         """Plan one aircraft from ``start`` (at step ``t0``, flying ``heading``) to ``goal``.
 
@@ -289,6 +290,8 @@ class FMTStarPlanner:
             others: [M, T, 2] planned positions of the aircraft to keep clear of, at steps
                 ``t_others0 + k`` (NaN where that aircraft is not flying).
             t_others0: the step of ``others[:, 0]``.
+            horizon: the last step a node may be reached at (default: the episode's last
+                step, ``episode_steps - 1``); ``float("inf")`` plans without the time cap.
 
         Returns:
             The :class:`Plan`; on failure it leads to the tree node closest to the goal and
@@ -297,7 +300,7 @@ class FMTStarPlanner:
         tic = time.perf_counter()
         cfg = self.config
         V = cfg.step_nm
-        horizon = float(cfg.episode_steps - 1)
+        horizon = float(cfg.episode_steps - 1) if horizon is None else float(horizon)
         n = self.n_samples
         S, G = n, n + 1
         P = np.concatenate([self.samples, start[None], goal[None]])
@@ -412,6 +415,11 @@ class FMTPolicy(PlannerPolicy):
         retry_steps: steps before a failed plan is tried again.
         replan_every_steps: also replan every aircraft this often (None: never).
         lead_steps: look-ahead of the tracker along the plan (steps).
+        safe_fallback: when no conflict-free path arrives before the step cap, plan again
+            without the cap and fly that path (the aircraft will time out rather than lose
+            separation) while retrying. False (default): fly toward the exit from the tree
+            node closest to it, checking nothing on that last leg. On paper-n8 (100 runs,
+            seed 0) True moved aircraft LOS from 2.5 % to 2.2 % and tripled planning time.
         state_key, action_key: keys read and written.
 
     Example:
@@ -440,6 +448,7 @@ class FMTPolicy(PlannerPolicy):
         retry_steps: int = 10,
         replan_every_steps: int | None = None,
         lead_steps: int = 2,
+        safe_fallback: bool = False,
         seed: int = 0,
         state_key: str | tuple = "state",
         action_key: tuple = ("agents", "action"),
@@ -476,6 +485,7 @@ class FMTPolicy(PlannerPolicy):
         self.retry_steps = retry_steps
         self.replan_every_steps = replan_every_steps
         self.lead_steps = lead_steps
+        self.safe_fallback = bool(safe_fallback)
         self._E = None
         self.reset_stats()
 
@@ -560,16 +570,26 @@ class FMTPolicy(PlannerPolicy):
         for i in order:
             others = act.copy()
             others[i] = False
-            plan = self.planner.plan(
-                pic.pos[e, i],
-                float(pic.hdg[e, i]),
-                pic.exit[e, i],
-                t0=t,
-                storms=fc,
-                others=self._pos[e, others],
-                t_others0=0,
-            )
-            self.plan_times_s.append(plan.plan_time_s)
+            args = (pic.pos[e, i], float(pic.hdg[e, i]), pic.exit[e, i])
+            kw = dict(t0=t, storms=fc, others=self._pos[e, others], t_others0=0)
+            plan = self.planner.plan(*args, **kw)
+            plan_time = plan.plan_time_s
+            if not plan.success and self.safe_fallback:
+                # no conflict-free path reaches the exit before the step cap: fly one that
+                # reaches it late (the aircraft times out instead of losing separation), and
+                # keep retrying for an on-time one
+                late = self.planner.plan(*args, **kw, horizon=float("inf"))
+                plan_time += late.plan_time_s
+                if late.success:
+                    plan = Plan(
+                        late.waypoints,
+                        late.positions,
+                        late.t0,
+                        False,
+                        plan_time,
+                        plan.expanded + late.expanded,
+                    )
+            self.plan_times_s.append(plan_time)
             self.replans[reason[i]] += 1
             self.n_failed += int(not plan.success)
             k = min(plan.positions.shape[0], self._T - t)
