@@ -204,3 +204,22 @@ def test_iddpg_learns_on_paper_n4(tmp_path):
     )
     rows = read_progress(tmp_path)
     assert res["eval"]["reached"] > max(0.3, rows[0]["reached"])
+
+
+def test_plot_curves_overlays_runs(tmp_path):
+    from torchrl_maf.plotting import plot_curves
+    from torchrl_maf.training import RunLogger
+
+    for name in ("a", "b"):
+        log = RunLogger(tmp_path / name, backend="none")
+        for i in range(4):
+            row = {"episodes": 10 * i, "episode_reward": -i, "los": 0.05}
+            if i == 3:
+                row["eval_los"] = 0.02  # evaluation columns appear later: the CSV widens
+            log.log(row, step=i)
+    assert read_progress(tmp_path / "a")[-1]["eval_los"] == 0.02
+    assert math.isnan(read_progress(tmp_path / "a")[0]["eval_los"])
+    out = plot_curves([tmp_path / "a", tmp_path / "b"], out=tmp_path / "both.png")
+    assert out.stat().st_size > 1000
+    with pytest.raises(ValueError, match="out=PATH"):
+        plot_curves([tmp_path / "a", tmp_path / "b"])
