@@ -607,7 +607,7 @@ class FMTPolicy(PlannerPolicy):
             self._alloc(E, N)
         for e in range(E):
             t = int(pic.t[e])
-            if t == 0 or t < self._last_t[e]:
+            if t < self._last_t[e]:  # the step count went back: that scenario was reset
                 self._reset_env(e)
             self._last_t[e] = t
             if pic.active[e].any():
