@@ -322,3 +322,18 @@ def test_out_of_range_actions_are_clipped():
 def test_bad_num_envs():
     with pytest.raises(ValueError, match="num_envs=0"):
         AirspaceSim(num_envs=0)
+
+
+def test_observe_a_subset_of_the_scenarios():
+    sim = AirspaceSim(preset_config("paper-n8"), num_envs=5, seed=0)
+    sim.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        sim.step(rng.uniform(-1, 1, (5, 8)))
+    full = sim.observe()
+    rows = sim.observe(np.array([3, 0]))
+    by_mask = sim.observe(np.array([True, False, False, True, False]))
+    for k, v in full.items():
+        np.testing.assert_array_equal(rows[k], v[[3, 0]])
+        np.testing.assert_array_equal(by_mask[k], v[[0, 3]])
+    assert sim.E == 5 and sim.pos.shape[0] == 5  # the sim itself is untouched

@@ -167,7 +167,13 @@ class AirspaceSim:
             self._load(e, sc)
         self.t[idx] = 0
         self._enter(idx)
-        self._update_storm_dist()
+        if self.S and idx.size:
+            # only the restarted scenarios: the others keep their (unchanged) distances
+            if idx.size == self.E:
+                self._update_storm_dist()
+            else:
+                self.storm_dist = self.storm_dist.copy()
+                self.storm_dist[idx] = self._subset(idx)._storm_dist()
 
     def _load(self, e: int, sc: Scenario) -> None:
         self.entry[e] = sc.entry
@@ -318,11 +324,28 @@ class AirspaceSim:
         r2 += ry * ry
         return (qx, qy), r2, sn, cs
 
-    def _update_storm_dist(self, frame: tuple | None = None) -> None:
-        if self.S == 0:
-            return
-        q = (frame or self._storm_frame())[0]
-        self.storm_dist = ellipse_distance(q, self.s_a[:, None, :], self.s_b[:, None, :])
+    def _storm_dist(self) -> np.ndarray:
+        """[E, N, S] distance (NM) of every aircraft to every storm ellipse (0 inside)."""
+        q = self._storm_frame()[0]
+        return ellipse_distance(q, self.s_a[:, None, :], self.s_b[:, None, :])
+
+    def _update_storm_dist(self) -> None:
+        if self.S:
+            self.storm_dist = self._storm_dist()
+
+    #: per-scenario arrays (first axis E): what a subset of the scenarios consists of
+    _PER_ENV = ("t", "pos", "hdg", "entry", "exit", "entry_step", "outcome", "active",
+                "first_violation", "flown_nm", "heading_changes", "s_c0", "s_v", "s_a", "s_b",
+                "s_ang", "storm_dist")
+
+    def _subset(self, idx: np.ndarray) -> AirspaceSim:
+        """A detached copy of the scenarios ``idx``: same config, their state only."""
+        sub = object.__new__(type(self))
+        sub.__dict__.update(self.__dict__)
+        for name in self._PER_ENV:
+            setattr(sub, name, getattr(self, name)[idx])
+        sub.E = int(len(idx))
+        return sub
 
     def candidate_bin(self, action: np.ndarray) -> np.ndarray:
         """[E, N] mask bin of the heading each action leads to from the current heading."""
@@ -567,9 +590,18 @@ class AirspaceSim:
                 flat[rows, j] = np.inf  # an exhausted row keeps returning inf: absent
         return idx.reshape(d.shape[:-1] + (k,)), val.reshape(d.shape[:-1] + (k,))
 
-    def observe(self) -> dict[str, np.ndarray]:
+    def observe(self, envs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Local observations [E, N, obs_dim], the action mask [E, N, B], the global state
-        [E, state_dim] and the per-aircraft active flag [E, N] (all float32 but ``active``)."""
+        [E, state_dim] and the per-aircraft active flag [E, N] (all float32 but ``active``).
+
+        Args:
+            envs: if given, indices (or a boolean mask [E]) of the scenarios to observe; the
+                arrays then have that many rows instead of E (e.g. after a partial reset).
+        """
+        if envs is not None:
+            idx = np.asarray(envs)
+            idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64)
+            return self._subset(idx).observe()
         cfg = self.cfg
         E, N, S = self.E, self.N, self.S
         w, h = cfg.size_nm

@@ -133,19 +133,28 @@ def bench_point(
     floor = FloorEnv(ref=env)
     gen = torch.Generator().manual_seed(seed)
     shape = env.action_spec[GROUP, "action"].shape
-    action = (torch.rand(shape, generator=gen) * 0.6 - 0.3).float()  # gentle turns
-    a_np = action[..., 0].double().numpy()
+    # a bank of gentle random turns, cycled: headings wander a little, and scenarios end at
+    # different times by reaching exits, LOS or the cap (a fixed action would fly circles and
+    # time every scenario out at once)
+    bank = [(torch.rand(shape, generator=gen) * 0.6 - 0.3).float() for _ in range(16)]
+    bank_np = [a[..., 0].double().numpy() for a in bank]
+    tick = [0]
+
+    def action():
+        tick[0] += 1
+        return bank[tick[0] % len(bank)]
 
     td = env.reset()
-    td[GROUP, "action"] = action
+    td[GROUP, "action"] = action()
     for _ in range(warmup):  # aircraft in the air, conflicts and storms around them
         _, td = env.step_and_maybe_reset(td)
-        td[GROUP, "action"] = action
+        td[GROUP, "action"] = action()
     state = {"env": td, "floor": floor.reset()}
-    state["floor"][GROUP, "action"] = action.clone()
+    state["floor"][GROUP, "action"] = action().clone()
 
     def step(e, key):
         def f():
+            state[key][GROUP, "action"] = action()
             e.step(state[key])
 
         return f
@@ -153,7 +162,7 @@ def bench_point(
     def step_reset(e, key):
         def f():
             _, nxt = e.step_and_maybe_reset(state[key])
-            nxt[GROUP, "action"] = action
+            nxt[GROUP, "action"] = action()
             state[key] = nxt
 
         return f
@@ -164,7 +173,7 @@ def bench_point(
         "env_step_and_maybe_reset": step_reset(env, "env"),
         "floor_step": step(floor, "floor"),
         "floor_step_and_maybe_reset": step_reset(floor, "floor"),
-        "sim_step": lambda: sim.step(a_np),
+        "sim_step": lambda: sim.step(bank_np[tick[0] % len(bank)]),
         "sim_observe": sim.observe,
         "sim_action_mask": sim.action_mask,
         "sim_probes": sim.probes,
