@@ -20,7 +20,8 @@ import torch
 from tensordict.nn import TensorDictSequential
 
 from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.filters import FILTERS, make_filter
+from torchrl_maf.filters import FILTERS, bin_window, filter_targets, make_filter
+from torchrl_maf.filters.geometry import heading_deg
 
 try:  # the evaluation helper's baseline, if installed
     from torchrl_maf.planners import StraightLinePolicy
@@ -48,38 +49,75 @@ def straight_line(config):
 
 def fly(filter_name: str, *, runs: int, seed: int, preset: str) -> dict:
     env = StormAirspaceEnv(preset=preset, num_envs=runs, seed=seed)
-    filt = make_filter(filter_name, config=env.config)
-    policy = TensorDictSequential(straight_line(env.config), filt)
+    cfg = env.config
+    filt = make_filter(filter_name, config=cfg)
+    policy = TensorDictSequential(straight_line(cfg), filt)
+    E, N = runs, cfg.n_aircraft
+    # per aircraft: decisions, decisions the filter changed, decisions in the last 5 with no
+    # safe bin within the turn limit, and whether the last flown candidate bin was safe
+    n_dec = np.zeros((E, N), int)
+    n_chg = np.zeros((E, N), int)
+    recent_nosafe = np.zeros((E, N, 5), bool)
+    last_safe = np.zeros((E, N), bool)
     td = env.reset()
-    changed, decisions = 0.0, 0
     t0 = time.perf_counter()
     with torch.no_grad():
         while not env.sim.done.all():
             td = policy(td)
-            act = td["agents", "active"][..., 0]
-            diff = (td["agents", "action"] - td["agents", "action_raw"].clamp(-1, 1)).abs()[..., 0]
-            changed += float((diff[act] > 1e-3).sum())
-            decisions += int(act.sum())
+            act = env.sim.active.copy()
+            a, raw = td["agents", "action"], td["agents", "action_raw"].clamp(-1, 1)
+            w = bin_window(
+                heading_deg(td["agents", "observation"]),
+                td["agents", "action_mask"],
+                cfg.max_turn_deg,
+            )
+            tg = filter_targets(a, w, margin=0.0)
+            chg = ((a - raw).abs() > 1e-3)[..., 0].numpy()
+            n_dec += act
+            n_chg += act & chg
+            recent_nosafe = np.where(
+                act[..., None],
+                np.concatenate([recent_nosafe[..., 1:], (~tg.has_safe).numpy()], -1),
+                recent_nosafe,
+            )
+            last_safe = np.where(act, (tg.cls[..., 0] > 0).numpy(), last_safe)
             td = env.step(td)["next"]
     wall = time.perf_counter() - t0
     m = env.sim.metrics()
-    oc = m["outcome"].reshape(-1)
-    n = oc.size
-    reached = m["outcome"] == 1
+    oc = m["outcome"]
+    reached = oc == 1
     ratio = (m["flown_nm"] / m["straight_nm"])[reached]
+    los = (oc == 2) | (oc == 3)
+    left = oc == 4
+    d_exit = np.hypot(*(env.sim.exit - env.sim.pos).transpose(2, 0, 1))
+    f = lambda x: float(x.mean())  # noqa: E731
     return {
         "filter": filter_name,
         "runs": runs,
-        "aircraft": int(n),
-        "reached": float((oc == 1).mean()),
-        "aircraft_los": float((oc == 2).mean()),
-        "storm_los": float((oc == 3).mean()),
-        "left": float((oc == 4).mean()),
-        "timeout": float((oc == 5).mean()),
+        "aircraft": int(oc.size),
+        "reached": f(oc == 1),
+        "aircraft_los": f(oc == 2),
+        "storm_los": f(oc == 3),
+        "left": f(oc == 4),
+        "timeout": f(oc == 5),
         "distance_ratio_mean": float(ratio.mean()),
         "distance_ratio_sd": float(ratio.std()),
-        "changed_decisions": changed / max(decisions, 1),
+        "changed_decisions": float(n_chg.sum() / max(n_dec.sum(), 1)),
         "wall_s": wall,
+        # where the losses come from (counts of aircraft)
+        "los": int(los.sum()),
+        "los_before_any_decision": int((los & (n_dec == 0)).sum()),
+        "los_no_safe_bin_in_last5": int((los & (n_dec > 0) & recent_nosafe.any(-1)).sum()),
+        "los_after_safe_decision": int(
+            (los & (n_dec > 0) & ~recent_nosafe.any(-1) & last_safe).sum()
+        ),
+        "left_changed_share": float((n_chg[left] / np.maximum(n_dec[left], 1)).mean())
+        if left.any()
+        else float("nan"),
+        "others_changed_share": float((n_chg[~left] / np.maximum(n_dec[~left], 1)).mean()),
+        "left_exit_distance_median_nm": float(np.median(d_exit[left]))
+        if left.any()
+        else float("nan"),
     }
 
 
@@ -115,6 +153,21 @@ def main(argv=None) -> int:
             f"{100 * r['left']:.1f} / {100 * r['timeout']:.1f} % | "
             f"{r['distance_ratio_mean']:.3f} +- {r['distance_ratio_sd']:.3f} | "
             f"{100 * r['changed_decisions']:.1f} % |"
+        )
+    print()
+    print(
+        "| filter | LOS aircraft | before any decision | no safe bin in last 5 decisions | "
+        "after a decision the mask called safe | other | left: decisions changed (others) | "
+        "left: median NM to exit |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['filter']} | {r['los']} | {r['los_before_any_decision']} | "
+            f"{r['los_no_safe_bin_in_last5']} | {r['los_after_safe_decision']} | "
+            f"{r['los'] - r['los_before_any_decision'] - r['los_no_safe_bin_in_last5'] - r['los_after_safe_decision']} | "
+            f"{100 * r['left_changed_share']:.0f} % ({100 * r['others_changed_share']:.0f} %) | "
+            f"{r['left_exit_distance_median_nm']:.0f} |"
         )
     if args.json:
         with open(args.json, "w") as f:
