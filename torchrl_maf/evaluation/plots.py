@@ -70,7 +70,7 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
     runs = sorted({r.n_runs for r in results})
     fig.suptitle(f"Outcome per aircraft, {'/'.join(map(str, runs))} runs per setting")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -97,7 +97,7 @@ def plot_sigma_sweep(rows: list[EvaluationResult], path: Path, title: str) -> Pa
     a2.grid(alpha=0.3)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -210,10 +210,27 @@ def plot_trajectories(
         "start to end, dashed: buffer at the end)",
         fontsize=9,
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _pick_run(rows: list[EvaluationResult]) -> str | None:
+    """Of the runs every method recorded, the one where the first method (in table order)
+    has the most failed flights: a scenario where avoidance matters. Ties: the lowest."""
+    from .report import _order
+
+    rows = sorted(rows, key=lambda r: _order(r.method))
+    runs = set.intersection(*(set(r.extra.get("trajectories", {})) for r in rows))
+    if not runs:
+        return None
+
+    def failures(run: str) -> tuple:
+        outcome = rows[0].extra["trajectories"][run]["outcome"]
+        return (sum(o != 1 for o in outcome), -int(run))
+
+    return max(runs, key=failures)
 
 
 def draw_figures(
@@ -238,11 +255,7 @@ def draw_figures(
         title = f"{method_label(method)} on {setting}: position noise sweep"
         figs.append((title, plot_sigma_sweep(rows, out / name, title)))
     presets = sorted(
-        {
-            r.preset
-            for r in results
-            if r.preset and r.sigma == 0 and "0" in r.extra.get("trajectories", {})
-        }
+        {r.preset for r in results if r.preset and r.sigma == 0 and r.extra.get("trajectories")}
     )
     if trajectory_preset is None and presets:
         # the setting flown by the most methods (ties: the most aircraft)
@@ -253,8 +266,18 @@ def draw_figures(
         trajectory_preset = max(presets, key=score)
     if trajectory_preset is not None:
         rows = [r for r in results if r.preset == trajectory_preset and r.sigma == 0]
-        title = f"Run 0 of {trajectory_preset}, seed {rows[0].seed if rows else '?'}"
-        p = plot_trajectories(rows, out / f"trajectories__{trajectory_preset}.png", title)
-        if p is not None:
-            figs.append((title + ": the same scenario flown by each method", p))
+        run = _pick_run(rows) if rows else None
+        if run is not None:
+            title = f"Run {run} of {trajectory_preset}, seed {rows[0].seed}"
+            p = plot_trajectories(
+                rows, out / f"trajectories__{trajectory_preset}.png", title, run=run
+            )
+            if p is not None:
+                figs.append(
+                    (
+                        title + ": the same scenario flown by each method (of the "
+                        "recorded runs, the one where the first method fails most)",
+                        p,
+                    )
+                )
     return figs

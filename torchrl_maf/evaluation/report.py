@@ -355,10 +355,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--title", default="Evaluation report")
     p.add_argument("--intro", default="", help="a paragraph under the title")
+    p.add_argument("--intro-file", default=None, help="Markdown put under the title")
     p.add_argument("--trajectory-preset", default=None)
     args = p.parse_args(argv)
     out = Path(args.out)
     try:
+        intro = args.intro
+        if args.intro_file is not None:
+            f = Path(args.intro_file)
+            if not f.is_file():
+                raise ValueError(f"--intro-file {str(f)!r} does not exist")
+            intro = (intro + "\n\n" + f.read_text().strip()).strip()
         results = load_results(args.inputs)
         figs = None if args.no_figures else Path(args.figures or out.with_suffix(""))
         text = render_report(
@@ -366,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             figures_dir=figs,
             relative_to=out.parent,
             title=args.title,
-            intro=args.intro,
+            intro=intro,
             trajectory_preset=args.trajectory_preset,
         )
     except ValueError as err:
