@@ -43,6 +43,22 @@ def _norm2(v: np.ndarray) -> np.ndarray:
     return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
 
 
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` for tall-skinny ``a`` [P, F] and small ``b`` [F, K], in row blocks.
+
+    Each block stays below OpenBLAS's multithreading threshold: on a loaded machine (or
+    beside torch's own threads) a threaded GEMM of these shapes runs tens of times slower
+    than the single-threaded one, and the single-threaded one is already memory-bound.
+    """
+    rows = max(1, 150_000 // max(1, a.shape[1] * b.shape[1]))
+    if a.shape[0] <= rows:
+        return a @ b
+    out = np.empty((a.shape[0], b.shape[1]), np.result_type(a, b))
+    for k in range(0, a.shape[0], rows):
+        np.matmul(a[k:k + rows], b, out=out[k:k + rows])
+    return out
+
+
 class AirspaceSim:
     """E independent storm-airspace scenarios of N aircraft, stepped together.
 
@@ -365,8 +381,8 @@ class AirspaceSim:
         np.subtract(h, y, out=walls[1, :, 0])
         walls[1, :, 1] = y
         walls[:, :, 2] = 1.0
-        t = walls[0] @ self._box_coef[0]
-        np.minimum(t, walls[1] @ self._box_coef[1], out=t)
+        t = _mm(walls[0], self._box_coef[0])
+        np.minimum(t, _mm(walls[1], self._box_coef[1]), out=t)
         return np.maximum(t, 0.0, out=t).reshape(E, N, -1)
 
     @staticmethod
@@ -458,11 +474,11 @@ class AirspaceSim:
             F[:, 0] = Dx * vx + Dy * vy
             F[:, 1] = Dx
             F[:, 2] = Dy
-            dv = F @ self._mask_lin[:3]
+            dv = _mm(F, self._mask_lin[:3])
             F[:, 0] = vx * vx + vy * vy + V * V
             F[:, 1] = vx
             F[:, 2] = vy
-            vr2 = F @ self._mask_lin[3:]
+            vr2 = _mm(F, self._mask_lin[3:])
             mark(e * N + i, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2,
                                                 R * R, T))
         # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
@@ -487,11 +503,11 @@ class AirspaceSim:
                 F = np.empty((e.size, 6), np.float32)
                 F[:, 0] = -(Q * Vs).sum(-1)
                 F[:, 1:3] = V * L
-                qw = F[:, :3] @ self._mask_poly[:3]
+                qw = _mm(F[:, :3], self._mask_poly[:3])
                 F[:, 0] = (Vs * Vs).sum(-1)
                 F[:, 1:3] = (-2 * V) * Lv
                 F[:, 3:] = (V * V) * G
-                ww = F @ self._mask_poly
+                ww = _mm(F, self._mask_poly)
                 dd = (Q * Q).sum(-1).astype(np.float32)
                 mark(e * N + i, self._closest_below(dd, qw, ww, 1.0, T))
         unsafe = unsafe.reshape(E, N, B)
@@ -529,7 +545,7 @@ class AirspaceSim:
         if e.size:
             # ray from the origin along u against the disc of radius r at D (ray_disc)
             dd = d2[e, i, j][:, None]
-            proj = np.stack([dx[e, i, j], dy[e, i, j]], -1) @ self._probe_u.T
+            proj = _mm(np.stack([dx[e, i, j], dy[e, i, j]], -1), self._probe_u.T)
             half = proj * proj
             np.subtract(dd, half, out=half)  # squared miss distance
             hit = half <= r2
@@ -551,8 +567,8 @@ class AirspaceSim:
                 Q, L, G = self._storm_pair_terms(
                     np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + g, self.s_b[e, s] + g, sn[e, s], cs[e, s])
                 # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
-                aa = np.maximum(G @ self._probe_quad, 1e-12)
-                bb = L @ self._probe_u.T
+                aa = np.maximum(_mm(G, self._probe_quad), 1e-12)
+                bb = _mm(L, self._probe_u.T)
                 c = (Q * Q).sum(-1) - 1.0
                 disc = bb * bb
                 disc -= aa * c[:, None]
