@@ -384,3 +384,26 @@ def test_filters_on_cuda(maf):
         assert out.device.type == "cuda"
     cpu = maf(_td((4, 8))).get(ACTION)
     torch.testing.assert_close(out.cpu(), cpu, atol=1e-4, rtol=0)
+
+
+@pytest.mark.slow
+def test_closed_loop_maf_cuts_losses_of_straight_line_flying():
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_maf.envs import StormAirspaceEnv
+    from torchrl_maf.planners import StraightLinePolicy
+
+    los = {}
+    for name in ("identity", "maf"):
+        env = StormAirspaceEnv(preset="paper-n8", num_envs=30, seed=0)
+        policy = TensorDictSequential(
+            StraightLinePolicy(config=env.config), make_filter(name, config=env.config)
+        )
+        td = env.reset()
+        with torch.no_grad():
+            while not env.sim.done.all():
+                td = env.step(policy(td))["next"]
+        oc = env.sim.outcome
+        los[name] = float(((oc == 2) | (oc == 3)).mean())
+    assert los["identity"] > 0.3  # straight lines do collide in this preset
+    assert los["maf"] < 0.5 * los["identity"], los
