@@ -1,0 +1,41 @@
+# recipes/mappo.py: TorchRL's own MAPPO / IPPO (ClipPPOLoss) on StormAirspaceEnv, as a
+# library baseline scored with the project's evaluation protocol. Override on the command
+# line, e.g.
+#   python -m torchrl_maf_recipes.mappo algorithm=ippo env.preset=paper-n4 iterations=200
+algorithm: mappo          # mappo: centralised critic on the global state; ippo: local critic
+
+env:
+  preset: paper-n8
+  n_envs: 32              # scenarios collected side by side
+  overrides: {}           # AirspaceConfig fields, e.g. +env.overrides.sigma=0.1
+
+network:
+  num_cells: 128
+  depth: 2
+
+ppo:
+  frames_per_batch: 9600  # env steps x scenarios per iteration (32 x 300)
+  epochs: 4
+  minibatch_size: 1600
+  lr: 3.0e-4
+  clip_epsilon: 0.2
+  entropy_coef: 1.0e-3
+  gamma: 0.95             # the paper's discount
+  lmbda: 0.9
+  max_grad_norm: 1.0
+
+iterations: 30            # total frames = iterations x frames_per_batch
+seed: 0
+torch_threads: 1
+
+eval:
+  runs: 100               # final evaluation: the paper's 100 runs
+  seed: 1000
+
+run_dir: null             # null: hydra's output folder
+
+hydra:
+  run:
+    dir: runs/${algorithm}/${now:%Y%m%d-%H%M%S}
+  job:
+    chdir: false
