@@ -12,7 +12,7 @@ env:
   overrides: {}           # any other AirspaceConfig field, e.g. +env.overrides.sigma=0.2
 
 network:
-  num_cells: 256
+  num_cells: 128           # hidden width of actor and critics (x depth)
   depth: 2
 
 cost_limit: 0.01          # paper epsilon, on the per-aircraft LOS rate of finished aircraft
