@@ -2,8 +2,10 @@
 
 Every aircraft turns toward its exit (clipped to the turn limit; no avoidance of its own);
 the filter then changes that action, and the env flies it. 100 scenarios (one run each, all
-side by side in one batched env seeded once) are flown to the end; each aircraft ends in one
-outcome. Prints the markdown table of docs/results/filters.md.
+side by side in one batched env seeded once: the same scenarios and rates as
+``torchrl_maf.evaluation.evaluate(..., preset, n_runs=runs, seed=seed)``) are flown to the
+end; each aircraft ends in one outcome. It also traces where the losses come from. Prints
+the markdown tables of docs/results/filters.md.
 
     python benchmarks/filters_closed_loop.py                  # 100 runs, seed 0, all filters
     python benchmarks/filters_closed_loop.py --runs 20 --filters identity,maf
@@ -86,7 +88,8 @@ def fly(filter_name: str, *, runs: int, seed: int, preset: str) -> dict:
     m = env.sim.metrics()
     oc = m["outcome"]
     reached = oc == 1
-    ratio = (m["flown_nm"] / m["straight_nm"])[reached]
+    # as torchrl_maf.evaluation: the sim ends a flight within exit_radius_nm of the exit
+    ratio = (m["flown_nm"] / np.maximum(m["straight_nm"] - cfg.exit_radius_nm, 1e-9))[reached]
     los = (oc == 2) | (oc == 3)
     left = oc == 4
     d_exit = np.hypot(*(env.sim.exit - env.sim.pos).transpose(2, 0, 1))
