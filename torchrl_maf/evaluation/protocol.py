@@ -249,7 +249,7 @@ class EvaluationResult:
         if not path.is_file():
             raise ValueError(f"result file {str(path)!r} does not exist")
         try:
-            d = json.loads(path.read_text())
+            d = json.loads(path.read_text())  # NaN is read too, for files of other writers
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             raise ValueError(f"result file {str(path)!r} is not valid JSON: {err}") from None
         return cls.from_dict(d, where=f"result file {str(path)!r}")
@@ -257,13 +257,18 @@ class EvaluationResult:
     def summary(self) -> str:
         """One line: aircraft LOS / storm LOS / goal reach in %."""
         r = self.rates
+        d = self.distance_ratio
+        ratio = (
+            f"{d['mean']:.2f} +- {d['sd']:.2f}"
+            if d.get("n") and d.get("mean") is not None
+            else "n/a"
+        )
         return (
             f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} "
             f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
             f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
             f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
-            f"timeout {self.counts['timeout']}; distance ratio "
-            f"{self.distance_ratio['mean']:.2f} +- {self.distance_ratio['sd']:.2f})"
+            f"timeout {self.counts['timeout']}; distance ratio {ratio})"
         )
 
 
@@ -276,8 +281,9 @@ def _jsonable(x: Any) -> Any:
         return _jsonable(x.tolist())
     if isinstance(x, np.integer):
         return int(x)
-    if isinstance(x, np.floating):
-        return float(x)
+    if isinstance(x, (float, np.floating)):
+        # strict JSON has no NaN (e.g. the distance ratio when no aircraft reached)
+        return None if not math.isfinite(float(x)) else float(x)
     if isinstance(x, np.bool_):
         return bool(x)
     return x

@@ -1,0 +1,43 @@
+# recipes/maddpg.py: TorchRL's own MADDPG (centralised critic) / IDDPG-style independent
+# critics with DDPGLoss on StormAirspaceEnv, as a library baseline scored with the project's
+# evaluation protocol. Override on the command line, e.g.
+#   python -m torchrl_maf_recipes.maddpg critic=local env.preset=paper-n4 iterations=200
+critic: centralised       # centralised (MADDPG: every aircraft's obs and action) | local
+
+env:
+  preset: paper-n8
+  n_envs: 32
+  overrides: {}
+
+network:
+  num_cells: 128
+  depth: 2
+
+ddpg:
+  frames_per_batch: 3200  # 32 scenarios x 100 steps per iteration
+  updates_per_batch: 50
+  batch_size: 512         # the paper's batch
+  buffer_size: 100000     # the paper's buffer
+  lr_actor: 1.0e-4        # the paper's lr
+  lr_critic: 1.0e-3
+  gamma: 0.95             # the paper's discount
+  tau: 0.01               # the paper's soft update
+  noise_init: 1.0         # exploration noise 1 -> 0.03 as in the paper
+  noise_end: 0.03
+  noise_steps: 200000     # frames over which the noise anneals
+
+iterations: 60
+seed: 0
+torch_threads: 1
+
+eval:
+  runs: 100
+  seed: 1000
+
+run_dir: null
+
+hydra:
+  run:
+    dir: runs/maddpg_${critic}/${now:%Y%m%d-%H%M%S}
+  job:
+    chdir: false
