@@ -7,7 +7,7 @@ final score with the project's evaluation protocol (``eval.json`` in the run fol
 Unconstrained: the only safety signal is the reward's LOS penalties (paper Eq. 12).
 
     python -m torchrl_maf_recipes.mappo                       # MAPPO, paper-n8, ~30 iterations
-    python -m torchrl_maf_recipes.mappo algorithm=ippo env.preset=paper-n4 iterations=100
+    python -m torchrl_maf_recipes.mappo variant=ippo env.preset=paper-n4 iterations=100
 """
 
 from __future__ import annotations
@@ -112,15 +112,15 @@ class _StateToAgents(torch.nn.Module):
 
 
 def run(cfg: DictConfig) -> dict:
-    if cfg.algorithm not in ("mappo", "ippo"):
-        raise ValueError(f"algorithm={cfg.algorithm!r} is invalid: expected 'mappo' or 'ippo'")
+    if cfg.variant not in ("mappo", "ippo"):
+        raise ValueError(f"variant={cfg.variant!r} is invalid: expected 'mappo' or 'ippo'")
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_env(cfg, cfg.env.n_envs, cfg.seed)
     policy = make_policy(env, cfg)
-    critic = make_critic(env, cfg, centralised=cfg.algorithm == "mappo")
+    critic = make_critic(env, cfg, centralised=cfg.variant == "mappo")
     p = cfg.ppo
     collector = Collector(
         env,
@@ -195,7 +195,7 @@ def run(cfg: DictConfig) -> dict:
         config=OmegaConf.to_container(cfg.env.overrides, resolve=True) or None,
         n_runs=cfg.eval.runs,
         seed=cfg.eval.seed,
-        method=f"policy:{cfg.algorithm}",
+        method=f"policy:{cfg.variant}",
     )
     res.save(run_dir / "eval.json")
     torch.save(

@@ -1,8 +1,8 @@
 # recipes/mappo.py: TorchRL's own MAPPO / IPPO (ClipPPOLoss) on StormAirspaceEnv, as a
 # library baseline scored with the project's evaluation protocol. Override on the command
 # line, e.g.
-#   python -m torchrl_maf_recipes.mappo algorithm=ippo env.preset=paper-n4 iterations=200
-algorithm: mappo          # mappo: centralised critic on the global state; ippo: local critic
+#   python -m torchrl_maf_recipes.mappo variant=ippo env.preset=paper-n4 iterations=200
+variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
 
 env:
   preset: paper-n8
@@ -36,6 +36,6 @@ run_dir: null             # null: hydra's output folder
 
 hydra:
   run:
-    dir: runs/${algorithm}/${now:%Y%m%d-%H%M%S}
+    dir: runs/${variant}/${now:%Y%m%d-%H%M%S}
   job:
     chdir: false
