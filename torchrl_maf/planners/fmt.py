@@ -626,7 +626,8 @@ class FMTPolicy(PlannerPolicy):
         near = np.take_along_axis(idx, d.argmin(-1)[..., None], -1)[..., 0]
         tgt_i = np.minimum(near + self.lead_steps, np.maximum(self._end, 0))
         target = self._pos[ee[..., 0], nn[..., 0], tgt_i]
-        usable = np.isfinite(d).any(-1) & (tgt_i > near - 1) & np.isfinite(target).all(-1)
+        # past the end of its plan (or without one) an aircraft heads for its exit
+        usable = np.isfinite(d).any(-1) & np.isfinite(target).all(-1)
         target = np.where(usable[..., None], target, pic.exit)
         vec = target - pic.pos
         heading = np.arctan2(vec[..., 0], vec[..., 1])
