@@ -548,12 +548,15 @@ class FMTPolicy(PlannerPolicy):
         self._t_entry[e] = np.where(act & (self._t_entry[e] > t), t, self._t_entry[e])
         fc = self._forecast_of(pic, e)
         reason = np.full(self._N, "", dtype=object)
+        # the forecast the plans were made with: kept until the cells leave it
         old = self._forecast[e]
-        if old is not None and fc.center.shape[0]:
+        if old is None:
+            self._forecast[e] = fc
+        elif fc.center.shape[0]:
             err = np.hypot(*(old.at(np.array(t)) - fc.center).T).max()
             if err > self.forecast_tol_nm:
                 reason[act & self._has[e]] = "forecast"
-        self._forecast[e] = fc
+                self._forecast[e] = fc
         idx = np.clip(t, 0, self._T - 1)
         dev = np.hypot(*(pic.pos[e] - self._pos[e, :, idx]).T)
         dev = np.where(np.isnan(dev), 0.0, dev)
