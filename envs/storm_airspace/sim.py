@@ -43,6 +43,10 @@ def _norm2(v: np.ndarray) -> np.ndarray:
     return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
 
 
+#: pairs processed together in the mask and the probes (cache-sized [pairs, headings] blocks)
+_PAIR_BLOCK = 1024
+
+
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b`` for tall-skinny ``a`` [P, F] and small ``b`` [F, K], in row blocks.
 
@@ -463,8 +467,10 @@ class AirspaceSim:
         R = cfg.separation_nm + cfg.mask_margin_nm
         cand = alive[:, :, None] & self.active[:, None, :] & ~self._eye
         cand &= d2 < (cfg.probe_range_nm + R + V * T) ** 2
-        e, i, j = np.nonzero(cand)
-        if e.size:
+        # pairs in blocks: a block's [pairs, headings] temporaries stay in cache
+        e_, i_, j_ = np.nonzero(cand)
+        for lo in range(0, e_.size, _PAIR_BLOCK):
+            e, i, j = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, j_))
             Dx, Dy = dx[e, i, j], dy[e, i, j]
             hj = self.hdg[e, j]
             vx, vy = V * np.sin(hj), V * np.cos(hj)
@@ -488,8 +494,9 @@ class AirspaceSim:
             vs = self.s_v
             reach = cfg.probe_range_nm + self.s_a + grow + np.sqrt((vs * vs).sum(-1)) * T
             cand = alive[:, :, None] & (r2 < (reach * reach)[:, None, :])
-            e, i, s = np.nonzero(cand)
-            if e.size:
+            e_, i_, s_ = np.nonzero(cand)
+            for lo in range(0, e_.size, _PAIR_BLOCK):
+                e, i, s = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, s_))
                 sne, cse = sn[e, s], cs[e, s]
                 Q, L, G = self._storm_pair_terms(
                     np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + grow, self.s_b[e, s] + grow, sne, cse)
@@ -541,8 +548,9 @@ class AirspaceSim:
         r2 = cfg.separation_nm**2
         cand = self.active[:, None, :] & ~self._eye
         cand &= d2 < (rng_ + cfg.separation_nm) ** 2
-        e, i, j = np.nonzero(cand)
-        if e.size:
+        e_, i_, j_ = np.nonzero(cand)
+        for lo in range(0, e_.size, _PAIR_BLOCK):
+            e, i, j = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, j_))
             # ray from the origin along u against the disc of radius r at D (ray_disc)
             dd = d2[e, i, j][:, None]
             proj = _mm(np.stack([dx[e, i, j], dy[e, i, j]], -1), self._probe_u.T)
@@ -562,8 +570,9 @@ class AirspaceSim:
             q, rs2, sn, cs = sframe if sframe is not None else self._storm_frame()
             reach = rng_ + self.s_a + g
             cand = rs2 < (reach * reach)[:, None, :]
-            e, i, s = np.nonzero(cand)
-            if e.size:
+            e_, i_, s_ = np.nonzero(cand)
+            for lo in range(0, e_.size, _PAIR_BLOCK):
+                e, i, s = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, s_))
                 Q, L, G = self._storm_pair_terms(
                     np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + g, self.s_b[e, s] + g, sn[e, s], cs[e, s])
                 # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
