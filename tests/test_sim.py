@@ -337,3 +337,15 @@ def test_observe_a_subset_of_the_scenarios():
         np.testing.assert_array_equal(rows[k], v[[3, 0]])
         np.testing.assert_array_equal(by_mask[k], v[[0, 3]])
     assert sim.E == 5 and sim.pos.shape[0] == 5  # the sim itself is untouched
+
+
+def test_reset_leaves_arrays_handed_out_before_intact():
+    # the TorchRL env wraps sim arrays zero-copy; a reset must not rewrite the last outcomes
+    sim = _parallel_pair(4.0)
+    sim.step(zeros(sim))
+    outcome, active, t = sim.outcome, sim.active, sim.t
+    kept = outcome.copy(), active.copy(), t.copy()
+    sim.reset()
+    for before, now in zip((outcome, active, t), kept, strict=True):
+        np.testing.assert_array_equal(before, now)
+    assert np.all(sim.outcome == FLYING) and sim.t[0] == 0
