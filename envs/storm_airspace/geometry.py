@@ -151,8 +151,14 @@ def ray_ellipse(q0: np.ndarray, w: np.ndarray) -> np.ndarray:
 def ray_box(p: np.ndarray, u: np.ndarray, w: float, h: float) -> np.ndarray:
     """Distance along unit rays ``u`` from points ``p`` (inside the box) to its boundary."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        tx = np.where(u[..., 0] > 1e-12, (w - p[..., 0]) / u[..., 0],
-                      np.where(u[..., 0] < -1e-12, -p[..., 0] / u[..., 0], np.inf))
-        ty = np.where(u[..., 1] > 1e-12, (h - p[..., 1]) / u[..., 1],
-                      np.where(u[..., 1] < -1e-12, -p[..., 1] / u[..., 1], np.inf))
+        tx = np.where(
+            u[..., 0] > 1e-12,
+            (w - p[..., 0]) / u[..., 0],
+            np.where(u[..., 0] < -1e-12, -p[..., 0] / u[..., 0], np.inf),
+        )
+        ty = np.where(
+            u[..., 1] > 1e-12,
+            (h - p[..., 1]) / u[..., 1],
+            np.where(u[..., 1] < -1e-12, -p[..., 1] / u[..., 1], np.inf),
+        )
     return np.maximum(np.minimum(tx, ty), 0.0)

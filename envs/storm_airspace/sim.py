@@ -26,10 +26,17 @@ FLYING, REACHED, AIRCRAFT_LOS, STORM_LOS, LEFT, TIMEOUT = range(6)
 def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
     """Named slices of the local observation vector (see docs/environment.md)."""
     parts = [
-        ("position", 2), ("heading", 2), ("speed", 1), ("exit_vector", 2), ("exit_distance", 1),
-        ("exit_bearing_rel", 2), ("probes", cfg.n_probes),
-        ("storms", 10 * cfg.n_obs_storms), ("aircraft", 6 * cfg.n_obs_aircraft),
-        ("time", 1), ("active", 1),
+        ("position", 2),
+        ("heading", 2),
+        ("speed", 1),
+        ("exit_vector", 2),
+        ("exit_distance", 1),
+        ("exit_bearing_rel", 2),
+        ("probes", cfg.n_probes),
+        ("storms", 10 * cfg.n_obs_storms),
+        ("aircraft", 6 * cfg.n_obs_aircraft),
+        ("time", 1),
+        ("active", 1),
     ]
     out, i = {}, 0
     for name, n in parts:
@@ -59,7 +66,7 @@ def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return a @ b
     out = np.empty((a.shape[0], b.shape[1]), np.result_type(a, b))
     for k in range(0, a.shape[0], rows):
-        np.matmul(a[k:k + rows], b, out=out[k:k + rows])
+        np.matmul(a[k : k + rows], b, out=out[k : k + rows])
     return out
 
 
@@ -134,10 +141,12 @@ class AirspaceSim:
         # (1, -2V ux, -2V uy) for aircraft pairs, (1, ux, uy, ux^2, ux uy, uy^2) for storms
         mu, V = self._mask_u, config.step_nm
         one = np.ones(mu.shape[0])
-        self._mask_lin = np.stack([one, -V * mu[:, 0], -V * mu[:, 1],
-                                   one, -2 * V * mu[:, 0], -2 * V * mu[:, 1]]).astype(np.float32)
-        self._mask_poly = np.stack([one, mu[:, 0], mu[:, 1], mu[:, 0] ** 2, mu[:, 0] * mu[:, 1],
-                                    mu[:, 1] ** 2]).astype(np.float32)
+        self._mask_lin = np.stack(
+            [one, -V * mu[:, 0], -V * mu[:, 1], one, -2 * V * mu[:, 0], -2 * V * mu[:, 1]]
+        ).astype(np.float32)
+        self._mask_poly = np.stack(
+            [one, mu[:, 0], mu[:, 1], mu[:, 0] ** 2, mu[:, 0] * mu[:, 1], mu[:, 1] ** 2]
+        ).astype(np.float32)
         # per-heading quadratic features (ux^2, ux uy, uy^2) for the ellipse terms
         quad = lambda u: np.stack([u[:, 0] ** 2, u[:, 0] * u[:, 1], u[:, 1] ** 2])  # noqa: E731
         self._mask_quad = quad(self._mask_u)  # [3, B*M]
@@ -150,8 +159,15 @@ class AirspaceSim:
             with np.errstate(divide="ignore"):
                 inv = 1.0 / comp
             pos_, neg_ = comp > 1e-12, comp < -1e-12
-            coef.append(np.stack([np.where(pos_, inv, 0.0), np.where(neg_, -inv, 0.0),
-                                  np.where(pos_ | neg_, 0.0, 1e12)]))
+            coef.append(
+                np.stack(
+                    [
+                        np.where(pos_, inv, 0.0),
+                        np.where(neg_, -inv, 0.0),
+                        np.where(pos_ | neg_, 0.0, 1e12),
+                    ]
+                )
+            )
         self._box_coef = coef
 
     # ------------------------------------------------------------------ properties
@@ -183,7 +199,11 @@ class AirspaceSim:
         for name in ("outcome", "active", "first_violation", "t"):
             setattr(self, name, getattr(self, name).copy())
         for e in idx:
-            sc = self.scenario if self.scenario is not None else generate_scenario(self.cfg, self.rng)
+            sc = (
+                self.scenario
+                if self.scenario is not None
+                else generate_scenario(self.cfg, self.rng)
+            )
             self._load(e, sc)
         self.t[idx] = 0
         self._enter(idx)
@@ -276,8 +296,12 @@ class AirspaceSim:
         d_now = _norm2(self.exit - self.pos)
         reached = act & (d_now < cfg.exit_radius_nm) & ~los_ac & ~los_st
         w, h = cfg.size_nm
-        outside = (self.pos[..., 0] < 0) | (self.pos[..., 0] > w) | (self.pos[..., 1] < 0) | (
-            self.pos[..., 1] > h)
+        outside = (
+            (self.pos[..., 0] < 0)
+            | (self.pos[..., 0] > w)
+            | (self.pos[..., 1] < 0)
+            | (self.pos[..., 1] > h)
+        )
         left = act & outside & ~reached & ~los_ac & ~los_st
 
         # reward (paper Eq. 11-13) for the aircraft that flew this step
@@ -292,18 +316,22 @@ class AirspaceSim:
         # outcomes: violations first, then exit, then leaving the box, then the time cap
         viol = np.where(los_ac, AIRCRAFT_LOS, np.where(los_st, STORM_LOS, FLYING))
         self.first_violation = np.where(
-            (self.first_violation == FLYING) & (viol != FLYING), viol, self.first_violation)
+            (self.first_violation == FLYING) & (viol != FLYING), viol, self.first_violation
+        )
         end = np.full_like(self.outcome, FLYING)
         end = np.where(left, LEFT, end)
         end = np.where(reached, REACHED, end)
         if cfg.terminate_on_violation:
             end = np.where(viol != FLYING, viol, end)
-        timeout = (self.t >= cfg.episode_steps)[:, None] & (self.outcome == FLYING) & (end == FLYING)
+        timeout = (
+            (self.t >= cfg.episode_steps)[:, None] & (self.outcome == FLYING) & (end == FLYING)
+        )
         end = np.where(timeout, TIMEOUT, end)
         if not cfg.terminate_on_violation:
             # an aircraft that lost separation is counted by its first violation
-            end = np.where((end != FLYING) & (self.first_violation != FLYING),
-                           self.first_violation, end)
+            end = np.where(
+                (end != FLYING) & (self.first_violation != FLYING), self.first_violation, end
+            )
         ended = end != FLYING
         self.outcome = np.where(ended, end, self.outcome)
         self.active &= ~ended
@@ -354,9 +382,25 @@ class AirspaceSim:
             self.storm_dist = self._storm_dist()
 
     #: per-scenario arrays (first axis E): what a subset of the scenarios consists of
-    _PER_ENV = ("t", "pos", "hdg", "entry", "exit", "entry_step", "outcome", "active",
-                "first_violation", "flown_nm", "heading_changes", "s_c0", "s_v", "s_a", "s_b",
-                "s_ang", "storm_dist")
+    _PER_ENV = (
+        "t",
+        "pos",
+        "hdg",
+        "entry",
+        "exit",
+        "entry_step",
+        "outcome",
+        "active",
+        "first_violation",
+        "flown_nm",
+        "heading_changes",
+        "s_c0",
+        "s_v",
+        "s_a",
+        "s_b",
+        "s_ang",
+        "storm_dist",
+    )
 
     def _subset(self, idx: np.ndarray) -> AirspaceSim:
         """A detached copy of the scenarios ``idx``: same config, their state only."""
@@ -411,8 +455,10 @@ class AirspaceSim:
         qa, qb = Q[:, 0] * isa, Q[:, 1] * isb
         L = np.stack([qa * sn - qb * cs, qa * cs + qb * sn], -1)
         g0, g1 = isa * isa, isb * isb
-        G = np.stack([g0 * sn * sn + g1 * cs * cs, 2.0 * (g0 - g1) * sn * cs,
-                      g0 * cs * cs + g1 * sn * sn], -1)
+        G = np.stack(
+            [g0 * sn * sn + g1 * cs * cs, 2.0 * (g0 - g1) * sn * cs, g0 * cs * cs + g1 * sn * sn],
+            -1,
+        )
         return Q, L, G
 
     @staticmethod
@@ -470,7 +516,7 @@ class AirspaceSim:
         # pairs in blocks: a block's [pairs, headings] temporaries stay in cache
         e_, i_, j_ = np.nonzero(cand)
         for lo in range(0, e_.size, _PAIR_BLOCK):
-            e, i, j = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, j_))
+            e, i, j = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, j_))
             Dx, Dy = dx[e, i, j], dy[e, i, j]
             hj = self.hdg[e, j]
             vx, vy = V * np.sin(hj), V * np.cos(hj)
@@ -485,8 +531,7 @@ class AirspaceSim:
             F[:, 1] = vx
             F[:, 2] = vy
             vr2 = _mm(F, self._mask_lin[3:])
-            mark(e * N + i, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2,
-                                                R * R, T))
+            mark(e * N + i, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2, R * R, T))
         # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
         if self.S:
             grow = cfg.storm_buffer_nm + cfg.mask_margin_nm
@@ -496,17 +541,23 @@ class AirspaceSim:
             cand = alive[:, :, None] & (r2 < (reach * reach)[:, None, :])
             e_, i_, s_ = np.nonzero(cand)
             for lo in range(0, e_.size, _PAIR_BLOCK):
-                e, i, s = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, s_))
+                e, i, s = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, s_))
                 sne, cse = sn[e, s], cs[e, s]
                 Q, L, G = self._storm_pair_terms(
-                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + grow, self.s_b[e, s] + grow, sne, cse)
+                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1),
+                    self.s_a[e, s] + grow,
+                    self.s_b[e, s] + grow,
+                    sne,
+                    cse,
+                )
                 # storm velocity in the storm frame; with W(u) the unit-frame image of u and
                 # Vs that of the storm velocity, the relative motion is V W(u) - Vs:
                 # Q.(V W - Vs) = V L.u - Q.Vs, |V W - Vs|^2 = V^2 G.uu - 2 V Lv.u + |Vs|^2
                 vx, vy = vs[e, s, 0], vs[e, s, 1]
                 vf = np.stack([vx * sne + vy * cse, vy * sne - vx * cse], -1)
-                Vs, Lv, _ = self._storm_pair_terms(vf, self.s_a[e, s] + grow,
-                                                   self.s_b[e, s] + grow, sne, cse)
+                Vs, Lv, _ = self._storm_pair_terms(
+                    vf, self.s_a[e, s] + grow, self.s_b[e, s] + grow, sne, cse
+                )
                 F = np.empty((e.size, 6), np.float32)
                 F[:, 0] = -(Q * Vs).sum(-1)
                 F[:, 1:3] = V * L
@@ -550,7 +601,7 @@ class AirspaceSim:
         cand &= d2 < (rng_ + cfg.separation_nm) ** 2
         e_, i_, j_ = np.nonzero(cand)
         for lo in range(0, e_.size, _PAIR_BLOCK):
-            e, i, j = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, j_))
+            e, i, j = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, j_))
             # ray from the origin along u against the disc of radius r at D (ray_disc)
             dd = d2[e, i, j][:, None]
             proj = _mm(np.stack([dx[e, i, j], dy[e, i, j]], -1), self._probe_u.T)
@@ -572,9 +623,14 @@ class AirspaceSim:
             cand = rs2 < (reach * reach)[:, None, :]
             e_, i_, s_ = np.nonzero(cand)
             for lo in range(0, e_.size, _PAIR_BLOCK):
-                e, i, s = (v[lo:lo + _PAIR_BLOCK] for v in (e_, i_, s_))
+                e, i, s = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, s_))
                 Q, L, G = self._storm_pair_terms(
-                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1), self.s_a[e, s] + g, self.s_b[e, s] + g, sn[e, s], cs[e, s])
+                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1),
+                    self.s_a[e, s] + g,
+                    self.s_b[e, s] + g,
+                    sn[e, s],
+                    cs[e, s],
+                )
                 # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
                 aa = np.maximum(_mm(G, self._probe_quad), 1e-12)
                 bb = _mm(L, self._probe_u.T)
@@ -656,11 +712,17 @@ class AirspaceSim:
         ks = min(cfg.n_obs_storms, S)
         if ks:
             c = self.storm_center
-            table = np.concatenate([
-                c, self.s_v / cfg.step_nm * 4.0, (self.s_a / pr)[..., None],
-                (self.s_b / pr)[..., None], np.sin(2 * self.s_ang)[..., None],
-                np.cos(2 * self.s_ang)[..., None],
-            ], -1).reshape(E * S, 8)
+            table = np.concatenate(
+                [
+                    c,
+                    self.s_v / cfg.step_nm * 4.0,
+                    (self.s_a / pr)[..., None],
+                    (self.s_b / pr)[..., None],
+                    np.sin(2 * self.s_ang)[..., None],
+                    np.cos(2 * self.s_ang)[..., None],
+                ],
+                -1,
+            ).reshape(E * S, 8)
             order = np.argsort(self.storm_dist, axis=-1)[..., :ks]  # [E, N, ks]
             g = table[order + (np.arange(E) * S)[:, None, None]]  # [E, N, ks, 8]
             feat = np.zeros((E, N, cfg.n_obs_storms, 10), np.float32)
@@ -695,20 +757,31 @@ class AirspaceSim:
         obs[..., ly["active"]] = self.active[..., None]
         # global state: every aircraft and storm, for centralised critics
         state = np.zeros((E, self.state_dim), np.float32)
-        ac = np.concatenate([
-            pos_n, hv, to_exit / L, self.active[..., None],
-            ((self.outcome == FLYING) & ~self.active)[..., None],
-        ], -1)  # [E, N, 8]
+        ac = np.concatenate(
+            [
+                pos_n,
+                hv,
+                to_exit / L,
+                self.active[..., None],
+                ((self.outcome == FLYING) & ~self.active)[..., None],
+            ],
+            -1,
+        )  # [E, N, 8]
         state[:, : 8 * N] = ac.reshape(E, -1)
         if S:
             c = self.storm_center
-            st = np.concatenate([
-                np.stack([c[..., 0] / w, c[..., 1] / h], -1) * 2 - 1,
-                self.s_v / cfg.step_nm * 4.0,
-                (self.s_a / pr)[..., None], (self.s_b / pr)[..., None],
-                np.sin(2 * self.s_ang)[..., None], np.cos(2 * self.s_ang)[..., None],
-            ], -1)
-            state[:, 8 * N: 8 * N + 8 * S] = st.reshape(E, -1)
+            st = np.concatenate(
+                [
+                    np.stack([c[..., 0] / w, c[..., 1] / h], -1) * 2 - 1,
+                    self.s_v / cfg.step_nm * 4.0,
+                    (self.s_a / pr)[..., None],
+                    (self.s_b / pr)[..., None],
+                    np.sin(2 * self.s_ang)[..., None],
+                    np.cos(2 * self.s_ang)[..., None],
+                ],
+                -1,
+            )
+            state[:, 8 * N : 8 * N + 8 * S] = st.reshape(E, -1)
         state[:, -1] = self.t / cfg.episode_steps
         return {
             "observation": obs,
