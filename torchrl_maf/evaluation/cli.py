@@ -93,17 +93,21 @@ def main(argv: list[str] | None = None) -> int:
     for kind, name in settings:
         for sigma in sigmas:
             for m in methods:
-                res = evaluate(
-                    factories[m],
-                    preset=name if kind == "preset" else None,
-                    scenario=args.scenario if kind == "scenario" else None,
-                    n_runs=args.runs,
-                    seed=args.seed,
-                    sigma=sigma,
-                    max_batch=args.max_batch,
-                    method=m,
-                    record_runs=record,
-                )
+                try:
+                    res = evaluate(
+                        factories[m],
+                        preset=name if kind == "preset" else None,
+                        scenario=args.scenario if kind == "scenario" else None,
+                        n_runs=args.runs,
+                        seed=args.seed,
+                        sigma=sigma,
+                        max_batch=args.max_batch,
+                        method=m,
+                        record_runs=record,
+                    )
+                except ValueError as err:  # e.g. an unknown policy:NAME, a bad scenario file
+                    print(f"torchrl-maf evaluate: {m} on {name}: {err}", file=sys.stderr)
+                    return 2
                 path = res.save(out / result_filename(m, name, res.sigma))
                 print(f"{res.summary()}  [{res.timing['wall_s']:.1f} s] -> {path}", flush=True)
     return 0
