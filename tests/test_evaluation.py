@@ -185,6 +185,23 @@ def test_evaluate_cli_rejects_bad_method_names(tmp_path, capsys):
     assert not list(tmp_path.glob("*.json"))
 
 
+def test_evaluate_cli_reports_an_unknown_pretrained_policy(tmp_path, capsys):
+    rc = evaluate_main(
+        [
+            "--methods",
+            "policy:not-a-shipped-policy",
+            "--presets",
+            "paper-n4",
+            "--runs",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 2
+    assert "not-a-shipped-policy" in capsys.readouterr().err
+
+
 def test_save_load_round_trip(tmp_path, mvp_result):
     path = mvp_result.save(tmp_path / "sub" / "r.json")
     back = EvaluationResult.load(path)
