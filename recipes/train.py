@@ -39,6 +39,7 @@ from torchrl_maf.training import (
     make_filter,
     make_loss,
     make_networks,
+    penalise_leaving,
     rng_state,
     rollout_rates,
     save_checkpoint,
@@ -73,6 +74,8 @@ def check_config(cfg: DictConfig) -> None:
             f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
             "(a per-aircraft LOS rate)"
         )
+    if not (isinstance(cfg.leave_penalty, (int, float)) and cfg.leave_penalty >= 0):
+        raise ValueError(f"leave_penalty={cfg.leave_penalty!r} is invalid: expected a number >= 0")
     if cfg.logger.backend not in ("csv", "wandb", "none"):
         raise ValueError(
             f"logger.backend={cfg.logger.backend!r} is invalid; allowed: ['csv', 'wandb', 'none']"
@@ -235,6 +238,7 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         tracker.reset()  # the next batch starts from fresh scenarios
         if loss.use_cost and stats["aircraft_done"]:
             loss.lagrange.update(stats["los"])  # J_c: per-aircraft LOS rate (cost measure)
+        penalise_leaving(data, float(cfg.leave_penalty))  # after the stats: logs keep Eq. 12
         flat = data.reshape(-1)
         flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
         buffer.extend(flat.select(*keep, strict=False))

@@ -223,3 +223,29 @@ def test_plot_curves_overlays_runs(tmp_path):
     assert out.stat().st_size > 1000
     with pytest.raises(ValueError, match="out=PATH"):
         plot_curves([tmp_path / "a", tmp_path / "b"])
+
+
+def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
+    from tensordict import TensorDict
+
+    from torchrl_maf.training import penalise_leaving
+
+    flag = torch.tensor([[[False], [True], [False]]])
+    td = TensorDict(
+        {
+            ("agents", "done"): flag,
+            "next": TensorDict(
+                {
+                    ("agents", "outcome"): torch.tensor([[[4], [4], [1]]]),
+                    ("agents", "reward"): torch.ones(1, 3, 1),
+                },
+                [1],
+            ),
+        },
+        [1],
+    )
+    penalise_leaving(td, 10.0)
+    # only the aircraft that left in this step; one that left earlier or reached is untouched
+    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="leave_penalty"):
+        check_config(_cfg("leave_penalty=-1"))

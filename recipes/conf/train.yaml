@@ -15,6 +15,7 @@ network:
   num_cells: 128           # hidden width of actor and critics (x depth)
   depth: 2
 
+leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box
 cost_limit: 0.01          # paper epsilon, on the per-aircraft LOS rate of finished aircraft
 seed: 0
 torch_threads: 1          # 2-core CPU shared with the simulator: one thread each is fastest

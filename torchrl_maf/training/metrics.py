@@ -131,3 +131,20 @@ def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out
     if out_dir is not None:
         Path(out_dir, "eval.json").write_text(json.dumps(res.to_dict(), indent=1))
     return rates, res
+
+
+def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
+    """Subtract ``penalty`` from the reward of the step in which an aircraft left the airspace.
+
+    The Eq. 12 reward has no term for leaving the box, so ending the flight there stops the
+    per-step costs: a learner discovers that flying out early beats a long detour. The penalty
+    (the recipe's ``leave_penalty``, default the LOS weight 10) closes that exit. Applied to
+    the replayed data only; logged rewards stay the environment's.
+    """
+    if penalty == 0:
+        return batch
+    nxt = batch.get("next")
+    left = (nxt.get((GROUP, "outcome")) == 4) & ~batch.get((GROUP, "done"))
+    reward = nxt.get((GROUP, "reward"))
+    nxt.set((GROUP, "reward"), reward - penalty * left.to(reward.dtype))
+    return batch
