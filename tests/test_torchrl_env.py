@@ -235,3 +235,32 @@ def test_parallel_env_matches_serial_env():
     b = senv.rollout(5, break_when_any_done=False)
     assert a["agents", "observation"].shape == b["agents", "observation"].shape
     assert torch.equal(a[..., 0]["agents", "observation"], b[..., 0]["agents", "observation"])
+
+
+def test_floor_env_mirrors_the_layout_and_returns_zeros():
+    from torchrl_maf.envs.bench import FloorEnv
+
+    env = _env()
+    floor = FloorEnv(ref=env)
+    check_env_specs(floor)
+    td = floor.rand_step(floor.reset())
+    real = env.rand_step(env.reset())
+    assert set(td.keys(True, True)) == set(real.keys(True, True))
+    for key in td.keys(True, True):
+        assert td[key].shape == real[key].shape and td[key].dtype == real[key].dtype, key
+    assert td["next", "agents", "observation"].abs().sum() == 0
+
+
+def test_bench_env_command_writes_its_table_and_json(tmp_path, capsys):
+    import json
+
+    from torchrl_maf.envs.bench import main
+
+    out = tmp_path / "bench.json"
+    argv = ["--num-envs", "2", "--n-aircraft", "3", "--steps", "2", "--repeats", "1"]
+    assert main([*argv, "--warmup", "2", "--json", str(out)]) == 0
+    assert "| 2 | 3 |" in capsys.readouterr().out
+    (r,) = json.loads(out.read_text())["results"]
+    assert r["num_envs"] == 2 and r["ratio_to_floor"]["step"] > 0
+    with pytest.raises(SystemExit):
+        main(["--num-envs", "0"])

@@ -10,8 +10,9 @@ For each ``num_envs`` E and aircraft count N it times, in one process and interl
   action mask and the probes, so the report can say where the time goes.
 
 Every scenario is first flown for ``--warmup`` steps so that the aircraft are in the air.
-Numbers are medians over ``--repeats`` blocks of ``--steps`` steps; agent-steps per second is
-``E * N`` divided by the median time of one step. N = 8 uses the ``paper-n8`` preset, N = 45
+Numbers are medians over ``--repeats`` blocks of ``--steps`` steps (the fastest block is kept
+too, as a steadier estimate on a shared machine); agent-steps per second is ``E * N`` divided
+by the median time of one step. N = 8 uses the ``paper-n8`` preset, N = 45
 the ``scale-600`` preset (600 NM box); other N use the default 200 NM box.
 
     torchrl-maf bench env                                   # the full grid
@@ -185,12 +186,15 @@ def bench_point(
         if sim.done.all():  # the bare sim loops ran every scenario out: start again
             sim.reset()
     med = {k: statistics.median(v) for k, v in times.items()}
+    # the fastest block: on a shared machine the least disturbed, so the steadiest estimate
+    best = {k: min(v) for k, v in times.items()}
     agents = num_envs * n_aircraft
     return {
         "num_envs": num_envs,
         "n_aircraft": n_aircraft,
         "preset": PRESET_FOR_N.get(n_aircraft),
         "ms": {k: 1e3 * v for k, v in med.items()},
+        "ms_best": {k: 1e3 * v for k, v in best.items()},
         "agent_steps_per_s": {
             "env_step": agents / med["env_step"],
             "env_step_and_maybe_reset": agents / med["env_step_and_maybe_reset"],
@@ -199,6 +203,11 @@ def bench_point(
             "step": med["env_step"] / med["floor_step"],
             "step_and_maybe_reset": med["env_step_and_maybe_reset"]
             / med["floor_step_and_maybe_reset"],
+        },
+        "ratio_to_floor_best": {
+            "step": best["env_step"] / best["floor_step"],
+            "step_and_maybe_reset": best["env_step_and_maybe_reset"]
+            / best["floor_step_and_maybe_reset"],
         },
         "steps": steps,
         "repeats": repeats,
@@ -224,15 +233,17 @@ def profile_step(num_envs: int = 256, n_aircraft: int = 8, steps: int = 30, top:
 
 def _table(results: Sequence[dict]) -> str:
     head = (
-        "| E | N | env.step ms | floor ms | ratio | step+reset ratio | sim.step ms | "
-        "observe ms (mask, probes) | agent-steps/s (step) | agent-steps/s (step+reset) |"
+        "| E | N | env.step ms | floor ms | ratio | ratio (best blocks) | step+reset ratio | "
+        "sim.step ms | observe ms (mask, probes) | agent-steps/s (step) | "
+        "agent-steps/s (step+reset) |"
     )
-    rows = [head, "|" + "---|" * 10]
+    rows = [head, "|" + "---|" * 11]
     for r in results:
         ms = r["ms"]
         rows.append(
             f"| {r['num_envs']} | {r['n_aircraft']} | {ms['env_step']:.2f} | "
             f"{ms['floor_step']:.2f} | {r['ratio_to_floor']['step']:.1f} | "
+            f"{r['ratio_to_floor_best']['step']:.1f} | "
             f"{r['ratio_to_floor']['step_and_maybe_reset']:.1f} | {ms['sim_step']:.2f} | "
             f"{ms['sim_observe']:.2f} ({ms['sim_action_mask']:.2f}, {ms['sim_probes']:.2f}) | "
             f"{r['agent_steps_per_s']['env_step']:,.0f} | "
