@@ -234,20 +234,13 @@ def load_scenario(path: str | Path) -> Scenario:
 
 # ---------------------------------------------------------------------------- generation
 def _boundary_point(u: np.ndarray, w: float, h: float) -> np.ndarray:
-    """Points on the box boundary at perimeter fraction u in [0, 1)."""
+    """Points on the box boundary at perimeter fraction u in [0, 1): counter-clockwise from
+    the south-west corner (bottom, right, top, left). Clipped ramps instead of per-side masks:
+    this runs a few dozen times per scenario."""
     s = (u % 1.0) * 2 * (w + h)
-    out = np.empty(s.shape + (2,))
-    # bottom (y=0, x from 0..w), right, top (x from w..0), left
-    c1, c2, c3 = w, w + h, 2 * w + h
-    m = s < c1
-    out[m] = np.stack([s[m], np.zeros(m.sum())], -1)
-    m = (s >= c1) & (s < c2)
-    out[m] = np.stack([np.full(m.sum(), w), s[m] - c1], -1)
-    m = (s >= c2) & (s < c3)
-    out[m] = np.stack([w - (s[m] - c2), np.full(m.sum(), h)], -1)
-    m = s >= c3
-    out[m] = np.stack([np.zeros(m.sum()), h - (s[m] - c3)], -1)
-    return out
+    x = np.clip(s, 0.0, w) - np.clip(s - (w + h), 0.0, w)
+    y = np.clip(s - w, 0.0, h) - np.clip(s - (2 * w + h), 0.0, h)
+    return np.stack([x, y], -1)
 
 
 def _side(p: np.ndarray, w: float, h: float) -> np.ndarray:

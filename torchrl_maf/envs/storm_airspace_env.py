@@ -146,11 +146,26 @@ class StormAirspaceEnv(EnvBase):
         t = torch.from_numpy(np.ascontiguousarray(x))
         return t if self.device == torch.device("cpu") else t.to(self.device)
 
-    def _output(self, reward: np.ndarray | None = None, cost: np.ndarray | None = None) -> TensorDict:
+    def _output(
+        self,
+        reward: np.ndarray | None = None,
+        cost: np.ndarray | None = None,
+        envs: np.ndarray | None = None,
+    ) -> TensorDict:
         sim = self.sim
         E, N = self.num_envs, sim.N
-        o = sim.observe()
-        oc = sim.outcome
+        if envs is None or envs.all():
+            o = sim.observe()
+        else:
+            # a partial reset: TorchRL keeps only the reset rows, so observe just those
+            rows = np.flatnonzero(envs)
+            sub = sim.observe(envs=rows)
+            o = {}
+            for k, v in sub.items():
+                full = np.zeros((E,) + v.shape[1:], v.dtype)
+                full[rows] = v
+                o[k] = full
+        oc = sim.outcome.copy()  # never share memory with the simulator's arrays
         a_done = oc != 0
         a_trunc = oc == 5
         if cost is None:
@@ -189,7 +204,7 @@ class StormAirspaceEnv(EnvBase):
             if r is not None:
                 mask = r.reshape(self.num_envs, -1).any(-1).cpu().numpy()
         self.sim.reset(mask)
-        return self._output()
+        return self._output(envs=mask)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((GROUP, "action"))
