@@ -186,3 +186,25 @@ def test_safe_bins_never_lead_to_loss_of_separation_many_states():
     for seed in range(40, 600):
         safe, violated = _check_state(seed)
         assert not (safe & violated).any(), f"seed {seed}: a safe bin led to a LOS"
+
+
+def test_mask_boundary_marks_headings_that_leave_the_box():
+    """With mask_boundary, an aircraft 10 NM inside the west edge may not head west, while the
+    default mask (no boundary rule) leaves those bins safe."""
+    from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
+
+    sc = Scenario.from_dict(
+        {
+            "size_nm": [200, 200],
+            "aircraft": [{"entry": [10, 100], "exit": [200, 100], "entry_step": 0}],
+            "storms": [],
+        }
+    )
+    west = 270 // 30  # bin covering headings [270, 300)
+    east = 90 // 30
+    for flag, expect_west in ((False, 0.5), (True, 0.0)):
+        sim = AirspaceSim(AirspaceConfig(mask_boundary=flag), scenario=sc, seed=0)
+        sim.reset()
+        mask = sim.action_mask()[0, 0]
+        assert mask[west] == expect_west
+        assert mask[east] == 1.0

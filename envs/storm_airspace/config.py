@@ -61,6 +61,8 @@ class AirspaceConfig:
         mask_samples_per_bin: headings tested per mask bin (bin edges and interior, evenly).
         mask_margin_nm: extra distance (NM) added to separation and storm buffer in the mask's
             look-ahead, so the look-ahead errs on the safe side.
+        mask_boundary: also mark a bin unsafe when its straight look-ahead leaves the airspace
+            within ``probe_range_nm`` at a point more than half that from the exit.
         desired_buffer_deg: a safe bin is desired when its centre lies within this angle of
             the bearing to the exit.
         sigma: position noise; each step's displacement is multiplied by ``1 + u``,
@@ -97,6 +99,7 @@ class AirspaceConfig:
     probe_range_nm: float = 30.0
     mask_samples_per_bin: int = 3
     mask_margin_nm: float = 2.0
+    mask_boundary: bool = False
     desired_buffer_deg: float = 30.0
     sigma: float = 0.0
     entry_spread_steps: int = 40
@@ -198,6 +201,8 @@ class AirspaceConfig:
             if not isinstance(v, int) or v < 0:
                 raise _err(name, v, "expected an integer >= 0")
         rng("reward_weights", 0, 0, n=5)
+        if not isinstance(self.mask_boundary, bool):
+            raise _err("mask_boundary", self.mask_boundary, "expected True or False")
         if not isinstance(self.terminate_on_violation, bool):
             raise _err("terminate_on_violation", self.terminate_on_violation, "expected True or False")
         if self.entry_spread_steps >= self.episode_steps:

@@ -15,6 +15,7 @@ from .config import AirspaceConfig
 from .geometry import (
     ellipse_distance,
     heading_vec,
+    ray_box,
 )
 from .scenario import Scenario, generate_scenario
 
@@ -568,6 +569,8 @@ class AirspaceSim:
                 ww = _mm(F, self._mask_poly)
                 dd = (Q * Q).sum(-1).astype(np.float32)
                 mark(e * N + i, self._closest_below(dd, qw, ww, 1.0, T))
+        if cfg.mask_boundary:
+            self._mark_boundary(alive, unsafe)
         unsafe = unsafe.reshape(E, N, B)
         to_exit = self.exit - self.pos
         bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))  # (-180, 180]
@@ -578,6 +581,32 @@ class AirspaceSim:
         out = np.where(diff <= cfg.desired_buffer_deg, np.float32(1.0), np.float32(0.5))
         out[unsafe] = 0.0
         return out
+
+    def _mark_boundary(self, alive: np.ndarray, unsafe: np.ndarray) -> None:
+        """Mark bins whose straight look-ahead leaves the airspace far from the exit.
+
+        Leaving the box ends an aircraft as surely as a loss of separation, and without this
+        the nearest safe heading can slide along a storm's unsafe cone out of the box. A
+        sample heading is bad when its ray leaves the box within ``probe_range_nm`` at a
+        point more than ``probe_range_nm / 2`` from the aircraft's exit (so the approach to
+        an exit on the boundary stays open).
+        """
+        cfg = self.cfg
+        w, h = cfg.size_nm
+        pr = cfg.probe_range_nm
+        x, y = self.pos[..., 0], self.pos[..., 1]
+        edge = np.minimum(np.minimum(x, w - x), np.minimum(y, h - y))
+        rows = np.flatnonzero((alive & (edge < pr)).reshape(-1))
+        if rows.size == 0:
+            return
+        p = self.pos.reshape(-1, 2)[rows]
+        ex = self.exit.reshape(-1, 2)[rows]
+        u = self._mask_u  # [K, 2]
+        d = ray_box(p[:, None, :], u[None], w, h)  # [P, K]
+        hit = p[:, None, :] + d[..., None] * u[None]
+        far = ((hit - ex[:, None, :]) ** 2).sum(-1) > (0.5 * pr) ** 2
+        bad = ((d < pr) & far).reshape(rows.size, self.B, -1).any(-1)
+        unsafe[rows] |= bad
 
     # ------------------------------------------------------------------ probes
     def probes(self, _geo: tuple | None = None) -> np.ndarray:
