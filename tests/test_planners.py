@@ -246,3 +246,15 @@ def test_fmt_policy_replans_when_the_storm_forecast_changes():
     td.set("state", state)
     policy(td)
     assert policy.replans["forecast"] - before == int(td["agents", "active"].sum())
+
+
+def test_fmt_respects_the_time_cap_and_reports_failure():
+    cfg = AirspaceConfig(n_aircraft=1, n_storms=0)
+    planner = FMTStarPlanner(config=cfg, n_samples=500, seed=0)
+    start, goal = np.array([20.0, 100.0]), np.array([180.0, 100.0])  # 160 NM = 120 steps
+    late = planner.plan(start, np.pi / 2, goal, t0=0, horizon=100.0)
+    assert not late.success
+    # the fallback still leads toward the goal, from the tree node closest to it
+    assert np.hypot(*(late.waypoints[-1] - goal)) < 1e-9
+    assert planner.plan(start, np.pi / 2, goal, t0=0, horizon=float("inf")).success
+    assert planner.plan(start, np.pi / 2, goal, t0=0).success  # the default cap: 149 steps
