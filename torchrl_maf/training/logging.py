@@ -66,7 +66,11 @@ class RunLogger:
                     "['offline', 'online', 'disabled']"
                 )
             self.logger = WandbLogger(
-                exp_name=exp_name, save_dir=str(self.run_dir), project=project, mode=wandb_mode
+                exp_name=exp_name,
+                save_dir=str(self.run_dir),
+                project=project,
+                offline=wandb_mode == "offline",
+                mode=wandb_mode,
             )
 
     def log(self, row: dict[str, Any], step: int) -> None:
