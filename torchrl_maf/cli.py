@@ -16,6 +16,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("torchrl_maf.bench", "benchmarks: env, filter, train, eval"),
     "pretrain-filter": ("torchrl_maf_recipes.pretrain_filter", "pre-train MAF-Net (hydra)"),
     "train": ("torchrl_maf_recipes.train", "train IDDPG-MAF and baselines (hydra)"),
+    "train-mappo": ("torchrl_maf_recipes.mappo", "TorchRL's MAPPO / IPPO on the same env (hydra)"),
+    "train-maddpg": ("torchrl_maf_recipes.maddpg", "TorchRL's MADDPG on the same env (hydra)"),
     "evaluate": ("torchrl_maf.evaluation.cli", "score methods with the evaluation protocol"),
     "report": ("torchrl_maf.evaluation.report", "tables and figures from result JSONs"),
     "plot-curves": ("torchrl_maf.plotting", "learning curves of a training run"),
