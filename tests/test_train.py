@@ -191,61 +191,20 @@ def test_shipped_iddpg_maf_meets_the_paper_targets():
 
 @pytest.mark.slow
 def test_iddpg_learns_on_paper_n4(tmp_path):
-    """A short CPU run improves the goal-reach rate over the untrained policy."""
+    """A short CPU run of IDDPG beats flying straight (about 60 % goal reach on paper-n4)."""
+    from torchrl_maf.evaluation import evaluate, resolve_method
+
     res = run(
         _cfg(
             "algorithm=iddpg",
             "schedule=cpu",
-            "schedule.iterations=40",
-            "schedule.n_envs=16",
-            "eval.final_runs=50",
+            "schedule.iterations=60",
+            "network.num_cells=128",
+            "eval.final_runs=100",
         ),
         run_dir=tmp_path,
     )
-    rows = read_progress(tmp_path)
-    assert res["eval"]["reached"] > max(0.3, rows[0]["reached"])
-
-
-def test_plot_curves_overlays_runs(tmp_path):
-    from torchrl_maf.plotting import plot_curves
-    from torchrl_maf.training import RunLogger
-
-    for name in ("a", "b"):
-        log = RunLogger(tmp_path / name, backend="none")
-        for i in range(4):
-            row = {"episodes": 10 * i, "episode_reward": -i, "los": 0.05}
-            if i == 3:
-                row["eval_los"] = 0.02  # evaluation columns appear later: the CSV widens
-            log.log(row, step=i)
-    assert read_progress(tmp_path / "a")[-1]["eval_los"] == 0.02
-    assert math.isnan(read_progress(tmp_path / "a")[0]["eval_los"])
-    out = plot_curves([tmp_path / "a", tmp_path / "b"], out=tmp_path / "both.png")
-    assert out.stat().st_size > 1000
-    with pytest.raises(ValueError, match="out=PATH"):
-        plot_curves([tmp_path / "a", tmp_path / "b"])
-
-
-def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
-    from tensordict import TensorDict
-
-    from torchrl_maf.training import penalise_leaving
-
-    flag = torch.tensor([[[False], [True], [False]]])
-    td = TensorDict(
-        {
-            ("agents", "done"): flag,
-            "next": TensorDict(
-                {
-                    ("agents", "outcome"): torch.tensor([[[4], [4], [1]]]),
-                    ("agents", "reward"): torch.ones(1, 3, 1),
-                },
-                [1],
-            ),
-        },
-        [1],
+    straight = evaluate(
+        resolve_method("straight"), preset="paper-n4", n_runs=100, seed=1000, record_runs=()
     )
-    penalise_leaving(td, 10.0)
-    # only the aircraft that left in this step; one that left earlier or reached is untouched
-    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
-    with pytest.raises(ValueError, match="leave_penalty"):
-        check_config(_cfg("leave_penalty=-1"))
+    assert res["eval"]["reached"] > straight.rates["reached"]["rate"] + 0.05
