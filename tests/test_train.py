@@ -191,14 +191,14 @@ def test_shipped_iddpg_maf_meets_the_paper_targets():
 
 @pytest.mark.slow
 def test_iddpg_learns_on_paper_n4(tmp_path):
-    """A short CPU run of IDDPG beats flying straight (about 60 % goal reach on paper-n4)."""
+    """The default CPU schedule of IDDPG beats flying straight on paper-n4 (about 5 min alone)."""
     from torchrl_maf.evaluation import evaluate, resolve_method
 
     res = run(
         _cfg(
             "algorithm=iddpg",
             "schedule=cpu",
-            "schedule.iterations=60",
+            "schedule.iterations=200",
             "network.num_cells=128",
             "eval.final_runs=100",
         ),
