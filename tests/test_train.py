@@ -190,8 +190,8 @@ def test_shipped_iddpg_maf_meets_the_paper_targets():
 
 
 @pytest.mark.slow
-def test_iddpg_learns_on_paper_n4(tmp_path):
-    """The default CPU schedule of IDDPG beats flying straight on paper-n4 (about 5 min alone)."""
+def test_iddpg_learns_on_paper_n8(tmp_path):
+    """The default CPU schedule of IDDPG beats flying straight on paper-n8 (about 5 min alone)."""
     from torchrl_maf.evaluation import evaluate, resolve_method
 
     res = run(
@@ -199,12 +199,13 @@ def test_iddpg_learns_on_paper_n4(tmp_path):
             "algorithm=iddpg",
             "schedule=cpu",
             "schedule.iterations=200",
+            "env.preset=paper-n8",
             "network.num_cells=128",
             "eval.final_runs=100",
         ),
         run_dir=tmp_path,
     )
     straight = evaluate(
-        resolve_method("straight"), preset="paper-n4", n_runs=100, seed=1000, record_runs=()
+        resolve_method("straight"), preset="paper-n8", n_runs=100, seed=1000, record_runs=()
     )
     assert res["eval"]["reached"] > straight.rates["reached"]["rate"] + 0.05
