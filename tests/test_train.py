@@ -209,3 +209,48 @@ def test_iddpg_learns_on_paper_n8(tmp_path):
         resolve_method("straight"), preset="paper-n8", n_runs=100, seed=1000, record_runs=()
     )
     assert res["eval"]["reached"] > straight.rates["reached"]["rate"] + 0.05
+
+
+def test_plot_curves_overlays_runs(tmp_path):
+    from torchrl_maf.plotting import plot_curves
+    from torchrl_maf.training import RunLogger
+
+    for name in ("a", "b"):
+        log = RunLogger(tmp_path / name, backend="none")
+        for i in range(4):
+            row = {"episodes": 10 * i, "episode_reward": -i, "los": 0.05}
+            if i == 3:
+                row["eval_los"] = 0.02  # evaluation columns appear later: the CSV widens
+            log.log(row, step=i)
+    assert read_progress(tmp_path / "a")[-1]["eval_los"] == 0.02
+    assert math.isnan(read_progress(tmp_path / "a")[0]["eval_los"])
+    out = plot_curves([tmp_path / "a", tmp_path / "b"], out=tmp_path / "both.png")
+    assert out.stat().st_size > 1000
+    with pytest.raises(ValueError, match="out=PATH"):
+        plot_curves([tmp_path / "a", tmp_path / "b"])
+
+
+def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
+    from tensordict import TensorDict
+
+    from torchrl_maf.training import penalise_leaving
+
+    flag = torch.tensor([[[False], [True], [False]]])
+    td = TensorDict(
+        {
+            ("agents", "done"): flag,
+            "next": TensorDict(
+                {
+                    ("agents", "outcome"): torch.tensor([[[4], [4], [1]]]),
+                    ("agents", "reward"): torch.ones(1, 3, 1),
+                },
+                [1],
+            ),
+        },
+        [1],
+    )
+    penalise_leaving(td, 10.0)
+    # only the aircraft that left in this step; one that left earlier or reached is untouched
+    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="leave_penalty"):
+        check_config(_cfg("leave_penalty=-1"))
