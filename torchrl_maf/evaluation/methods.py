@@ -92,15 +92,8 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
         )
 
     def factory(env):
-        import inspect
-
-        params = inspect.signature(loader).parameters
-        # the loader may want the env (or its config) to size the policy; pass what it takes
-        if "env" in params:
-            return loader(policy_name, env=env)
-        if "config" in params:
-            return loader(policy_name, config=env.config)
-        return loader(policy_name)
+        # the env's config sizes a shared actor for the env's aircraft count
+        return loader(policy_name, config=env.config)
 
     factory.__name__ = f"policy:{policy_name}"
     return factory

@@ -55,8 +55,17 @@ def export_policy(
     return save_checkpoint(path, state)
 
 
-def load_policy(path: str | Path, *, device: str | torch.device = "cpu") -> TensorDictSequential:
+def load_policy(
+    path: str | Path, *, device: str | torch.device = "cpu", config=None
+) -> TensorDictSequential:
     """The deterministic policy ``actor -> filter`` of a policy file.
+
+    Args:
+        path: the policy file.
+        device: where the module lives.
+        config: the AirspaceConfig it will fly in; a shared-parameter actor (IDDPG) is rebuilt
+            for that config's aircraft count (same weights), so a policy trained with 8
+            aircraft flies scenarios of any size. Independent actors (DDPG) cannot.
 
     The returned module has attributes ``env_config`` (dict), ``filter_name`` and ``info``.
     """
@@ -69,7 +78,15 @@ def load_policy(path: str | Path, *, device: str | torch.device = "cpu") -> Tens
     from storm_airspace import AirspaceConfig
 
     env_config = AirspaceConfig.from_dict(state["env_config"])
-    actor = make_actor(device=device, **state["actor_kwargs"])
+    actor_kwargs = dict(state["actor_kwargs"])
+    if config is not None and config.n_aircraft != actor_kwargs["n_agents"]:
+        if not actor_kwargs.get("share_params", True):
+            raise ValueError(
+                f"{str(path)!r} holds one actor per aircraft for {actor_kwargs['n_agents']} "
+                f"aircraft; it cannot fly n_aircraft={config.n_aircraft}"
+            )
+        actor_kwargs["n_agents"] = config.n_aircraft
+    actor = make_actor(device=device, **actor_kwargs)
     actor.load_state_dict(state["actor_state"])
     if state.get("filter_arch") is not None:
         from torchrl_maf.filters import MAFNet
@@ -96,13 +113,14 @@ def list_pretrained() -> list[str]:
 
 
 def load_pretrained_policy(
-    name: str, *, device: str | torch.device = "cpu"
+    name: str, *, device: str | torch.device = "cpu", config=None
 ) -> TensorDictSequential:
     """A shipped trained policy (actor plus its filter), ready for evaluation.
 
     Args:
         name: e.g. ``"iddpg_maf-paper-n8"``; :func:`list_pretrained` lists them.
         device: where the module lives.
+        config: the AirspaceConfig to fly in (see :func:`load_policy`).
 
     Example:
         >>> import torchrl_maf
@@ -113,4 +131,4 @@ def load_pretrained_policy(
     names = list_pretrained()
     if name not in names:
         raise ValueError(f"unknown pretrained policy {name!r}; available: {names}")
-    return load_policy(POLICY_DIR / f"{name}.pt", device=device)
+    return load_policy(POLICY_DIR / f"{name}.pt", device=device, config=config)
