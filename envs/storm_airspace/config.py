@@ -114,8 +114,14 @@ class AirspaceConfig:
 
     def __post_init__(self) -> None:
         # tuples from yaml/hydra arrive as lists: normalise so the dataclass stays hashable
-        for f in ("size_nm", "storm_semi_major_nm", "storm_axis_ratio", "storm_speed_kt",
-                  "route_length_frac", "reward_weights"):
+        for f in (
+            "size_nm",
+            "storm_semi_major_nm",
+            "storm_axis_ratio",
+            "storm_speed_kt",
+            "route_length_frac",
+            "reward_weights",
+        ):
             v = getattr(self, f)
             if isinstance(v, (int, float)) and f == "size_nm":
                 v = (float(v), float(v))
@@ -138,15 +144,21 @@ class AirspaceConfig:
                 continue
             if isinstance(d, int) and (isinstance(v, bool) or not isinstance(v, numbers.Integral)):
                 raise _err(f.name, v, "expected an integer")
-            if isinstance(d, float) and (isinstance(v, bool) or not isinstance(v, numbers.Real)
-                                         or not math.isfinite(v)):
+            if isinstance(d, float) and (
+                isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)
+            ):
                 raise _err(f.name, v, "expected a finite number")
 
         def positive(name, integer=False):
             v = getattr(self, name)
             if integer and (not isinstance(v, int) or isinstance(v, bool)):
                 raise _err(name, v, "expected a positive integer")
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            if (
+                not isinstance(v, (int, float))
+                or isinstance(v, bool)
+                or not math.isfinite(v)
+                or v <= 0
+            ):
                 raise _err(name, v, "expected a finite number > 0")
 
         def rng(name, lo, hi, n=2):
@@ -171,7 +183,11 @@ class AirspaceConfig:
         positive("separation_nm")
         if not (isinstance(self.storm_buffer_nm, (int, float)) and self.storm_buffer_nm >= 0):
             raise _err("storm_buffer_nm", self.storm_buffer_nm, "expected a number >= 0")
-        if not isinstance(self.n_storms, int) or isinstance(self.n_storms, bool) or self.n_storms < 0:
+        if (
+            not isinstance(self.n_storms, int)
+            or isinstance(self.n_storms, bool)
+            or self.n_storms < 0
+        ):
             raise _err("n_storms", self.n_storms, "expected an integer >= 0")
         rng("storm_semi_major_nm", 0.1, math.inf)
         rng("storm_axis_ratio", 0.05, 1.0)
@@ -186,7 +202,9 @@ class AirspaceConfig:
             raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
         if not (0 <= self.desired_buffer_deg <= 180):
             raise _err("desired_buffer_deg", self.desired_buffer_deg, "expected 0..180 deg")
-        if not (isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma >= 0):
+        if not (
+            isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma >= 0
+        ):
             raise _err("sigma", self.sigma, "expected a finite number >= 0")
         if not isinstance(self.entry_spread_steps, int) or self.entry_spread_steps < 0:
             raise _err("entry_spread_steps", self.entry_spread_steps, "expected an integer >= 0")
@@ -204,16 +222,24 @@ class AirspaceConfig:
         if not isinstance(self.mask_boundary, bool):
             raise _err("mask_boundary", self.mask_boundary, "expected True or False")
         if not isinstance(self.terminate_on_violation, bool):
-            raise _err("terminate_on_violation", self.terminate_on_violation, "expected True or False")
+            raise _err(
+                "terminate_on_violation", self.terminate_on_violation, "expected True or False"
+            )
         if self.entry_spread_steps >= self.episode_steps:
-            raise _err("entry_spread_steps", self.entry_spread_steps,
-                       f"must be below the episode cap of {self.episode_steps} steps")
+            raise _err(
+                "entry_spread_steps",
+                self.entry_spread_steps,
+                f"must be below the episode cap of {self.episode_steps} steps",
+            )
         longest = self.route_length_frac[1] * max(self.size_nm)
         if longest > self.step_nm * (self.episode_steps - self.entry_spread_steps):
-            raise _err("route_length_frac", self.route_length_frac,
-                       f"the longest route ({longest:.0f} NM) cannot be flown in the "
-                       f"{self.episode_steps - self.entry_spread_steps} steps left after the "
-                       "last entry; lower it, or raise max_steps")
+            raise _err(
+                "route_length_frac",
+                self.route_length_frac,
+                f"the longest route ({longest:.0f} NM) cannot be flown in the "
+                f"{self.episode_steps - self.entry_spread_steps} steps left after the "
+                "last entry; lower it, or raise max_steps",
+            )
 
     # ------------------------------------------------------------------ derived values
     @property
@@ -237,14 +263,15 @@ class AirspaceConfig:
         names = {f.name for f in dataclasses.fields(self) if not f.name.startswith("_")}
         bad = sorted(set(overrides) - names)
         if bad:
-            raise ValueError(
-                f"unknown AirspaceConfig field(s) {bad}; allowed: {sorted(names)}"
-            )
+            raise ValueError(f"unknown AirspaceConfig field(s) {bad}; allowed: {sorted(names)}")
         return dataclasses.replace(self, **overrides)
 
     def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if not f.name.startswith("_")}
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if not f.name.startswith("_")
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AirspaceConfig:
@@ -252,8 +279,12 @@ class AirspaceConfig:
 
 
 def _scale_preset(size: float, n: int, n_storms: int) -> dict:
-    return dict(size_nm=(size, size), n_aircraft=n, n_storms=n_storms,
-                entry_spread_steps=int(40 * size / 200))
+    return dict(
+        size_nm=(size, size),
+        n_aircraft=n,
+        n_storms=n_storms,
+        entry_spread_steps=int(40 * size / 200),
+    )
 
 
 #: Named scenario families: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper.

@@ -101,8 +101,10 @@ class Scenario:
             raise ValueError(f"scenario: expected a mapping at top level, got {type(d).__name__}")
         unknown = sorted(set(d) - {"size_nm", "aircraft", "storms"})
         if unknown:
-            raise ValueError(f"scenario: unknown top-level keys {unknown}; allowed: "
-                             "['aircraft', 'size_nm', 'storms']")
+            raise ValueError(
+                f"scenario: unknown top-level keys {unknown}; allowed: "
+                "['aircraft', 'size_nm', 'storms']"
+            )
         if "size_nm" not in d or "aircraft" not in d:
             raise ValueError("scenario: 'size_nm' and 'aircraft' are required")
         size = _vec(d["size_nm"], "size_nm")
@@ -123,8 +125,10 @@ class Scenario:
             x = _vec(a["exit"], f"{where}.exit")
             for name, p in (("entry", e), ("exit", x)):
                 if np.any(p < -1e-9) or np.any(p > size + 1e-9):
-                    raise ValueError(f"scenario {where}.{name}={p.tolist()} lies outside the "
-                                     f"airspace [0, {size[0]:g}] x [0, {size[1]:g}] NM")
+                    raise ValueError(
+                        f"scenario {where}.{name}={p.tolist()} lies outside the "
+                        f"airspace [0, {size[0]:g}] x [0, {size[1]:g}] NM"
+                    )
             if np.hypot(*(x - e)) < 1e-6:
                 raise ValueError(f"scenario {where}: entry and exit coincide")
             st = a.get("entry_step", 0)
@@ -155,9 +159,13 @@ class Scenario:
             sang.append(_num(s.get("angle_deg", 0.0), f"{where}.angle_deg"))
         return cls(
             size_nm=(float(size[0]), float(size[1])),
-            entry=np.array(entry), exit=np.array(exit_), entry_step=np.array(steps, dtype=np.int64),
-            storm_center=np.array(sc).reshape(-1, 2), storm_velocity_kt=np.array(sv).reshape(-1, 2),
-            storm_semi_major_nm=np.array(sa), storm_semi_minor_nm=np.array(sb),
+            entry=np.array(entry),
+            exit=np.array(exit_),
+            entry_step=np.array(steps, dtype=np.int64),
+            storm_center=np.array(sc).reshape(-1, 2),
+            storm_velocity_kt=np.array(sv).reshape(-1, 2),
+            storm_semi_major_nm=np.array(sa),
+            storm_semi_minor_nm=np.array(sb),
             storm_angle_deg=np.array(sang),
         )
 
@@ -166,24 +174,32 @@ class Scenario:
         return {
             "size_nm": [float(v) for v in self.size_nm],
             "aircraft": [
-                {"entry": self.entry[i].tolist(), "exit": self.exit[i].tolist(),
-                 "entry_step": int(self.entry_step[i])}
+                {
+                    "entry": self.entry[i].tolist(),
+                    "exit": self.exit[i].tolist(),
+                    "entry_step": int(self.entry_step[i]),
+                }
                 for i in range(self.n_aircraft)
             ],
             "storms": [
-                {"center": self.storm_center[k].tolist(),
-                 "velocity_kt": self.storm_velocity_kt[k].tolist(),
-                 "semi_major_nm": float(self.storm_semi_major_nm[k]),
-                 "semi_minor_nm": float(self.storm_semi_minor_nm[k]),
-                 "angle_deg": float(self.storm_angle_deg[k])}
+                {
+                    "center": self.storm_center[k].tolist(),
+                    "velocity_kt": self.storm_velocity_kt[k].tolist(),
+                    "semi_major_nm": float(self.storm_semi_major_nm[k]),
+                    "semi_minor_nm": float(self.storm_semi_minor_nm[k]),
+                    "angle_deg": float(self.storm_angle_deg[k]),
+                }
                 for k in range(self.n_storms)
             ],
         }
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
-        text = (_yaml_dump(self.to_dict()) if path.suffix in (".yaml", ".yml")
-                else json.dumps(self.to_dict(), indent=2))
+        text = (
+            _yaml_dump(self.to_dict())
+            if path.suffix in (".yaml", ".yml")
+            else json.dumps(self.to_dict(), indent=2)
+        )
         path.write_text(text)
 
     def config(self, base: AirspaceConfig | None = None) -> AirspaceConfig:
@@ -193,12 +209,17 @@ class Scenario:
         if steps is None:
             # the scaled default cap of this box; computed here rather than through
             # base.replace(size_nm=...), which would validate generator-only fields
-            steps = max(int(math.ceil(150 * max(self.size_nm) / 200.0)),
-                        int(self.entry_step.max()) + 1)
-        return base.replace(size_nm=self.size_nm, n_aircraft=self.n_aircraft,
-                            n_storms=self.n_storms, max_steps=steps,
-                            entry_spread_steps=min(int(self.entry_step.max()), steps - 1),
-                            route_length_frac=(0.05, 0.05))
+            steps = max(
+                int(math.ceil(150 * max(self.size_nm) / 200.0)), int(self.entry_step.max()) + 1
+            )
+        return base.replace(
+            size_nm=self.size_nm,
+            n_aircraft=self.n_aircraft,
+            n_storms=self.n_storms,
+            max_steps=steps,
+            entry_spread_steps=min(int(self.entry_step.max()), steps - 1),
+            route_length_frac=(0.05, 0.05),
+        )
 
 
 def _yaml_dump(d: dict) -> str:
@@ -291,8 +312,12 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
             inner = np.minimum.reduce([mid[:, 0], w - mid[:, 0], mid[:, 1], h - mid[:, 1]])
             # different sides, and not hugging the boundary (an exit at a corner next to the
             # entry side would otherwise count as another side)
-            ok = ((d >= lo) & (d <= hi) & (_side(cand, w, h) != _side(e[None], w, h)[0])
-                  & (inner >= 0.12 * min(w, h)))
+            ok = (
+                (d >= lo)
+                & (d <= hi)
+                & (_side(cand, w, h) != _side(e[None], w, h)[0])
+                & (inner >= 0.12 * min(w, h))
+            )
             if ok.any():
                 entry[i], exit_[i] = e, cand[np.flatnonzero(ok)[0]]
                 break
@@ -323,8 +348,10 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
         moved = False
         for i in range(n):
             for j in range(i):
-                if (np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
-                        and abs(int(t_entry[i]) - int(t_entry[j])) < gap):
+                if (
+                    np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
+                    and abs(int(t_entry[i]) - int(t_entry[j])) < gap
+                ):
                     t_entry[i] = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
                     moved = True
         if not moved:
@@ -356,12 +383,20 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
             # entries and exits clear of this storm at the time they are used
             ce = c0 + v * (t_entry[:, None] * hours_per_step)
             cx = c0 + v * (t_exit[:, None] * hours_per_step)
-            if (np.hypot(*(ce - entry).T).min() > clear[k]
-                    and np.hypot(*(cx - exit_).T).min() > clear[k]):
+            if (
+                np.hypot(*(ce - entry).T).min() > clear[k]
+                and np.hypot(*(cx - exit_).T).min() > clear[k]
+            ):
                 break
         centers[k], vel[k] = c0, v
     return Scenario(
-        size_nm=(float(w), float(h)), entry=entry, exit=exit_,
-        entry_step=t_entry.astype(np.int64), storm_center=centers, storm_velocity_kt=vel,
-        storm_semi_major_nm=sa, storm_semi_minor_nm=sb, storm_angle_deg=ang,
+        size_nm=(float(w), float(h)),
+        entry=entry,
+        exit=exit_,
+        entry_step=t_entry.astype(np.int64),
+        storm_center=centers,
+        storm_velocity_kt=vel,
+        storm_semi_major_nm=sa,
+        storm_semi_minor_nm=sb,
+        storm_angle_deg=ang,
     )

@@ -120,25 +120,41 @@ class StormAirspaceEnv(EnvBase):
             device=dev,
         )
         self.observation_spec = Composite(
-            {GROUP: agents_obs,
-             "state": Unbounded((E, self.sim.state_dim), dtype=torch.float32, device=dev)},
-            shape=(E,), device=dev,
+            {
+                GROUP: agents_obs,
+                "state": Unbounded((E, self.sim.state_dim), dtype=torch.float32, device=dev),
+            },
+            shape=(E,),
+            device=dev,
         )
         self.action_spec = Composite(
-            {GROUP: Composite(
-                action=Bounded(-1.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
-                shape=(E, N), device=dev)},
-            shape=(E,), device=dev,
+            {
+                GROUP: Composite(
+                    action=Bounded(-1.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
+                    shape=(E, N),
+                    device=dev,
+                )
+            },
+            shape=(E,),
+            device=dev,
         )
         self.reward_spec = Composite(
-            {GROUP: Composite(
-                reward=Unbounded((E, N, 1), dtype=torch.float32, device=dev),
-                shape=(E, N), device=dev)},
-            shape=(E,), device=dev,
+            {
+                GROUP: Composite(
+                    reward=Unbounded((E, N, 1), dtype=torch.float32, device=dev),
+                    shape=(E, N),
+                    device=dev,
+                )
+            },
+            shape=(E,),
+            device=dev,
         )
         self.done_spec = Composite(
-            done=flag((E, 1)), terminated=flag((E, 1)), truncated=flag((E, 1)),
-            shape=(E,), device=dev,
+            done=flag((E, 1)),
+            terminated=flag((E, 1)),
+            truncated=flag((E, 1)),
+            shape=(E,),
+            device=dev,
         )
 
     # ------------------------------------------------------------------ core
