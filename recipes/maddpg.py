@@ -28,6 +28,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule, MultiAgentMLP
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 
+from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
 
@@ -186,16 +187,7 @@ def hydra_main(cfg: DictConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    old = sys.argv
-    sys.argv = ["maddpg", *argv]
-    try:
-        hydra_main()
-    except SystemExit as stop:
-        return int(stop.code or 0)
-    finally:
-        sys.argv = old
-    return 0
+    return run_hydra(hydra_main, "maddpg", argv)
 
 
 if __name__ == "__main__":

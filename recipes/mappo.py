@@ -26,6 +26,7 @@ from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
+from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
 
@@ -218,16 +219,7 @@ def hydra_main(cfg: DictConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    old = sys.argv
-    sys.argv = ["mappo", *argv]
-    try:
-        hydra_main()
-    except SystemExit as stop:
-        return int(stop.code or 0)
-    finally:
-        sys.argv = old
-    return 0
+    return run_hydra(hydra_main, "mappo", argv)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from storm_airspace import AirspaceConfig
 
+from torchrl_maf.cli import run_hydra
 from torchrl_maf.filters import MAFNet, save_checkpoint
 from torchrl_maf.filters.data import DEFAULT_SETTINGS, StateSetting, sample_states
 from torchrl_maf.filters.pretrain import pretrain
@@ -148,16 +149,7 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``torchrl-maf pretrain-filter [overrides]``: hydra overrides as arguments."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    old = sys.argv
-    sys.argv = ["torchrl-maf pretrain-filter", *argv]
-    try:
-        hydra_main()
-    except SystemExit as stop:  # hydra exits on bad overrides; return its status instead
-        return int(stop.code or 0)
-    finally:
-        sys.argv = old
-    return 0
+    return run_hydra(hydra_main, "torchrl-maf pretrain-filter", argv)
 
 
 if __name__ == "__main__":

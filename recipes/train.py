@@ -28,6 +28,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 from tqdm import tqdm
 
+from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.training import (
     EpisodeTracker,
@@ -369,16 +370,7 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``torchrl-maf train [overrides]``: hydra overrides as arguments."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    old = sys.argv
-    sys.argv = ["torchrl-maf train", *argv]
-    try:
-        hydra_main()
-    except SystemExit as stop:  # hydra exits on bad overrides; return its status instead
-        return int(stop.code or 0)
-    finally:
-        sys.argv = old
-    return 0
+    return run_hydra(hydra_main, "torchrl-maf train", argv)
 
 
 if __name__ == "__main__":

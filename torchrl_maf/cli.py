@@ -46,3 +46,21 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def run_hydra(hydra_main, prog: str, argv: list[str] | None = None) -> int:
+    """Run a ``@hydra.main`` function with ``argv`` as its overrides, returning a status.
+
+    Hydra reads ``sys.argv`` and exits on bad overrides; recipes' ``main(argv)`` call this so
+    that ``torchrl-maf <recipe> key=value`` and tests get a return code instead.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    old = sys.argv
+    sys.argv = [prog, *argv]
+    try:
+        hydra_main()
+    except SystemExit as stop:
+        return int(stop.code or 0)
+    finally:
+        sys.argv = old
+    return 0
