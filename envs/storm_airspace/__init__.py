@@ -4,7 +4,7 @@ Imports no torch. See docs/environment.md for units, conventions, the reward and
 """
 
 from .config import OUTCOMES, PRESETS, AirspaceConfig, preset_config
-from .scenario import Scenario, generate_scenario, load_scenario
+from .scenario import Scenario, as_scenario, generate_scenario, load_scenario
 from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim, obs_layout
 
 __all__ = [
@@ -13,6 +13,7 @@ __all__ = [
     "OUTCOMES",
     "PRESETS",
     "Scenario",
+    "as_scenario",
     "generate_scenario",
     "load_scenario",
     "obs_layout",

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from .config import AirspaceConfig, preset_config
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, as_scenario
 from .sim import FLYING, TIMEOUT, AirspaceSim
 
 __all__ = ["StormAirspaceParallelEnv", "parallel_env", "observation_bounds"]
@@ -40,19 +40,6 @@ def _make_config(
             "or None"
         )
     return base.replace(**overrides) if overrides else base
-
-
-def _make_scenario(scenario: Any) -> Scenario | None:
-    if scenario is None or isinstance(scenario, Scenario):
-        return scenario
-    if isinstance(scenario, (str, Path)):
-        return load_scenario(scenario)
-    if isinstance(scenario, Mapping):
-        return Scenario.from_dict(scenario)
-    raise ValueError(
-        f"scenario={scenario!r} is invalid: expected a path to a YAML/JSON file, a dict in the "
-        "scenario file format or a storm_airspace.Scenario"
-    )
 
 
 def observation_bounds(sim: AirspaceSim) -> tuple[np.ndarray, np.ndarray]:
@@ -164,7 +151,7 @@ class StormAirspaceParallelEnv(ParallelEnv):
                 f"{list(RENDER_MODES)}"
             )
         cfg = _make_config(config, preset, overrides)
-        self.sim = AirspaceSim(cfg, num_envs=1, scenario=_make_scenario(scenario), seed=seed)
+        self.sim = AirspaceSim(cfg, num_envs=1, scenario=as_scenario(scenario), seed=seed)
         self.config = self.sim.cfg
         self.render_mode = render_mode
         self.possible_agents = [f"aircraft_{i}" for i in range(self.sim.N)]

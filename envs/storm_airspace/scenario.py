@@ -31,7 +31,7 @@ import numpy as np
 
 from .config import AirspaceConfig
 
-__all__ = ["Scenario", "load_scenario", "generate_scenario"]
+__all__ = ["Scenario", "as_scenario", "load_scenario", "generate_scenario"]
 
 
 def _vec(x: Any, where: str, n: int = 2) -> np.ndarray:
@@ -251,6 +251,25 @@ def load_scenario(path: str | Path) -> Scenario:
         return Scenario.from_dict(d)
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from None
+
+
+def as_scenario(scenario: Any) -> Scenario | None:
+    """A Scenario from a path (YAML/JSON), a dict in the file format, a Scenario, or None.
+
+    Example:
+        >>> as_scenario(None) is None
+        True
+    """
+    if scenario is None or isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, (str, Path)):
+        return load_scenario(scenario)
+    if isinstance(scenario, Mapping):
+        return Scenario.from_dict(scenario)
+    raise ValueError(
+        f"scenario={scenario!r} is invalid: expected a path to a YAML/JSON file, a dict in the "
+        "scenario file format, a storm_airspace.Scenario or None"
+    )
 
 
 # ---------------------------------------------------------------------------- generation

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig, AirspaceSim, Scenario, load_scenario, preset_config
+from storm_airspace import AirspaceConfig, AirspaceSim, Scenario, as_scenario, preset_config
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
@@ -85,14 +85,11 @@ class StormAirspaceEnv(EnvBase):
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} is invalid: expected an integer >= 1")
         cfg = make_config(config, preset=preset, **config_overrides)
-        if isinstance(scenario, (str, Path)):
-            scenario = load_scenario(scenario)
-        elif isinstance(scenario, dict):
-            scenario = Scenario.from_dict(scenario)
-        elif scenario is not None and not isinstance(scenario, Scenario):
+        if scenario is not None and not isinstance(scenario, (str, Path, dict, Scenario)):
             raise TypeError(
                 f"scenario={scenario!r}: expected a path, a dict or a storm_airspace.Scenario"
             )
+        scenario = as_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.sim = AirspaceSim(cfg, num_envs=num_envs, scenario=scenario, seed=seed)
         self.config = self.sim.cfg

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig, Scenario, load_scenario
+from storm_airspace import AirspaceConfig, as_scenario
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs.utils import step_mdp
@@ -301,19 +301,6 @@ def _is_factory(policy: Any) -> bool:
     return bool(params) and params[0] == "env"
 
 
-def _resolve_scenario(scenario: Any) -> Scenario | None:
-    if scenario is None or isinstance(scenario, Scenario):
-        return scenario
-    if isinstance(scenario, (str, Path)):
-        return load_scenario(scenario)
-    if isinstance(scenario, Mapping):
-        return Scenario.from_dict(scenario)
-    raise ValueError(
-        f"scenario={scenario!r} is invalid: expected a path, a dict in the "
-        "scenario file format, a storm_airspace.Scenario or None"
-    )
-
-
 def _check_positive_int(name: str, v: Any, allow_none: bool = False) -> None:
     if v is None and allow_none:
         return
@@ -381,7 +368,7 @@ def evaluate(
             f"evaluate policy={policy!r} is invalid: expected a TensorDictModule, "
             "a callable on a TensorDict, or a factory policy(env)"
         )
-    sc = _resolve_scenario(scenario)
+    sc = as_scenario(scenario)
     overrides = {} if sigma is None else {"sigma": float(sigma)}
     cfg = make_config(config, preset=preset, **overrides)
     if sc is not None:
