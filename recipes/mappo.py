@@ -29,6 +29,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
+from torchrl_maf.training.metrics import batch_outcomes
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
@@ -171,16 +172,10 @@ def run(cfg: DictConfig) -> dict:
             torch.nn.utils.clip_grad_norm_(loss.parameters(), p.max_grad_norm)
             optim.step()
         collector.update_policy_weights_()
-        nxt = batch["next"]
-        fin = nxt[A, "done"] & ~batch[A, "done"]
-        oc = nxt[A, "outcome"][fin]
         row = {
             "iteration": it,
             "frames": (it + 1) * p.frames_per_batch,
-            "reward": float(nxt[A, "reward"].mean()),
-            "finished": int(fin.sum()),
-            "reached": float((oc == 1).float().mean()) if oc.numel() else float("nan"),
-            "los": float(((oc == 2) | (oc == 3)).float().mean()) if oc.numel() else float("nan"),
+            **batch_outcomes(batch),
             "wall_s": time.time() - t0,
         }
         log.append(row)

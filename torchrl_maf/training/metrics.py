@@ -148,3 +148,21 @@ def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     reward = nxt.get((GROUP, "reward"))
     nxt.set((GROUP, "reward"), reward - penalty * left.to(reward.dtype))
     return batch
+
+
+def batch_outcomes(batch: TensorDictBase) -> dict[str, float]:
+    """Mean reward and the outcome rates of the aircraft that finished within ``batch``.
+
+    An aircraft finished in a transition when its ``("agents","done")`` flips to True; rates
+    are NaN when none did. Used by the library-baseline recipes' progress lines.
+    """
+    nxt = batch["next"]
+    fin = nxt["agents", "done"] & ~batch["agents", "done"]
+    oc = nxt["agents", "outcome"][fin]
+    nan = float("nan")
+    return {
+        "reward": float(nxt["agents", "reward"].mean()),
+        "finished": int(fin.sum()),
+        "reached": float((oc == 1).float().mean()) if oc.numel() else nan,
+        "los": float(((oc == 2) | (oc == 3)).float().mean()) if oc.numel() else nan,
+    }
