@@ -188,11 +188,19 @@ def test_variant_routing_on_hand_made_masks(variant, maf):
             torch.testing.assert_close(out, torch.tensor([0.3, 0.2]), atol=0.05, rtol=0)
         else:
             torch.testing.assert_close(out, torch.tensor([0.0, -0.2]), atol=1e-3, rtol=0)
-        # nothing safe within reach: every variant keeps the action
+        # nothing safe within reach: the network keeps the action, and the escape turn
+        # then sends the aircraft right, towards bin 6 (centre 195 deg, 150 deg away)
+        maf.escape = False
         out = _route(maf, {6: 1.0}, [-0.8, 0.2, 0.9])
         torch.testing.assert_close(out, torch.tensor([-0.8, 0.2, 0.9]), atol=0.02, rtol=0)
+        maf.escape = True
+        out = _route(maf, {6: 1.0}, [-0.8, 0.2, 0.9])
+        torch.testing.assert_close(out, torch.ones(3))
+        out = _route(maf, {11: 1.0}, [0.8])  # bin 11 (345 deg) is 60 deg to the left
+        torch.testing.assert_close(out, -torch.ones(1))
     finally:
         maf.variant = "full"
+        maf.escape = True
 
 
 def test_projection_on_hand_made_masks():
@@ -204,8 +212,12 @@ def test_projection_on_hand_made_masks():
     torch.testing.assert_close(out, torch.tensor([0.6]))
     out = _route(p, {0: 0.5}, [0.4])  # only an undesired bin is safe
     torch.testing.assert_close(out, torch.tensor([-0.6]))
-    out = _route(p, {6: 1.0}, [0.4, 1.7])  # nothing safe: kept (clipped to [-1, 1])
+    out = _route(p, {6: 1.0}, [0.4, -1.7])  # nothing safe in reach: escape turn right
+    torch.testing.assert_close(out, torch.tensor([1.0, 1.0]))
+    p.escape = False
+    out = _route(p, {6: 1.0}, [0.4, 1.7])  # without it: kept (clipped to [-1, 1])
     torch.testing.assert_close(out, torch.tensor([0.4, 1.0]))
+    p.escape = True
     out = _route(p, {1: 0.5}, [0.1])  # safe candidate: kept
     torch.testing.assert_close(out, torch.tensor([0.1]))
 

@@ -6,6 +6,8 @@ the first heading of bin 3 and bin 2 ends just short of it.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import scene_sim, storm
@@ -140,17 +142,28 @@ def _random_scene(rng, n=6, s=3, size=120.0) -> Scenario:
     return Scenario.from_dict({"size_nm": [size, size], "aircraft": ac, "storms": st})
 
 
-def _check_state(seed: int):
+def _check_state(seed: int, fallback: int = 0):
     """Mask of one random state, then every (aircraft, sample heading) flown straight in its
-    own copy of the state for the look-ahead. Returns (safe, violated) per copy."""
+    own copy of the state for the look-ahead. Returns (safe, violated, trapped) per copy:
+    trapped marks aircraft whose full look-ahead found no safe bin (``fallback`` > 0 then
+    shortens it)."""
     rng = np.random.default_rng(seed)
     sc = _random_scene(rng)
-    cfg = AirspaceConfig(terminate_on_violation=False, max_steps=200, entry_spread_steps=0)
+    cfg = AirspaceConfig(
+        terminate_on_violation=False,
+        max_steps=200,
+        entry_spread_steps=0,
+        mask_fallback_levels=fallback,
+    )
     base = AirspaceSim(cfg, num_envs=1, scenario=sc)
     base.reset()
     for _ in range(seed % 5):  # every phase of the storms' 5-step jumps
         base.step(np.zeros((1, base.N)))
     mask = base.action_mask()[0]
+    full = AirspaceSim(replace(cfg, mask_fallback_levels=0), num_envs=1, scenario=sc)
+    for name in _STATE:
+        setattr(full, name, getattr(base, name).copy())
+    trapped_ac = (full.action_mask()[0] == 0).all(-1)
     B, K = base.B, base._mask_h.size
     alive = np.flatnonzero(base.outcome[0] == 0)
     E = alive.size * K
@@ -162,12 +175,16 @@ def _check_state(seed: int):
     kk = np.tile(np.arange(K), alive.size)
     big.hdg[row, ii] = base._mask_h[kk]  # fly this sample heading from the next step on
     steps = int(cfg.probe_range_nm / cfg.step_nm)
-    violated = np.zeros(E, bool)
-    for _ in range(steps):
+    violated = np.zeros((steps, E), bool)
+    for t in range(steps):
         was = big.active[row, ii].copy()
         _, cost = big.step(np.zeros((E, base.N)))
-        violated |= was & (cost[row, ii] > 0)
-    return mask[ii, kk // (K // B)] > 0, violated
+        violated[t] = was & (cost[row, ii] > 0)
+    violated = np.logical_or.accumulate(violated, axis=0)  # [t]: a LOS in steps 1..t+1
+    safe = mask[ii, kk // (K // B)] > 0
+    if fallback:
+        return safe, violated, trapped_ac[ii]
+    return safe, violated[-1]
 
 
 def test_safe_bins_never_lead_to_loss_of_separation():
@@ -181,6 +198,21 @@ def test_safe_bins_never_lead_to_loss_of_separation():
     assert safe_total > 1000 and unsafe_hits > 1000
 
 
+def test_fallback_look_ahead_shows_the_headings_that_stay_clear_longest():
+    """An aircraft with no safe bin at the full look-ahead gets a mask on a halved (then
+    quartered) one: its safe bins then keep it clear for at least that long."""
+    T = AirspaceConfig().probe_range_nm / AirspaceConfig().step_nm
+    trapped_seen = shown = 0
+    for seed in range(40):
+        safe, violated, trapped = _check_state(seed, fallback=2)
+        quarter = violated[int(T / 4) - 1]
+        assert not (safe & trapped & quarter).any(), f"seed {seed}: a fallback bin led to a LOS"
+        assert not (safe & ~trapped & violated[-1]).any(), f"seed {seed}: a safe bin led to a LOS"
+        trapped_seen += trapped.sum()
+        shown += (safe & trapped).sum()
+    assert trapped_seen > 0 and shown > 0  # the fallback did open headings somewhere
+
+
 @pytest.mark.slow
 def test_safe_bins_never_lead_to_loss_of_separation_many_states():
     for seed in range(40, 600):
@@ -189,14 +221,15 @@ def test_safe_bins_never_lead_to_loss_of_separation_many_states():
 
 
 def test_mask_boundary_marks_headings_that_leave_the_box():
-    """With mask_boundary, an aircraft 10 NM inside the west edge may not head west, while the
-    default mask (no boundary rule) leaves those bins safe."""
+    """With mask_boundary, an aircraft 8 NM inside the west edge may not head west (its ray
+    leaves the box within mask_boundary_nm = 10), while the default mask (no boundary rule)
+    leaves those bins safe; 12 NM inside, beyond the boundary look-ahead, west is safe."""
     from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
     sc = Scenario.from_dict(
         {
             "size_nm": [200, 200],
-            "aircraft": [{"entry": [10, 100], "exit": [200, 100], "entry_step": 0}],
+            "aircraft": [{"entry": [8, 100], "exit": [200, 100], "entry_step": 0}],
             "storms": [],
         }
     )
@@ -208,3 +241,40 @@ def test_mask_boundary_marks_headings_that_leave_the_box():
         mask = sim.action_mask()[0, 0]
         assert mask[west] == expect_west
         assert mask[east] == 1.0
+    sim = AirspaceSim(AirspaceConfig(mask_boundary=True), scenario=sc, seed=0)
+    sim.reset()
+    sim.pos[0, 0, 0] = 12.0
+    assert sim.action_mask()[0, 0, west] == 0.5
+
+
+def test_look_ahead_ends_at_the_exit():
+    """A storm just beyond the exit does not close the approach to it: the aircraft finishes
+    in the exit disc before it could reach the storm (``mask_stop_at_exit``, the default).
+    Without the rule the bin towards the exit is unsafe."""
+    u = np.array([np.sin(np.deg2rad(105.0)), np.cos(np.deg2rad(105.0))])  # bin 3's centre
+    a = np.array([80.0, 100.0])
+    sc = Scenario.from_dict(
+        {
+            "size_nm": [200, 200],
+            "aircraft": [{"entry": a.tolist(), "exit": (a + 12 * u).tolist(), "entry_step": 0}],
+            "storms": [
+                {
+                    "center": (a + 26 * u).tolist(),
+                    "velocity_kt": [0, 0],
+                    "semi_major_nm": 4,
+                    "semi_minor_nm": 3,
+                    "angle_deg": 0,
+                }
+            ],
+        }
+    )
+    for flag, expect in ((True, 1.0), (False, 0.0)):
+        sim = AirspaceSim(AirspaceConfig(mask_stop_at_exit=flag), scenario=sc, seed=0)
+        sim.reset()
+        assert sim.action_mask()[0, 0, 3] == expect
+    # and the storm is really reached only after the exit: flying east ends in REACHED
+    sim = AirspaceSim(AirspaceConfig(), scenario=sc, seed=0)
+    sim.reset()
+    while not sim.done.all():
+        sim.step(np.zeros((1, 1)))
+    assert sim.outcome[0, 0] == 1

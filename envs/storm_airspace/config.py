@@ -62,7 +62,14 @@ class AirspaceConfig:
         mask_margin_nm: extra distance (NM) added to separation and storm buffer in the mask's
             look-ahead, so the look-ahead errs on the safe side.
         mask_boundary: also mark a bin unsafe when its straight look-ahead leaves the airspace
-            within ``probe_range_nm`` at a point more than half that from the exit.
+            within ``mask_boundary_nm`` at a point more than ``probe_range_nm / 2`` from the exit.
+        mask_boundary_nm: look-ahead (NM) of the boundary rule.
+        mask_stop_at_exit: end a heading's look-ahead at the step it lands in the exit disc
+            (the aircraft finishes there), so a storm or aircraft beyond the exit does not
+            close the approach to it.
+        mask_fallback_levels: when every bin of an aircraft is unsafe, halve its look-ahead
+            (storms, aircraft and boundary) up to this many times, so the mask still shows
+            the headings that stay clear longest (0: an all-unsafe mask stays all unsafe).
         desired_buffer_deg: a safe bin is desired when its centre lies within this angle of
             the bearing to the exit.
         sigma: position noise; each step's displacement is multiplied by ``1 + u``,
@@ -100,6 +107,9 @@ class AirspaceConfig:
     mask_samples_per_bin: int = 3
     mask_margin_nm: float = 2.0
     mask_boundary: bool = False
+    mask_boundary_nm: float = 10.0
+    mask_stop_at_exit: bool = True
+    mask_fallback_levels: int = 2
     desired_buffer_deg: float = 30.0
     sigma: float = 0.0
     entry_spread_steps: int = 40
@@ -219,8 +229,12 @@ class AirspaceConfig:
             if not isinstance(v, int) or v < 0:
                 raise _err(name, v, "expected an integer >= 0")
         rng("reward_weights", 0, 0, n=5)
-        if not isinstance(self.mask_boundary, bool):
-            raise _err("mask_boundary", self.mask_boundary, "expected True or False")
+        positive("mask_boundary_nm")
+        if not isinstance(self.mask_fallback_levels, int) or not 0 <= self.mask_fallback_levels <= 6:
+            raise _err("mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]")
+        for flag in ("mask_boundary", "mask_stop_at_exit"):
+            if not isinstance(getattr(self, flag), bool):
+                raise _err(flag, getattr(self, flag), "expected True or False")
         if not isinstance(self.terminate_on_violation, bool):
             raise _err(
                 "terminate_on_violation", self.terminate_on_violation, "expected True or False"

@@ -485,18 +485,57 @@ class AirspaceSim:
         step on and for the time it takes to fly ``probe_range_nm``, brings the aircraft within
         ``separation_nm + mask_margin_nm`` of another active aircraft flying straight, or
         within ``storm_buffer_nm + mask_margin_nm`` of a storm moving at its velocity (the
-        ellipse with both semi-axes grown by that amount). A safe bin is desired (1) when its
-        centre is within ``desired_buffer_deg`` of the bearing to the exit, otherwise
-        undesired (0.5).
+        ellipse with both semi-axes grown by that amount). With ``mask_stop_at_exit`` a
+        heading's look-ahead ends at the step it lands in the exit disc. When every bin of an
+        aircraft is unsafe, its look-ahead is halved, up to ``mask_fallback_levels`` times,
+        so that the mask still shows the headings that stay clear longest. A safe bin is
+        desired (1) when its centre is within ``desired_buffer_deg`` of the bearing to the
+        exit, otherwise undesired (0.5).
         """
+        cfg = self.cfg
+        E, N, B = self.E, self.N, self.B
+        T = cfg.probe_range_nm / cfg.step_nm
+        geo = _geo if _geo is not None else (self._pair_offsets(), None)
+        alive = self.outcome == FLYING
+        # per (aircraft, sample heading) look-ahead in steps: T, or the step at which that
+        # heading lands in the exit disc (the aircraft ends there, so what lies beyond the
+        # exit cannot hurt it)
+        horizon = self._exit_horizon(T) if cfg.mask_stop_at_exit else np.float32(T)
+        unsafe = self._unsafe_bins(alive, horizon, 1.0, geo)
+        scale = 1.0
+        for _ in range(cfg.mask_fallback_levels):
+            trapped = alive & unsafe.reshape(E, N, B).all(-1)
+            if not trapped.any():
+                break
+            scale *= 0.5
+            hz = np.minimum(horizon, np.float32(max(1.0, T * scale)))
+            redo = self._unsafe_bins(trapped, hz, scale, geo)
+            rows = np.flatnonzero(trapped.reshape(-1))
+            unsafe[rows] = redo[rows]
+        unsafe = unsafe.reshape(E, N, B)
+        to_exit = self.exit - self.pos
+        bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))  # (-180, 180]
+        bearing[bearing < 0] += 360.0
+        # |wrap(centre - bearing)| with both in [0, 360): |difference| lies in [0, 360)
+        diff = np.abs(self._probe_deg[None, None, :] - bearing[..., None])
+        diff = np.minimum(diff, 360.0 - diff)
+        out = np.where(diff <= cfg.desired_buffer_deg, np.float32(1.0), np.float32(0.5))
+        out[unsafe] = 0.0
+        return out
+
+    def _unsafe_bins(
+        self, alive: np.ndarray, horizon, scale: float, geo: tuple
+    ) -> np.ndarray:
+        """[E * N, B] bool: the look-ahead tests of :meth:`action_mask` for the ``alive``
+        [E, N] aircraft, with look-ahead ``horizon`` (steps: a scalar or [E * N, K]) and the
+        boundary look-ahead scaled by ``scale``."""
         cfg = self.cfg
         E, N, B = self.E, self.N, self.B
         K = self._mask_u.shape[0]
         M = K // B
         V = cfg.step_nm
-        T = cfg.probe_range_nm / V
-        (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
-        alive = self.outcome == FLYING
+        T = float(np.max(horizon))
+        (dx, dy, d2), sframe = geo
         unsafe = np.zeros((E * N, B), bool)
 
         def mark(rows, bad):
@@ -532,7 +571,9 @@ class AirspaceSim:
             F[:, 1] = vx
             F[:, 2] = vy
             vr2 = _mm(F, self._mask_lin[3:])
-            mark(e * N + i, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2, R * R, T))
+            rows = e * N + i
+            hz = horizon if np.isscalar(horizon) else horizon[rows]
+            mark(rows, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2, R * R, hz))
         # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
         if self.S:
             grow = cfg.storm_buffer_nm + cfg.mask_margin_nm
@@ -568,21 +609,31 @@ class AirspaceSim:
                 F[:, 3:] = (V * V) * G
                 ww = _mm(F, self._mask_poly)
                 dd = (Q * Q).sum(-1).astype(np.float32)
-                mark(e * N + i, self._closest_below(dd, qw, ww, 1.0, T))
+                rows = e * N + i
+                hz = horizon if np.isscalar(horizon) else horizon[rows]
+                mark(rows, self._closest_below(dd, qw, ww, 1.0, hz))
         if cfg.mask_boundary:
-            self._mark_boundary(alive, unsafe)
-        unsafe = unsafe.reshape(E, N, B)
-        to_exit = self.exit - self.pos
-        bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))  # (-180, 180]
-        bearing[bearing < 0] += 360.0
-        # |wrap(centre - bearing)| with both in [0, 360): |difference| lies in [0, 360)
-        diff = np.abs(self._probe_deg[None, None, :] - bearing[..., None])
-        diff = np.minimum(diff, 360.0 - diff)
-        out = np.where(diff <= cfg.desired_buffer_deg, np.float32(1.0), np.float32(0.5))
-        out[unsafe] = 0.0
-        return out
+            self._mark_boundary(alive, unsafe, scale * cfg.mask_boundary_nm)
+        return unsafe
 
-    def _mark_boundary(self, alive: np.ndarray, unsafe: np.ndarray) -> None:
+    def _exit_horizon(self, T: float) -> np.ndarray:
+        """[E * N, K] float32 look-ahead (steps) per aircraft and mask sample heading.
+
+        ``T`` unless flying straight at that heading passes well inside the exit disc
+        (closest approach under 0.8 ``exit_radius_nm``, so that some whole step lands in it
+        whatever the step phase); then the first whole step inside the disc, at least 1.
+        """
+        cfg = self.cfg
+        V, r = cfg.step_nm, cfg.exit_radius_nm
+        rel = (self.exit - self.pos).reshape(-1, 2)
+        along = _mm(rel, self._mask_u.T)  # [E*N, K] NM along each heading
+        perp2 = (rel * rel).sum(-1)[:, None] - along * along
+        inside = (along > 0) & (perp2 < (0.8 * r) ** 2)
+        t_in = (along - np.sqrt(np.maximum(r * r - perp2, 0.0))) / V
+        hz = np.where(inside, np.clip(np.ceil(t_in), 1.0, T), T)
+        return hz.astype(np.float32)
+
+    def _mark_boundary(self, alive: np.ndarray, unsafe: np.ndarray, look: float) -> None:
         """Mark bins whose straight look-ahead leaves the airspace far from the exit.
 
         Leaving the box ends an aircraft as surely as a loss of separation, and without this
@@ -596,7 +647,7 @@ class AirspaceSim:
         pr = cfg.probe_range_nm
         x, y = self.pos[..., 0], self.pos[..., 1]
         edge = np.minimum(np.minimum(x, w - x), np.minimum(y, h - y))
-        rows = np.flatnonzero((alive & (edge < pr)).reshape(-1))
+        rows = np.flatnonzero((alive & (edge < look)).reshape(-1))
         if rows.size == 0:
             return
         p = self.pos.reshape(-1, 2)[rows]
@@ -605,7 +656,7 @@ class AirspaceSim:
         d = ray_box(p[:, None, :], u[None], w, h)  # [P, K]
         hit = p[:, None, :] + d[..., None] * u[None]
         far = ((hit - ex[:, None, :]) ** 2).sum(-1) > (0.5 * pr) ** 2
-        bad = ((d < pr) & far).reshape(rows.size, self.B, -1).any(-1)
+        bad = ((d < look) & far).reshape(rows.size, self.B, -1).any(-1)
         unsafe[rows] |= bad
 
     # ------------------------------------------------------------------ probes

@@ -22,6 +22,7 @@ from .geometry import (
     OBSERVATION_KEY,
     RAW_ACTION_KEY,
     bin_window,
+    escape_turn,
     filter_targets,
     heading_deg,
 )
@@ -33,8 +34,12 @@ class FilterCore(nn.Module):
     """The tensor part of a filter: ``(action, mask, observation) -> (raw, filtered)``.
 
     It checks shapes and knows the mask layout of its config; subclasses implement
-    :meth:`filter`.
+    :meth:`filter`. With ``escape`` on (the attribute, default True except for the identity
+    filter) an aircraft with no safe reachable bin is sent into the full turn towards the
+    nearest safe bin (:func:`~torchrl_maf.filters.geometry.escape_turn`).
     """
+
+    escape: bool = True
 
     def __init__(self, *, config: AirspaceConfig) -> None:
         super().__init__()
@@ -70,7 +75,10 @@ class FilterCore(nn.Module):
         self, action: torch.Tensor, mask: torch.Tensor, observation: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         self.check(action, mask, observation)
-        return action, self.filter(action, mask, observation)
+        out = self.filter(action, mask, observation)
+        if self.escape:
+            out = escape_turn(out, self.heading(observation), mask, self.max_turn_deg)
+        return action, out
 
     def filter(self, action, mask, observation) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -112,9 +120,24 @@ class ActionFilter(TensorDictModule):
         *,
         in_keys: Sequence | None = None,
         out_keys: Sequence | None = None,
+        escape: bool | None = None,
     ) -> None:
         in_keys, out_keys = _keys(in_keys, out_keys)
         super().__init__(core, in_keys=in_keys, out_keys=out_keys)
+        if escape is not None:
+            self.escape = escape
+
+    @property
+    def escape(self) -> bool:
+        """Whether an aircraft with no safe reachable bin is sent into the full turn towards
+        the nearest safe bin (:func:`~torchrl_maf.filters.geometry.escape_turn`)."""
+        return bool(self.module.escape)
+
+    @escape.setter
+    def escape(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"escape={value!r} is invalid: expected True or False")
+        self.module.escape = value
 
     def set_keys(
         self, *, action=None, action_mask=None, observation=None, action_raw=None
@@ -140,6 +163,8 @@ class ActionFilter(TensorDictModule):
 
 
 class _IdentityCore(FilterCore):
+    escape = False
+
     def filter(self, action, mask, observation):
         return action
 
@@ -149,6 +174,7 @@ class IdentityFilter(ActionFilter):
 
     Args:
         config: the airspace config (mask layout); default ``AirspaceConfig()``.
+        escape: also apply the escape turn (off: the identity is the no-filter control).
         in_keys, out_keys: see :class:`ActionFilter`.
 
     Example:
@@ -164,10 +190,18 @@ class IdentityFilter(ActionFilter):
     differentiable = True
 
     def __init__(
-        self, *, config: AirspaceConfig | None = None, in_keys=None, out_keys=None
+        self,
+        *,
+        config: AirspaceConfig | None = None,
+        escape: bool = False,
+        in_keys=None,
+        out_keys=None,
     ) -> None:
         super().__init__(
-            _IdentityCore(config=config or AirspaceConfig()), in_keys=in_keys, out_keys=out_keys
+            _IdentityCore(config=config or AirspaceConfig()),
+            in_keys=in_keys,
+            out_keys=out_keys,
+            escape=escape,
         )
 
 
@@ -195,13 +229,15 @@ class ProjectionFilter(ActionFilter):
 
     An action whose candidate heading falls in an unsafe bin is replaced by the nearest
     reachable action (within ``[-1, 1]``) of a safe bin, a desired bin preferred over an
-    undesired one, aimed ``margin_deg`` inside that bin. With no safe reachable bin the action
-    is kept. Every output is clipped to ``[-1, 1]``. Not differentiable: the output is
+    undesired one, aimed ``margin_deg`` inside that bin. With no safe reachable bin the
+    aircraft turns fully towards the nearest safe bin (``escape``; off: the action is kept).
+    Every output is clipped to ``[-1, 1]``. Not differentiable: the output is
     detached from the raw action.
 
     Args:
         config: the airspace config (mask layout); default ``AirspaceConfig()``.
         margin_deg: how far inside the safe bin to aim (deg of heading).
+        escape: full turn towards the nearest safe bin when none is reachable.
         in_keys, out_keys: see :class:`ActionFilter`.
 
     Example:
@@ -222,8 +258,9 @@ class ProjectionFilter(ActionFilter):
         *,
         config: AirspaceConfig | None = None,
         margin_deg: float = 3.0,
+        escape: bool = True,
         in_keys=None,
         out_keys=None,
     ) -> None:
         core = _ProjectionCore(config=config or AirspaceConfig(), margin_deg=margin_deg)
-        super().__init__(core, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(core, in_keys=in_keys, out_keys=out_keys, escape=escape)

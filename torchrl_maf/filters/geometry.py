@@ -31,6 +31,7 @@ __all__ = [
     "bin_window",
     "FilterTargets",
     "filter_targets",
+    "escape_turn",
 ]
 
 ACTION_KEY = ("agents", "action")
@@ -281,3 +282,40 @@ def filter_targets(
     desired = torch.where(has_desired, anchors.gather(-1, j_des), safe)
     desired_choice = torch.where(has_desired, j_des + 1, safe_choice)
     return FilterTargets(a, cls, has_safe, safe, has_desired, desired, safe_choice, desired_choice)
+
+
+def escape_turn(
+    action: torch.Tensor, heading: torch.Tensor, mask: torch.Tensor, max_turn_deg: float
+) -> torch.Tensor:
+    """Full turn towards the nearest safe bin when no reachable bin is safe.
+
+    A filter sees only the bins its turn range reaches; when all of them are unsafe it can do
+    nothing useful, yet safe headings often exist further round (the mask diagnosis in
+    docs/filters.md found aircraft flying on for ten steps like this). This sends such an
+    aircraft into the full turn (``-1`` left, ``+1`` right) towards the safe bin whose centre is
+    the smallest turn away (ties: to the right), and leaves every other action as it is. With
+    no safe bin at all the action is kept. The replaced entries carry no gradient.
+
+    Args:
+        action: ``[..., 1]`` actions (already filtered).
+        heading: ``[...]`` compass headings in degrees.
+        mask: ``[..., n_bins]`` the action mask.
+        max_turn_deg: turn of action 1.
+
+    Returns:
+        ``[..., 1]`` actions.
+    """
+    w = bin_window(heading.to(mask.dtype), mask, max_turn_deg)
+    trapped = ~(w.reach & (w.unsafe < 0.5)).any(-1, keepdim=True)
+    n_bins = mask.shape[-1]
+    width = 360.0 / n_bins
+    centre = (torch.arange(n_bins, device=mask.device, dtype=mask.dtype) + 0.5) * width
+    off = (centre - heading.to(mask.dtype).unsqueeze(-1) + 180.0) % 360.0 - 180.0
+    # a right turn of exactly 180 wins the tie with the left one (off = -180 -> +180)
+    off = torch.where(off <= -180.0 + 1e-9, off + 360.0, off)
+    safe = mask >= _UNSAFE_BELOW
+    cost = torch.where(safe, off.abs() - 1e-6 * (off > 0), torch.full_like(off, 1e9))
+    j = cost.argmin(-1, keepdim=True)
+    turn = torch.where(off.gather(-1, j) > 0, 1.0, -1.0).to(action.dtype)
+    go = trapped & safe.any(-1, keepdim=True)
+    return torch.where(go, turn, action)

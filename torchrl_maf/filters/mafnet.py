@@ -198,6 +198,8 @@ class MAFNet(ActionFilter):
         gate_temperature: width of the soft bin membership (action units).
         zeta: Head 3's penalty coefficient (paper: 1).
         residual_scale: bound of Head 2's learned residual (action units).
+        escape: when no reachable bin is safe, turn fully towards the nearest safe bin (the
+            network only sees the reachable bins; docs/filters.md). Not part of the network.
         in_keys, out_keys: see :class:`~torchrl_maf.filters.ActionFilter`.
 
     Example:
@@ -224,6 +226,7 @@ class MAFNet(ActionFilter):
         gate_temperature: float = 0.005,
         zeta: float = 1.0,
         residual_scale: float = 0.1,
+        escape: bool = True,
         in_keys=None,
         out_keys=None,
     ) -> None:
@@ -237,7 +240,7 @@ class MAFNet(ActionFilter):
             residual_scale=residual_scale,
         )
         core = _MAFNetCore(config=config, variant=variant, **self._arch)
-        super().__init__(core, in_keys=in_keys, out_keys=out_keys)
+        super().__init__(core, in_keys=in_keys, out_keys=out_keys, escape=escape)
         self.airspace_config = config
 
     @property
@@ -273,6 +276,7 @@ class MAFNet(ActionFilter):
         variant: str | None = None,
         config: AirspaceConfig | None = None,
         device: str | torch.device | None = None,
+        escape: bool = True,
         in_keys=None,
         out_keys=None,
     ) -> MAFNet:
@@ -285,6 +289,7 @@ class MAFNet(ActionFilter):
             config: the airspace config it will filter for; its mask layout (n_probes,
                 max_turn_deg) must be the checkpoint's. Default: the checkpoint's config.
             device: where to put the parameters.
+            escape: see :class:`MAFNet`.
             in_keys, out_keys: see :class:`~torchrl_maf.filters.ActionFilter`.
 
         Raises:
@@ -307,6 +312,7 @@ class MAFNet(ActionFilter):
         net = cls(
             config=config,
             variant=variant or "full",
+            escape=escape,
             in_keys=in_keys,
             out_keys=out_keys,
             **ck["arch"],
