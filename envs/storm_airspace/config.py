@@ -230,8 +230,13 @@ class AirspaceConfig:
                 raise _err(name, v, "expected an integer >= 0")
         rng("reward_weights", 0, 0, n=5)
         positive("mask_boundary_nm")
-        if not isinstance(self.mask_fallback_levels, int) or not 0 <= self.mask_fallback_levels <= 6:
-            raise _err("mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]")
+        if (
+            not isinstance(self.mask_fallback_levels, int)
+            or not 0 <= self.mask_fallback_levels <= 6
+        ):
+            raise _err(
+                "mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]"
+            )
         for flag in ("mask_boundary", "mask_stop_at_exit"):
             if not isinstance(getattr(self, flag), bool):
                 raise _err(flag, getattr(self, flag), "expected True or False")

@@ -523,9 +523,7 @@ class AirspaceSim:
         out[unsafe] = 0.0
         return out
 
-    def _unsafe_bins(
-        self, alive: np.ndarray, horizon, scale: float, geo: tuple
-    ) -> np.ndarray:
+    def _unsafe_bins(self, alive: np.ndarray, horizon, scale: float, geo: tuple) -> np.ndarray:
         """[E * N, B] bool: the look-ahead tests of :meth:`action_mask` for the ``alive``
         [E, N] aircraft, with look-ahead ``horizon`` (steps: a scalar or [E * N, K]) and the
         boundary look-ahead scaled by ``scale``."""
