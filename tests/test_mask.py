@@ -30,7 +30,11 @@ def test_head_on_pair_blocks_the_bins_toward_each_other():
 
 
 def test_head_on_pair_far_apart_is_all_clear():
-    sim = scene_sim([((0.0, 100.0), (200.0, 100.0)), ((200.0, 100.0), (0.0, 100.0))], n_storms=0)
+    sim = scene_sim(
+        [((0.0, 100.0), (200.0, 100.0)), ((200.0, 100.0), (0.0, 100.0))],
+        n_storms=0,
+        mask_boundary=False,
+    )
     m = sim.action_mask()[0]
     assert np.all(m > UNSAFE)  # 200 NM apart: beyond the 30 NM look-ahead of either
     assert m[0, 2] == DESIRED and m[0, 3] == DESIRED and m[0, 0] == UNDESIRED
@@ -221,15 +225,15 @@ def test_safe_bins_never_lead_to_loss_of_separation_many_states():
 
 
 def test_mask_boundary_marks_headings_that_leave_the_box():
-    """With mask_boundary, an aircraft 8 NM inside the west edge may not head west (its ray
-    leaves the box within mask_boundary_nm = 10), while the default mask (no boundary rule)
-    leaves those bins safe; 12 NM inside, beyond the boundary look-ahead, west is safe."""
+    """With mask_boundary (the default), an aircraft 4 NM inside the west edge may not head
+    west (its ray leaves the box within mask_boundary_nm = 5), while without the rule those
+    bins are safe; 7 NM inside, beyond the boundary look-ahead, west is safe."""
     from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
     sc = Scenario.from_dict(
         {
             "size_nm": [200, 200],
-            "aircraft": [{"entry": [8, 100], "exit": [200, 100], "entry_step": 0}],
+            "aircraft": [{"entry": [4, 100], "exit": [200, 100], "entry_step": 0}],
             "storms": [],
         }
     )
@@ -243,7 +247,7 @@ def test_mask_boundary_marks_headings_that_leave_the_box():
         assert mask[east] == 1.0
     sim = AirspaceSim(AirspaceConfig(mask_boundary=True), scenario=sc, seed=0)
     sim.reset()
-    sim.pos[0, 0, 0] = 12.0
+    sim.pos[0, 0, 0] = 7.0
     assert sim.action_mask()[0, 0, west] == 0.5
 
 
