@@ -225,15 +225,15 @@ def test_safe_bins_never_lead_to_loss_of_separation_many_states():
 
 
 def test_mask_boundary_marks_headings_that_leave_the_box():
-    """With mask_boundary (the default), an aircraft 4 NM inside the west edge may not head
-    west (its ray leaves the box within mask_boundary_nm = 5), while without the rule those
-    bins are safe; 7 NM inside, beyond the boundary look-ahead, west is safe."""
+    """With mask_boundary (the default), an aircraft 8 NM inside the west edge may not head
+    west (its ray leaves the box within mask_boundary_nm = 10), while without the rule those
+    bins are safe; 12 NM inside, beyond the boundary look-ahead, west is safe."""
     from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
     sc = Scenario.from_dict(
         {
             "size_nm": [200, 200],
-            "aircraft": [{"entry": [4, 100], "exit": [200, 100], "entry_step": 0}],
+            "aircraft": [{"entry": [8, 100], "exit": [200, 100], "entry_step": 0}],
             "storms": [],
         }
     )
@@ -247,7 +247,7 @@ def test_mask_boundary_marks_headings_that_leave_the_box():
         assert mask[east] == 1.0
     sim = AirspaceSim(AirspaceConfig(mask_boundary=True), scenario=sc, seed=0)
     sim.reset()
-    sim.pos[0, 0, 0] = 7.0
+    sim.pos[0, 0, 0] = 12.0
     assert sim.action_mask()[0, 0, west] == 0.5
 
 

@@ -107,7 +107,7 @@ class AirspaceConfig:
     mask_samples_per_bin: int = 3
     mask_margin_nm: float = 2.0
     mask_boundary: bool = True
-    mask_boundary_nm: float = 5.0
+    mask_boundary_nm: float = 10.0
     mask_stop_at_exit: bool = True
     mask_fallback_levels: int = 2
     desired_buffer_deg: float = 30.0
