@@ -1,0 +1,143 @@
+"""Why aircraft fail: the last decision before each non-reaching outcome of a policy.
+
+Flies a policy (a shipped name or a policy file) on held-out scenarios and, for every
+aircraft that did not reach its exit, looks at the decision it took in the step that ended
+it: was any bin of the mask safe, was a safe bin reachable within one step's turn, did the
+filter change the raw action, how far from the boundary did it end. This is the diagnosis
+behind the mask and filter changes in docs/results/training.md.
+
+    python benchmarks/failure_modes.py iddpg_maf --runs 100 --seed 2026
+    python benchmarks/failure_modes.py runs/x/policy.pt --set mask_boundary=false --no-escape
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+import torchrl_maf
+from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.filters import bin_window
+from torchrl_maf.filters.geometry import heading_deg
+from torchrl_maf.training.pretrained import load_policy
+
+NAMES = {1: "reached", 2: "aircraft_los", 3: "storm_los", 4: "left", 5: "timeout"}
+
+
+def _value(text: str):
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
+    env = StormAirspaceEnv(config, num_envs=runs, seed=seed)
+    sim = env.sim
+    W, H = sim.cfg.size_nm
+    td = env.reset()
+    last: dict[tuple[int, int], dict] = {}
+    # steps in a row with no safe bin in reach, and whether the mask showed one elsewhere then
+    stuck = np.zeros(sim.outcome.shape, int)
+    elsewhere = np.zeros(sim.outcome.shape, bool)
+    with torch.no_grad():
+        while not sim.done.all():
+            td = policy(td)
+            mask = td["agents", "action_mask"]
+            h = heading_deg(td["agents", "observation"])
+            w = bin_window(h.double(), mask.double(), sim.cfg.max_turn_deg)
+            reach_safe = (w.reach & (w.unsafe < 0.5)).any(-1).numpy()
+            any_safe = (mask > 0.25).any(-1).numpy()
+            changed = (
+                (td["agents", "action"] - td["agents", "action_raw"]).abs()[..., 0] > 0.1
+            ).numpy()
+            free = reach_safe | ~sim.active  # waiting aircraft have no decision to make
+            stuck = np.where(free, 0, stuck + 1)
+            elsewhere = np.where(free, False, elsewhere | any_safe)
+            before = sim.outcome.copy()
+            td = env.step(td)["next"]
+            ended = (before == 0) & (sim.outcome != 0)
+            for e, i in zip(*np.nonzero(ended), strict=True):
+                x, y = sim.pos[e, i]
+                last[(e, i)] = {
+                    "any_safe": bool(any_safe[e, i]),
+                    "reach_safe": bool(reach_safe[e, i]),
+                    "changed": bool(changed[e, i]),
+                    "edge_nm": float(min(x, W - x, y, H - y)),
+                    "age": int(sim.t[e] - sim.entry_step[e, i]),
+                    "stuck": int(stuck[e, i]),
+                    "elsewhere": bool(elsewhere[e, i]),
+                }
+    oc = sim.outcome
+    out = {"aircraft_runs": int(oc.size), "counts": {}, "last_decision": {}}
+    for code, name in NAMES.items():
+        out["counts"][name] = int((oc == code).sum())
+        rows = [v for (e, i), v in last.items() if oc[e, i] == code]
+        if code == 1 or not rows:
+            continue
+        out["last_decision"][name] = {
+            "n": len(rows),
+            "no_safe_bin": sum(not r["any_safe"] for r in rows),
+            "safe_bin_out_of_reach": sum(r["any_safe"] and not r["reach_safe"] for r in rows),
+            "filter_changed_action": sum(r["changed"] for r in rows),
+            "median_age_steps": float(np.median([r["age"] for r in rows])),
+            "median_steps_without_safe_bin_in_reach_before_end": float(
+                np.median([r["stuck"] for r in rows])
+            ),
+            "mask_showed_safe_bins_out_of_reach_meanwhile": sum(
+                r["stuck"] > 0 and r["elsewhere"] for r in rows
+            ),
+            "median_edge_nm": round(float(np.median([r["edge_nm"] for r in rows])), 1),
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("policy", help="a shipped policy name or a policy.pt path")
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="AirspaceConfig overrides of the policy's own env config",
+    )
+    ap.add_argument("--no-escape", action="store_true", help="turn the filter's escape off")
+    ap.add_argument("--json", help="also write the result here")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    name = args.policy
+    policy = load_policy(name) if name.endswith(".pt") else torchrl_maf.load_pretrained_policy(name)
+    config = dict(policy.env_config)
+    for item in args.set:
+        k, _, v = item.partition("=")
+        config[k] = _value(v)
+    filt = policy[-1]
+    if args.no_escape and hasattr(filt, "escape"):
+        filt.escape = False
+    res = diagnose(policy, config, runs=args.runs, seed=args.seed)
+    res.update(
+        policy=name,
+        overrides=args.set,
+        escape=getattr(filt, "escape", None),
+        runs=args.runs,
+        seed=args.seed,
+    )
+    print(json.dumps(res, indent=1))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
