@@ -419,3 +419,27 @@ def test_closed_loop_maf_cuts_losses_of_straight_line_flying():
         los[name] = float(((oc == 2) | (oc == 3)).mean())
     assert los["identity"] > 0.3  # straight lines do collide in this preset
     assert los["maf"] < 0.5 * los["identity"], los
+
+
+def test_escape_turn_cuts_storm_losses_in_closed_loop():
+    """Straight-line flying behind MAF-Net on 12 paper-n8 scenarios: with the escape turn
+    (the default) cornered aircraft turn towards the nearest safe bin instead of flying on,
+    and far fewer of them end in a storm."""
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_maf.envs import StormAirspaceEnv
+    from torchrl_maf.planners import StraightLinePolicy
+
+    storm = {}
+    for escape in (False, True):
+        env = StormAirspaceEnv(preset="paper-n8", num_envs=12, seed=3, mask_fallback_levels=0)
+        filt = make_filter("maf", config=env.config, escape=escape)
+        assert filt.escape is escape
+        policy = TensorDictSequential(StraightLinePolicy(config=env.config), filt)
+        td = env.reset()
+        with torch.no_grad():
+            while not env.sim.done.all():
+                td = env.step(policy(td))["next"]
+        storm[escape] = int((env.sim.outcome == 3).sum())
+    assert storm[False] >= 5, storm  # the scenarios do corner aircraft
+    assert storm[True] <= 0.3 * storm[False], storm

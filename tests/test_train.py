@@ -177,12 +177,13 @@ def test_shipped_policies_load_and_fly(name):
 
 @pytest.mark.slow
 def test_shipped_iddpg_maf_meets_the_paper_targets():
-    """100 evaluation runs on paper-n8: reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %."""
+    """100 held-out evaluation runs on paper-n8 (seed 2026: neither training's seed 0 nor its
+    periodic evaluation's 1000): reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %."""
     import torchrl_maf
     from torchrl_maf.envs import StormAirspaceEnv
 
     policy = torchrl_maf.load_pretrained_policy("iddpg_maf")
-    env = StormAirspaceEnv(policy.env_config, num_envs=100, seed=0)
+    env = StormAirspaceEnv(policy.env_config, num_envs=100, seed=2026)
     rates = rollout_rates(policy, env)
     assert rates["reached"] >= 0.95
     assert rates["aircraft_los"] <= 0.01
