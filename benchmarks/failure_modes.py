@@ -77,7 +77,17 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
                     "elsewhere": bool(elsewhere[e, i]),
                 }
     oc = sim.outcome
-    out = {"aircraft_runs": int(oc.size), "counts": {}, "last_decision": {}}
+    out = {"aircraft_runs": int(oc.size), "counts": {}, "last_decision": {}, "by_slack": {}}
+    # slack: steps to spare if flown straight (the cap minus entry step minus flight time)
+    slack = sim.cfg.episode_steps - sim.entry_step - sim.straight_nm / sim.cfg.step_nm
+    for lo, hi in ((-1e9, 10), (10, 20), (20, 30), (30, 45), (45, 1e9)):
+        sel = (slack >= lo) & (slack < hi)
+        key = f"{max(lo, -99):g}..{min(hi, 999):g}"
+        out["by_slack"][key] = {
+            "aircraft": int(sel.sum()),
+            "reached": round(float((oc[sel] == 1).mean()), 3) if sel.any() else None,
+            "timeout": round(float((oc[sel] == 5).mean()), 3) if sel.any() else None,
+        }
     for code, name in NAMES.items():
         out["counts"][name] = int((oc == code).sum())
         rows = [v for (e, i), v in last.items() if oc[e, i] == code]
