@@ -34,6 +34,7 @@ from torchrl_maf.training import (
     EpisodeTracker,
     RunLogger,
     check_algorithm,
+    escape_as,
     export_policy,
     final_evaluation,
     load_checkpoint,
@@ -75,6 +76,8 @@ def check_config(cfg: DictConfig) -> None:
             f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
             "(a per-aircraft LOS rate)"
         )
+    if not isinstance(cfg.train_escape, bool):
+        raise ValueError(f"train_escape={cfg.train_escape!r} is invalid: expected true or false")
     if not (isinstance(cfg.leave_penalty, (int, float)) and cfg.leave_penalty >= 0):
         raise ValueError(f"leave_penalty={cfg.leave_penalty!r} is invalid: expected a number >= 0")
     if cfg.logger.backend not in ("csv", "wandb", "none"):
@@ -125,6 +128,10 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         alg_d, obs_dim=obs_dim, state_dim=state_dim, n_agents=env.n_agents, **net_kw
     )
     filt = make_filter(alg.filter, config=ecfg, path=alg.get("filter_path"))
+    # the escape turn can be off while learning; evaluation and export fly the filter as built
+    fly_escape = bool(getattr(filt, "escape", False))
+    if hasattr(filt, "escape"):
+        filt.escape = fly_escape and bool(cfg.train_escape)
     policy = TensorDictSequential(nets["actor"], filt)  # deterministic: evaluation, export
     frames_per_batch = s.n_envs * steps
     total_frames = frames_per_batch * s.iterations
@@ -218,7 +225,8 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     def evaluate(n_runs: int) -> dict:
         e = eval_env if n_runs == cfg.eval.runs else StormAirspaceEnv(ecfg, num_envs=n_runs)
         e.set_seed(cfg.eval.seed)
-        return rollout_rates(policy, e)
+        with escape_as(filt, fly_escape):
+            return rollout_rates(policy, e)
 
     # ---- the loop
     remaining = s.iterations - counters["iteration"]
@@ -323,6 +331,8 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     checkpoint(run_dir / "checkpoint.pt", cfg.checkpoint.save_buffer)
 
     # ---- final evaluation, policy export, figures
+    if hasattr(filt, "escape"):
+        filt.escape = fly_escape
     final, result = final_evaluation(
         policy,
         config=ecfg,

@@ -114,11 +114,61 @@ def test_checkpoint_write_is_atomic(tmp_path):
         ("algorithm.lagrange.type=magic", "lagrange.type"),
         ("cost_limit=2", "cost_limit"),
         ("logger.backend=tensorboard", "logger.backend"),
+        ("train_escape=maybe", "train_escape"),
     ],
 )
 def test_bad_config_values_fail_up_front(override, match):
     with pytest.raises(ValueError, match=match):
         check_config(_cfg("algorithm=iddpg_lag", override))
+
+
+def test_train_escape_off_while_learning_on_for_evaluation(maf_ckpt, tmp_path, monkeypatch):
+    """train_escape=false: collection and updates see the filter without its escape turn,
+    the evaluations fly it with it, and the filter is left as built."""
+    import torchrl_maf_recipes.train as recipe
+
+    from torchrl_maf.training import escape_as
+
+    built, learning, evaluating = [], [], []
+    real_make, real_rates, real_pen = (
+        recipe.make_filter,
+        recipe.rollout_rates,
+        recipe.penalise_leaving,
+    )
+
+    def make(*a, **k):
+        built.append(real_make(*a, **k))
+        return built[-1]
+
+    def rates(policy, env):
+        evaluating.append(policy[-1].escape)
+        return real_rates(policy, env)
+
+    def pen(data, penalty):  # called once per collected batch, before the updates
+        learning.append(built[0].escape)
+        return real_pen(data, penalty)
+
+    monkeypatch.setattr(recipe, "make_filter", make)
+    monkeypatch.setattr(recipe, "rollout_rates", rates)
+    monkeypatch.setattr(recipe, "penalise_leaving", pen)
+    res = run(
+        _cfg(
+            "algorithm=iddpg_maf",
+            f"algorithm.filter_path={maf_ckpt}",
+            "train_escape=false",
+            "eval.every=1",
+            "schedule.iterations=3",
+        ),
+        run_dir=tmp_path,
+    )
+    assert res["counters"]["iteration"] == 3
+    assert learning == [False, False, False]  # collection and updates without the escape turn
+    assert evaluating and all(evaluating)  # periodic evaluations with it
+    assert built[0].escape is True  # left as built for the final evaluation and export
+    filt = real_make("maf", path=maf_ckpt)
+    with escape_as(filt, False):
+        assert filt.escape is False
+    assert filt.escape is True
 
 
 def test_cli_reports_bad_overrides_without_training(capsys, tmp_path):

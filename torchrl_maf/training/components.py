@@ -6,6 +6,7 @@ The recipe (recipes/train.py) wires these; they hold no training state of their 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import torch
@@ -20,6 +21,7 @@ __all__ = [
     "FILTERS",
     "IdentityFilter",
     "check_algorithm",
+    "escape_as",
     "make_filter",
     "make_lagrange",
     "make_networks",
@@ -70,6 +72,20 @@ class IdentityFilter(TensorDictModule):
 
     def __init__(self) -> None:
         super().__init__(_Identity(), in_keys=[ACTION], out_keys=[ACTION_RAW, ACTION])
+
+
+@contextmanager
+def escape_as(filt: TensorDictModule, on: bool):
+    """Within the block the filter's escape turn is ``on`` (filters without one: no-op)."""
+    if not hasattr(filt, "escape"):
+        yield filt
+        return
+    before = filt.escape
+    filt.escape = bool(on)
+    try:
+        yield filt
+    finally:
+        filt.escape = before
 
 
 def make_filter(name: str, *, config=None, path=None) -> TensorDictModule:
