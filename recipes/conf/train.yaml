@@ -15,7 +15,7 @@ network:
   num_cells: 128           # hidden width of actor and critics (x depth)
   depth: 2
 
-train_escape: true        # the filter's escape turn while learning (evaluation always flies it)
+train_escape: false       # the filter's escape turn while learning (evaluation always flies it)
 leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box
 cost_limit: 0.01          # paper epsilon, on the per-aircraft LOS rate of finished aircraft
 seed: 0
