@@ -16,6 +16,7 @@ import torch
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
+from torchrl_maf.evaluation.report import _pct as pct
 from torchrl_maf.training.pretrained import load_policy
 
 
@@ -45,14 +46,10 @@ def main() -> None:
         results[label] = res.to_dict()
         info = policy.info or {}
 
-        def pct(key, res=res):
-            r = res.rates[key]
-            return f"{100 * r['rate']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
-
         its = info.get("frames", 0) // max(1, 16 * 150)
         print(
             f"| {label} | {its} | {info.get('frames', '-')} | {info.get('updates', '-')} | "
-            f"{pct('reached')} | {pct('aircraft_los')} | {pct('storm_los')} | "
+            f"{pct(res, 'reached')} | {pct(res, 'aircraft_los')} | {pct(res, 'storm_los')} | "
             f"{res.counts['left_airspace']} / {res.counts['timeout']} | "
             f"{res.distance_ratio['mean']:.2f} |"
         )

@@ -305,17 +305,30 @@ def escape_turn(
     Returns:
         ``[..., 1]`` actions.
     """
-    w = bin_window(heading.to(mask.dtype), mask, max_turn_deg)
-    trapped = ~(w.reach & (w.unsafe < 0.5)).any(-1, keepdim=True)
+    T = _check_turn(max_turn_deg)
+    h = heading.to(mask.dtype)
     n_bins = mask.shape[-1]
     width = 360.0 / n_bins
-    centre = (torch.arange(n_bins, device=mask.device, dtype=mask.dtype) + 0.5) * width
-    off = (centre - heading.to(mask.dtype).unsqueeze(-1) + 180.0) % 360.0 - 180.0
+    # only an action whose own bin is unsafe, or that sits at the end of the turn range, can
+    # be without a safe reachable bin: the window is built for those rows alone
+    a = action.detach().to(mask.dtype).clamp(-1.0, 1.0)
+    own = torch.floor(((h.unsqueeze(-1) + a * T) % 360.0) / width).long() % n_bins
+    clear = (mask.gather(-1, own) >= _UNSAFE_BELOW) & (a.abs() < 1.0 - REACH_EPS)
+    rows = ~clear[..., 0]
+    if not bool(rows.any()):
+        return action
+    h, m = h[rows], mask[rows]
+    w = bin_window(h, m, T)
+    trapped = ~(w.reach & (w.unsafe < 0.5)).any(-1, keepdim=True)
+    centre = (torch.arange(n_bins, device=m.device, dtype=m.dtype) + 0.5) * width
+    off = (centre - h.unsqueeze(-1) + 180.0) % 360.0 - 180.0
     # a right turn of exactly 180 wins the tie with the left one (off = -180 -> +180)
     off = torch.where(off <= -180.0 + 1e-9, off + 360.0, off)
-    safe = mask >= _UNSAFE_BELOW
+    safe = m >= _UNSAFE_BELOW
     cost = torch.where(safe, off.abs() - 1e-6 * (off > 0), torch.full_like(off, 1e9))
     j = cost.argmin(-1, keepdim=True)
     turn = torch.where(off.gather(-1, j) > 0, 1.0, -1.0).to(action.dtype)
     go = trapped & safe.any(-1, keepdim=True)
-    return torch.where(go, turn, action)
+    out = action.clone()
+    out[rows] = torch.where(go, turn, action[rows])
+    return out
