@@ -48,6 +48,14 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
     # steps in a row with no safe bin in reach, and whether the mask showed one elsewhere then
     stuck = np.zeros(sim.outcome.shape, int)
     elsewhere = np.zeros(sim.outcome.shape, bool)
+    # per aircraft: steps flown, steps with no desired bin (the exit cone closed), steps with
+    # a storm over its exit (exit point within 2 NM of the ellipse), the turn history
+    flown = np.zeros(sim.outcome.shape, int)
+    no_desired = np.zeros(sim.outcome.shape, int)
+    exit_blocked = np.zeros(sim.outcome.shape, int)
+    turn = np.zeros(sim.outcome.shape)
+    turn_lo = np.zeros(sim.outcome.shape)
+    turn_hi = np.zeros(sim.outcome.shape)
     with torch.no_grad():
         while not sim.done.all():
             td = policy(td)
@@ -59,11 +67,22 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
             changed = (
                 (td["agents", "action"] - td["agents", "action_raw"]).abs()[..., 0] > 0.1
             ).numpy()
+            act = sim.active.copy()
+            flown += act
+            no_desired += act & ~(mask > 0.75).any(-1).numpy()
+            if sim.S:
+                pos = sim.pos
+                sim.pos = sim.exit  # the storm distance of the exit points
+                exit_blocked += act & (sim._storm_dist().min(-1) < 2.0)
+                sim.pos = pos
+            hdg0 = sim.hdg.copy()
             free = reach_safe | ~sim.active  # waiting aircraft have no decision to make
             stuck = np.where(free, 0, stuck + 1)
             elsewhere = np.where(free, False, elsewhere | any_safe)
             before = sim.outcome.copy()
             td = env.step(td)["next"]
+            turn += act * np.angle(np.exp(1j * (sim.hdg - hdg0)))
+            turn_lo, turn_hi = np.minimum(turn_lo, turn), np.maximum(turn_hi, turn)
             ended = (before == 0) & (sim.outcome != 0)
             for e, i in zip(*np.nonzero(ended), strict=True):
                 x, y = sim.pos[e, i]
@@ -75,6 +94,14 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
                     "age": int(sim.t[e] - sim.entry_step[e, i]),
                     "stuck": int(stuck[e, i]),
                     "elsewhere": bool(elsewhere[e, i]),
+                    "no_desired_share": float(no_desired[e, i] / max(1, flown[e, i])),
+                    "exit_blocked_share": float(exit_blocked[e, i] / max(1, flown[e, i])),
+                    "exit_blocked_at_end": bool(
+                        exit_blocked[e, i] and sim.S and _blocked_now(sim, e, i)
+                    ),
+                    "loop": bool(turn_hi[e, i] - turn_lo[e, i] >= 2 * np.pi),
+                    "flown_ratio": float(sim.flown_nm[e, i] / max(sim.straight_nm[e, i], 1e-9)),
+                    "dist_to_exit_nm": float(np.hypot(*(sim.pos[e, i] - sim.exit[e, i]))),
                 }
     oc = sim.outcome
     out = {"aircraft_runs": int(oc.size), "counts": {}, "last_decision": {}, "by_slack": {}}
@@ -106,8 +133,44 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
                 r["stuck"] > 0 and r["elsewhere"] for r in rows
             ),
             "median_edge_nm": round(float(np.median([r["edge_nm"] for r in rows])), 1),
+            "median_share_of_steps_with_no_desired_bin": round(
+                float(np.median([r["no_desired_share"] for r in rows])), 2
+            ),
+            "exit_under_a_storm_at_the_end": sum(r["exit_blocked_at_end"] for r in rows),
+            "exit_under_a_storm_for_over_half_the_flight": sum(
+                r["exit_blocked_share"] > 0.5 for r in rows
+            ),
+            "turned_a_full_circle": sum(r["loop"] for r in rows),
+            "median_flown_over_straight": round(
+                float(np.median([r["flown_ratio"] for r in rows])), 2
+            ),
+            "median_distance_to_exit_at_end_nm": round(
+                float(np.median([r["dist_to_exit_nm"] for r in rows])), 1
+            ),
+        }
+    # the same shares for the aircraft that reached, for comparison
+    rows = [v for (e, i), v in last.items() if oc[e, i] == 1]
+    if rows:
+        out["reached_for_comparison"] = {
+            "n": len(rows),
+            "median_share_of_steps_with_no_desired_bin": round(
+                float(np.median([r["no_desired_share"] for r in rows])), 2
+            ),
+            "turned_a_full_circle": sum(r["loop"] for r in rows),
+            "median_flown_over_straight": round(
+                float(np.median([r["flown_ratio"] for r in rows])), 2
+            ),
         }
     return out
+
+
+def _blocked_now(sim, e: int, i: int) -> bool:
+    """Whether a storm ellipse is within 2 NM of aircraft ``i``'s exit now (scenario ``e``)."""
+    pos = sim.pos
+    sim.pos = sim.exit
+    d = sim._storm_dist()[e, i].min()
+    sim.pos = pos
+    return bool(d < 2.0)
 
 
 def main() -> None:

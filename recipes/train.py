@@ -42,6 +42,7 @@ from torchrl_maf.training import (
     make_loss,
     make_networks,
     penalise_leaving,
+    penalise_timeout,
     rng_state,
     rollout_rates,
     save_checkpoint,
@@ -80,6 +81,9 @@ def check_config(cfg: DictConfig) -> None:
         raise ValueError(f"train_escape={cfg.train_escape!r} is invalid: expected true or false")
     if not (isinstance(cfg.leave_penalty, (int, float)) and cfg.leave_penalty >= 0):
         raise ValueError(f"leave_penalty={cfg.leave_penalty!r} is invalid: expected a number >= 0")
+    tp = cfg.get("timeout_penalty", 0.0)
+    if isinstance(tp, bool) or not (isinstance(tp, (int, float)) and tp >= 0):
+        raise ValueError(f"timeout_penalty={tp!r} is invalid: expected a number >= 0")
     if cfg.logger.backend not in ("csv", "wandb", "none"):
         raise ValueError(
             f"logger.backend={cfg.logger.backend!r} is invalid; allowed: ['csv', 'wandb', 'none']"
@@ -248,6 +252,7 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
         if loss.use_cost and stats["aircraft_done"]:
             loss.lagrange.update(stats["los"])  # J_c: per-aircraft LOS rate (cost measure)
         penalise_leaving(data, float(cfg.leave_penalty))  # after the stats: logs keep Eq. 12
+        penalise_timeout(data, float(cfg.get("timeout_penalty", 0.0)))
         flat = data.reshape(-1)
         flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
         buffer.extend(flat.select(*keep, strict=False))

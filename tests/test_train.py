@@ -305,3 +305,37 @@ def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
     assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
     with pytest.raises(ValueError, match="leave_penalty"):
         check_config(_cfg("leave_penalty=-1"))
+
+
+def test_a_timeout_is_a_penalised_terminal_step_for_the_learner_only_when_asked():
+    from tensordict import TensorDict
+
+    from torchrl_maf.training import penalise_timeout
+
+    def batch():
+        return TensorDict(
+            {
+                ("agents", "done"): torch.tensor([[[False], [True], [False]]]),
+                "next": TensorDict(
+                    {
+                        ("agents", "outcome"): torch.tensor([[[5], [5], [1]]]),
+                        ("agents", "reward"): torch.ones(1, 3, 1),
+                        ("agents", "terminated"): torch.tensor([[[False], [False], [True]]]),
+                    },
+                    [1],
+                ),
+            },
+            [1],
+        )
+
+    td = penalise_timeout(batch(), 10.0)
+    # the aircraft that timed out in this step: penalised and no longer bootstrapped;
+    # one that had finished before, and one that reached, keep their reward and flags
+    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
+    assert td["next", "agents", "terminated"].flatten().tolist() == [True, False, True]
+    off = penalise_timeout(batch(), 0.0)
+    assert off["next", "agents", "reward"].flatten().tolist() == [1.0, 1.0, 1.0]
+    assert off["next", "agents", "terminated"].flatten().tolist() == [False, False, True]
+    for bad in ("timeout_penalty=-1", "timeout_penalty=true"):
+        with pytest.raises(ValueError, match="timeout_penalty"):
+            check_config(_cfg(bad))

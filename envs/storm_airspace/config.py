@@ -84,6 +84,10 @@ class AirspaceConfig:
             aircraft meets them mid-route.
         n_obs_storms: nearest storm cells described in each observation.
         n_obs_aircraft: nearest other aircraft described in each observation.
+        obs_action_mask: also put the aircraft's time-dependent action mask (``n_probes``
+            values in {0, 0.5, 1}) in its observation, so the actor sees which headings stay
+            safe over the look-ahead (off: the paper's Eq. 9 observation, where only the
+            filter reads the mask).
         reward_weights: (dist, heading, sepa, cell, exit) weights of paper Eq. 12/13.
         terminate_on_violation: True (paper protocol): an aircraft's first LOS ends its flight.
             False: it flies on, and every step in violation costs 1.
@@ -119,6 +123,7 @@ class AirspaceConfig:
     storm_on_route_fraction: float = 1 / 3
     n_obs_storms: int = 3
     n_obs_aircraft: int = 3
+    obs_action_mask: bool = False
     reward_weights: tuple[float, float, float, float, float] = (-0.5, -1.0, -10.0, -8.0, 10.0)
     terminate_on_violation: bool = True
 
@@ -237,7 +242,7 @@ class AirspaceConfig:
             raise _err(
                 "mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]"
             )
-        for flag in ("mask_boundary", "mask_stop_at_exit"):
+        for flag in ("mask_boundary", "mask_stop_at_exit", "obs_action_mask"):
             if not isinstance(getattr(self, flag), bool):
                 raise _err(flag, getattr(self, flag), "expected True or False")
         if not isinstance(self.terminate_on_violation, bool):

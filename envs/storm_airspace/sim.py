@@ -36,6 +36,7 @@ def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
         ("probes", cfg.n_probes),
         ("storms", 10 * cfg.n_obs_storms),
         ("aircraft", 6 * cfg.n_obs_aircraft),
+        ("action_mask", cfg.n_probes if cfg.obs_action_mask else 0),
         ("time", 1),
         ("active", 1),
     ]
@@ -831,6 +832,9 @@ class AirspaceSim:
             feat[4, ..., :ka] = np.clip(dsel / pr, 0, 3)  # absent: inf -> 3
             feat[5, ..., :ka] = present
             obs[..., ly["aircraft"]] = feat.transpose(1, 2, 3, 0).reshape(E, N, -1)
+        mask = self.action_mask(geo)
+        if cfg.obs_action_mask:
+            obs[..., ly["action_mask"]] = mask
         obs[..., ly["time"]] = (self.t / cfg.episode_steps)[:, None, None]
         obs[..., ly["active"]] = self.active[..., None]
         # global state: every aircraft and storm, for centralised critics
@@ -863,7 +867,7 @@ class AirspaceSim:
         state[:, -1] = self.t / cfg.episode_steps
         return {
             "observation": obs,
-            "action_mask": self.action_mask(geo),
+            "action_mask": mask,
             "state": state,
             "active": self.active.copy(),
         }

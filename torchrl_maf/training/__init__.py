@@ -13,7 +13,13 @@ from .components import (
     make_networks,
 )
 from .logging import RunLogger, read_progress
-from .metrics import EpisodeTracker, final_evaluation, penalise_leaving, rollout_rates
+from .metrics import (
+    EpisodeTracker,
+    final_evaluation,
+    penalise_leaving,
+    penalise_timeout,
+    rollout_rates,
+)
 from .pretrained import export_policy, list_pretrained, load_policy, load_pretrained_policy
 
 __all__ = [
@@ -35,6 +41,7 @@ __all__ = [
     "make_loss",
     "make_networks",
     "penalise_leaving",
+    "penalise_timeout",
     "read_progress",
     "rng_state",
     "rollout_rates",

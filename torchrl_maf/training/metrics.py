@@ -150,6 +150,29 @@ def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     return batch
 
 
+def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
+    """Make the step cap a terminal failure for the learner: subtract ``penalty`` and stop
+    the bootstrap at the step in which a flying aircraft timed out.
+
+    The environment flags a timeout as truncated (``("agents","truncated")``), the usual
+    time-limit convention, so the critics bootstrap through it as if the flight went on.
+    But the 150-step cap is part of the task (an aircraft not at its exit by then has
+    failed) and the observation carries the time, so the learner may as well be told: with
+    the bootstrap it never sees that a long detour ends in nothing. The recipe's
+    ``timeout_penalty`` (0: off, the environment's convention) sets it. Applied to the
+    replayed data only; logged rewards and the environment's flags stay as they are.
+    """
+    if penalty == 0:
+        return batch
+    nxt = batch.get("next")
+    timed_out = (nxt.get((GROUP, "outcome")) == 5) & ~batch.get((GROUP, "done"))
+    reward = nxt.get((GROUP, "reward"))
+    nxt.set((GROUP, "reward"), reward - penalty * timed_out.to(reward.dtype))
+    term = nxt.get((GROUP, "terminated"))
+    nxt.set((GROUP, "terminated"), term | timed_out.reshape(term.shape))
+    return batch
+
+
 def batch_outcomes(batch: TensorDictBase) -> dict[str, float]:
     """Mean reward and the outcome rates of the aircraft that finished within ``batch``.
 
