@@ -15,6 +15,13 @@ have no such effect.
 
     python benchmarks/episode_cap.py iddpg_maf_500 iddpg_maf straight+maf fmt \\
         --caps 150,175,200,250 --seed 2026 --out docs/results/training/episode_cap
+
+``--set FIELD=VALUE`` changes other AirspaceConfig fields for every method, e.g. the
+scenario family's ``time_budget`` (entries early enough to leave each aircraft that many
+times its straight flight time before the cap):
+
+    python benchmarks/episode_cap.py iddpg_maf_500 straight+maf fmt --caps 150 \\
+        --set time_budget=1.5 --seed 2026
 """
 
 from __future__ import annotations
@@ -36,22 +43,34 @@ from torchrl_maf.training.pretrained import load_policy
 OUTCOMES = ("reached", "aircraft_los", "storm_los", "left_airspace", "timeout")
 
 
-def _method(name: str, cap: int):
+def _method(name: str, cap: int, overrides: dict):
     """(policy or method name, env config dict) of ``name`` at step cap ``cap``."""
     if name.startswith("straight+"):
         from torchrl_maf.filters import make_filter
         from torchrl_maf.planners import StraightLinePolicy
 
-        cfg = preset_config("paper-n8").replace(max_steps=cap)
+        cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
         pol = TensorDictSequential(
             StraightLinePolicy(config=cfg), make_filter(name.split("+", 1)[1], config=cfg)
         )
         return pol, cfg.to_dict()
     if name in available_methods():
-        return resolve_method(name), preset_config("paper-n8").replace(max_steps=cap).to_dict()
+        cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
+        return resolve_method(name), cfg.to_dict()
     pol = load_policy(name) if name.endswith(".pt") else torchrl_maf.load_pretrained_policy(name)
-    cfg = AirspaceConfig.from_dict(pol.env_config).replace(max_steps=cap)
+    cfg = AirspaceConfig.from_dict(pol.env_config).replace(max_steps=cap, **overrides)
     return pol, cfg.to_dict()
+
+
+def _value(text: str):
+    if text.lower() in ("none", "null"):
+        return None
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -88,6 +107,13 @@ def main() -> None:
     ap.add_argument("--caps", default="150,175,200,250", help="comma-separated step caps")
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="other AirspaceConfig fields for every method, e.g. time_budget=1.5",
+    )
     ap.add_argument("--out", help="folder for episode_cap.json and episode_cap.png")
     args = ap.parse_args()
     try:
@@ -98,6 +124,12 @@ def main() -> None:
         ) from None
     if any(c < 1 for c in caps):
         raise SystemExit(f"--caps={args.caps!r} is invalid: every cap must be >= 1")
+    overrides = {}
+    for item in args.set:
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise SystemExit(f"--set {item!r} is invalid: expected FIELD=VALUE")
+        overrides[k] = _value(v)
     torch.set_num_threads(1)
     rows = []
     print(
@@ -106,7 +138,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for name in args.methods:
         for cap in caps:
-            pol, cfg = _method(name, cap)
+            pol, cfg = _method(name, cap, overrides)
             res = evaluate(pol, config=cfg, n_runs=args.runs, seed=args.seed, method=name)
             rows.append(
                 {
@@ -126,7 +158,13 @@ def main() -> None:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        meta = {"seed": args.seed, "runs": args.runs, "caps": caps, "methods": args.methods}
+        meta = {
+            "seed": args.seed,
+            "runs": args.runs,
+            "caps": caps,
+            "methods": args.methods,
+            "overrides": overrides,
+        }
         (out / "episode_cap.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
         plot(rows, out / "episode_cap.png")
         print(f"wrote {out / 'episode_cap.json'} and {out / 'episode_cap.png'}")

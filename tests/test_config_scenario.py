@@ -77,6 +77,11 @@ BAD_CONFIGS = [
     ("reward_weights", (math.nan, 0.0, 0.0, 0.0, 0.0)),
     ("terminate_on_violation", "yes"),
     ("terminate_on_violation", 1),
+    ("time_budget", 0.9),
+    ("time_budget", math.inf),
+    ("time_budget", True),
+    ("time_budget", "1.5"),
+    ("obs_action_mask", "no"),
 ]
 
 
@@ -87,6 +92,35 @@ def test_bad_config_raises_value_error_naming_field(field, value):
     msg = str(err.value)
     # the field that carries the blame; route length is also blamed for a too-late entry
     assert field in msg or (field == "entry_spread_steps" and "route_length_frac" in msg), msg
+
+
+def test_time_budget_leaves_every_aircraft_that_much_time_and_is_off_by_default():
+    from storm_airspace.scenario import generate_scenario
+
+    def slack_ratio(cfg, seed):
+        rng = np.random.default_rng(seed)
+        out = []
+        for _ in range(40):
+            sc = generate_scenario(cfg, rng)
+            fly = (np.hypot(*(sc.exit - sc.entry).T) - cfg.exit_radius_nm) / cfg.step_nm
+            # the time an aircraft has (cap minus entry) over its straight flight time
+            out.append((cfg.episode_steps - sc.entry_step) / fly)
+        return np.concatenate(out)
+
+    off = slack_ratio(AirspaceConfig(), 5)
+    assert off.min() < 1.3  # the default family has late entries on long routes
+    cfg = AirspaceConfig(time_budget=1.3)
+    on = slack_ratio(cfg, 5)
+    # routes too long for the budget enter at step 0; in-trail spacing may move a few later
+    longest = cfg.episode_steps / (
+        (cfg.route_length_frac[1] * max(cfg.size_nm) - cfg.exit_radius_nm) / cfg.step_nm
+    )
+    assert np.mean(on >= min(1.3, longest) - 1e-9) > 0.97
+    assert on.mean() > off.mean()
+    # entries still spread out
+    rng = np.random.default_rng(0)
+    steps = np.concatenate([generate_scenario(cfg, rng).entry_step for _ in range(20)])
+    assert steps.max() > 20
 
 
 def test_default_config_and_derived_values():

@@ -59,6 +59,8 @@ class AirspaceConfig:
             heading; bin k covers ``[k, k+1) * 360 / n_probes`` deg.
         probe_range_nm: probe detection radius (NM); also the mask look-ahead distance.
         mask_samples_per_bin: headings tested per mask bin (bin edges and interior, evenly).
+        mask_storm_lookahead_nm: look-ahead (NM of own flight) of the mask's storm test; None:
+            ``probe_range_nm`` like the aircraft test.
         mask_margin_nm: extra distance (NM) added to separation and storm buffer in the mask's
             look-ahead, so the look-ahead errs on the safe side.
         mask_boundary: also mark a bin unsafe when its straight look-ahead leaves the airspace
@@ -75,6 +77,9 @@ class AirspaceConfig:
         sigma: position noise; each step's displacement is multiplied by ``1 + u``,
             ``u ~ N(0, sigma**2)`` (paper Eq. 6).
         entry_spread_steps: aircraft entry steps are drawn from ``[0, entry_spread_steps]``.
+        time_budget: if set (a factor >= 1), an aircraft enters no later than the cap minus
+            ``time_budget`` times its straight flight time (and not before step 0), so it has
+            the time to fly that many times its straight route; None: entries ignore the cap.
         exit_radius_nm: an aircraft within this distance of its exit has reached it.
         route_length_frac: range of entry-to-exit straight distance, as a fraction of the
             larger box side.
@@ -110,6 +115,7 @@ class AirspaceConfig:
     probe_range_nm: float = 30.0
     mask_samples_per_bin: int = 3
     mask_margin_nm: float = 2.0
+    mask_storm_lookahead_nm: float | None = None
     mask_boundary: bool = True
     mask_boundary_nm: float = 10.0
     mask_stop_at_exit: bool = True
@@ -117,6 +123,7 @@ class AirspaceConfig:
     desired_buffer_deg: float = 30.0
     sigma: float = 0.0
     entry_spread_steps: int = 40
+    time_budget: float | None = None
     exit_radius_nm: float = 5.0
     route_length_frac: tuple[float, float] = (0.45, 0.7)
     conflict_fraction: float = 0.3
@@ -213,6 +220,18 @@ class AirspaceConfig:
             raise _err("n_probes", self.n_probes, "expected at least 4 probes")
         positive("probe_range_nm")
         positive("mask_samples_per_bin", integer=True)
+        msl = self.mask_storm_lookahead_nm
+        if msl is not None and (
+            isinstance(msl, bool)
+            or not isinstance(msl, (int, float))
+            or not (self.step_nm <= msl <= self.probe_range_nm)
+        ):
+            raise _err(
+                "mask_storm_lookahead_nm",
+                msl,
+                f"expected None or a distance from one step ({self.step_nm:.2f} NM) to "
+                f"probe_range_nm ({self.probe_range_nm:g} NM)",
+            )
         if self.mask_margin_nm < 0:
             raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
         if not (0 <= self.desired_buffer_deg <= 180):
@@ -223,6 +242,14 @@ class AirspaceConfig:
             raise _err("sigma", self.sigma, "expected a finite number >= 0")
         if not isinstance(self.entry_spread_steps, int) or self.entry_spread_steps < 0:
             raise _err("entry_spread_steps", self.entry_spread_steps, "expected an integer >= 0")
+        tb = self.time_budget
+        if tb is not None and (
+            isinstance(tb, bool)
+            or not isinstance(tb, (int, float))
+            or not math.isfinite(tb)
+            or tb < 1
+        ):
+            raise _err("time_budget", tb, "expected None or a finite factor >= 1")
         positive("exit_radius_nm")
         rng("route_length_frac", 0.05, 1.4)
         for name in ("conflict_fraction", "storm_on_route_fraction"):

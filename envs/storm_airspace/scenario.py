@@ -308,7 +308,8 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
 
     Routes join two points on different sides of the box, with straight length in
     ``cfg.route_length_frac`` of the larger side. Entry steps are uniform in
-    ``[0, entry_spread_steps]``, then a ``conflict_fraction`` of the aircraft get the entry
+    ``[0, entry_spread_steps]`` (with ``time_budget``, up to the latest step that leaves
+    that budget before the cap), then a ``conflict_fraction`` of the aircraft get the entry
     step that makes them reach a route crossing at the same time as an earlier aircraft.
     A ``storm_on_route_fraction`` of the storms are placed so that they sit on an aircraft's
     straight route when it gets there; the others start anywhere. Entries and exits are kept
@@ -344,7 +345,14 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
             raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
     length = np.hypot(*(exit_ - entry).T)
     spread = cfg.entry_spread_steps
-    t_entry = rng.integers(0, spread + 1, size=n)
+    if cfg.time_budget is None:
+        latest = np.full(n, spread)
+        t_entry = rng.integers(0, spread + 1, size=n)
+    else:  # latest entry that leaves time_budget x the straight flight time before the cap
+        fly = (length - cfg.exit_radius_nm) / step
+        latest = np.clip(np.floor(cfg.episode_steps - cfg.time_budget * fly), 0, spread)
+        latest = latest.astype(np.int64)
+        t_entry = rng.integers(0, latest + 1)
     # conflicts: make some aircraft meet an earlier one at their routes' crossing
     order = rng.permutation(n)
     for i in order:
@@ -358,7 +366,7 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
                 continue
             ti = t_entry[j] + (hit[1] * length[j] - hit[0] * length[i]) / step
             ti = int(round(ti + rng.uniform(-1.0, 1.0)))
-            if 0 <= ti <= spread:
+            if 0 <= ti <= latest[i]:
                 t_entry[i] = ti
                 break
     # in-trail spacing at shared entries: nobody enters on top of another aircraft

@@ -610,6 +610,8 @@ class AirspaceSim:
                 dd = (Q * Q).sum(-1).astype(np.float32)
                 rows = e * N + i
                 hz = horizon if np.isscalar(horizon) else horizon[rows]
+                if cfg.mask_storm_lookahead_nm is not None:
+                    hz = np.minimum(hz, np.float32(scale * cfg.mask_storm_lookahead_nm / V))
                 mark(rows, self._closest_below(dd, qw, ww, 1.0, hz))
         if cfg.mask_boundary:
             self._mark_boundary(alive, unsafe, scale * cfg.mask_boundary_nm)
