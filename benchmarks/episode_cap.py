@@ -6,8 +6,8 @@ the same way and from the same seed) and prints a markdown table of the outcomes
 with ``--out`` it writes the JSON and a figure of goal reach against the cap.
 
 Methods: a shipped policy name or a policy.pt path (flown on its own env config, with the
-cap changed), ``straight+FILTER`` (straight to the exit behind a filter, e.g.
-``straight+maf``), or an evaluation method name (``fmt``, ``mvp``, ``straight``).
+cap changed), an evaluation method name (``fmt``, ``mvp``, ``straight``), or one of those
+behind a filter, ``METHOD+FILTER`` (e.g. ``straight+maf``, ``fmt+maf``).
 
 A learned policy's observation carries the time as a fraction of the cap, so with a longer
 cap it sees an earlier clock than it was trained with; the straight-line and planner rows
@@ -31,6 +31,7 @@ import json
 from pathlib import Path
 
 import torch
+from _overrides import add_set_argument, parse_overrides
 from storm_airspace import AirspaceConfig, preset_config
 from tensordict.nn import TensorDictSequential
 
@@ -44,33 +45,27 @@ OUTCOMES = ("reached", "aircraft_los", "storm_los", "left_airspace", "timeout")
 
 
 def _method(name: str, cap: int, overrides: dict):
-    """(policy or method name, env config dict) of ``name`` at step cap ``cap``."""
-    if name.startswith("straight+"):
+    """(policy or method factory, env config dict) of ``name`` at step cap ``cap``."""
+    base, _, filt = name.partition("+")
+    if base == "straight" or base in available_methods():
+        cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
+        if not filt:
+            return resolve_method(base), cfg.to_dict()
         from torchrl_maf.filters import make_filter
         from torchrl_maf.planners import StraightLinePolicy
 
-        cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
-        pol = TensorDictSequential(
-            StraightLinePolicy(config=cfg), make_filter(name.split("+", 1)[1], config=cfg)
-        )
-        return pol, cfg.to_dict()
-    if name in available_methods():
-        cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
-        return resolve_method(name), cfg.to_dict()
+        if base == "straight":
+            pol = StraightLinePolicy(config=cfg)
+            return TensorDictSequential(pol, make_filter(filt, config=cfg)), cfg.to_dict()
+
+        def behind_filter(env):  # a planner's headings, then the filter
+            planner, f = resolve_method(base)(env), make_filter(filt, config=env.config)
+            return lambda td: f(planner(td))
+
+        return behind_filter, cfg.to_dict()
     pol = load_policy(name) if name.endswith(".pt") else torchrl_maf.load_pretrained_policy(name)
     cfg = AirspaceConfig.from_dict(pol.env_config).replace(max_steps=cap, **overrides)
     return pol, cfg.to_dict()
-
-
-def _value(text: str):
-    if text.lower() in ("none", "null"):
-        return None
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -107,13 +102,7 @@ def main() -> None:
     ap.add_argument("--caps", default="150,175,200,250", help="comma-separated step caps")
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="other AirspaceConfig fields for every method, e.g. time_budget=1.5",
-    )
+    add_set_argument(ap, "other AirspaceConfig fields for every method, e.g. time_budget=1.5")
     ap.add_argument("--out", help="folder for episode_cap.json and episode_cap.png")
     args = ap.parse_args()
     try:
@@ -124,12 +113,7 @@ def main() -> None:
         ) from None
     if any(c < 1 for c in caps):
         raise SystemExit(f"--caps={args.caps!r} is invalid: every cap must be >= 1")
-    overrides = {}
-    for item in args.set:
-        k, eq, v = item.partition("=")
-        if not eq:
-            raise SystemExit(f"--set {item!r} is invalid: expected FIELD=VALUE")
-        overrides[k] = _value(v)
+    overrides = parse_overrides(args.set)
     torch.set_num_threads(1)
     rows = []
     print(

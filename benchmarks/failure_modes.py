@@ -17,6 +17,7 @@ import json
 
 import numpy as np
 import torch
+from _overrides import add_set_argument, parse_overrides
 
 import torchrl_maf
 from torchrl_maf.envs import StormAirspaceEnv
@@ -25,18 +26,6 @@ from torchrl_maf.filters.geometry import heading_deg
 from torchrl_maf.training.pretrained import load_policy
 
 NAMES = {1: "reached", 2: "aircraft_los", 3: "storm_los", 4: "left", 5: "timeout"}
-
-
-def _value(text: str):
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
 
 
 def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
@@ -178,23 +167,14 @@ def main() -> None:
     ap.add_argument("policy", help="a shipped policy name or a policy.pt path")
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
-    ap.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="FIELD=VALUE",
-        help="AirspaceConfig overrides of the policy's own env config",
-    )
+    add_set_argument(ap, "AirspaceConfig overrides of the policy's own env config")
     ap.add_argument("--no-escape", action="store_true", help="turn the filter's escape off")
     ap.add_argument("--json", help="also write the result here")
     args = ap.parse_args()
     torch.set_num_threads(1)
     name = args.policy
     policy = load_policy(name) if name.endswith(".pt") else torchrl_maf.load_pretrained_policy(name)
-    config = dict(policy.env_config)
-    for item in args.set:
-        k, _, v = item.partition("=")
-        config[k] = _value(v)
+    config = {**policy.env_config, **parse_overrides(args.set)}
     filt = policy[-1]
     if args.no_escape and hasattr(filt, "escape"):
         filt.escape = False

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import torch
+from storm_airspace import LEFT, TIMEOUT
 from tensordict import TensorDictBase
 from torchrl.envs.utils import step_mdp
 
@@ -141,13 +142,7 @@ def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     (the recipe's ``leave_penalty``, default the LOS weight 10) closes that exit. Applied to
     the replayed data only; logged rewards stay the environment's.
     """
-    if penalty == 0:
-        return batch
-    nxt = batch.get("next")
-    left = (nxt.get((GROUP, "outcome")) == 4) & ~batch.get((GROUP, "done"))
-    reward = nxt.get((GROUP, "reward"))
-    nxt.set((GROUP, "reward"), reward - penalty * left.to(reward.dtype))
-    return batch
+    return _penalise_outcome(batch, LEFT, penalty, terminal=False)
 
 
 def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
@@ -162,14 +157,21 @@ def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     ``timeout_penalty`` (0: off, the environment's convention) sets it. Applied to the
     replayed data only; logged rewards and the environment's flags stay as they are.
     """
+    return _penalise_outcome(batch, TIMEOUT, penalty, terminal=True)
+
+
+def _penalise_outcome(batch, outcome: int, penalty: float, *, terminal: bool):
+    """Subtract ``penalty`` from the replayed reward of the step in which a flying aircraft
+    ended with ``outcome``; with ``terminal`` also stop the bootstrap there."""
     if penalty == 0:
         return batch
     nxt = batch.get("next")
-    timed_out = (nxt.get((GROUP, "outcome")) == 5) & ~batch.get((GROUP, "done"))
+    hit = (nxt.get((GROUP, "outcome")) == outcome) & ~batch.get((GROUP, "done"))
     reward = nxt.get((GROUP, "reward"))
-    nxt.set((GROUP, "reward"), reward - penalty * timed_out.to(reward.dtype))
-    term = nxt.get((GROUP, "terminated"))
-    nxt.set((GROUP, "terminated"), term | timed_out.reshape(term.shape))
+    nxt.set((GROUP, "reward"), reward - penalty * hit.to(reward.dtype))
+    if terminal:
+        term = nxt.get((GROUP, "terminated"))
+        nxt.set((GROUP, "terminated"), term | hit.reshape(term.shape))
     return batch
 
 
