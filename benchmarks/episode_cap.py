@@ -31,14 +31,13 @@ import json
 from pathlib import Path
 
 import torch
-from _overrides import add_set_argument, parse_overrides
+from _common import add_set_argument, outcome_cells, parse_overrides
 from storm_airspace import AirspaceConfig, preset_config
 from tensordict.nn import TensorDictSequential
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.methods import available_methods, resolve_method
-from torchrl_maf.evaluation.report import _pct as pct
 from torchrl_maf.training.pretrained import load_policy
 
 OUTCOMES = ("reached", "aircraft_los", "storm_los", "left_airspace", "timeout")
@@ -134,9 +133,7 @@ def main() -> None:
                 }
             )
             print(
-                f"| {name} | {cap} | {pct(res, 'reached')} | {pct(res, 'aircraft_los')} | "
-                f"{pct(res, 'storm_los')} | {res.counts['left_airspace']} / "
-                f"{res.counts['timeout']} | {res.distance_ratio['mean']:.2f} |",
+                f"| {name} | {cap} | {outcome_cells(res)} |",
                 flush=True,
             )
     if args.out:

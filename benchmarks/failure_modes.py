@@ -17,7 +17,7 @@ import json
 
 import numpy as np
 import torch
-from _overrides import add_set_argument, parse_overrides
+from _common import add_set_argument, parse_overrides
 
 import torchrl_maf
 from torchrl_maf.envs import StormAirspaceEnv

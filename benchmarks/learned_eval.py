@@ -13,10 +13,10 @@ import argparse
 import json
 
 import torch
+from _common import outcome_cells
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
-from torchrl_maf.evaluation.report import _pct as pct
 from torchrl_maf.training.pretrained import load_policy
 
 
@@ -49,9 +49,7 @@ def main() -> None:
         its = info.get("frames", 0) // max(1, 16 * 150)
         print(
             f"| {label} | {its} | {info.get('frames', '-')} | {info.get('updates', '-')} | "
-            f"{pct(res, 'reached')} | {pct(res, 'aircraft_los')} | {pct(res, 'storm_los')} | "
-            f"{res.counts['left_airspace']} / {res.counts['timeout']} | "
-            f"{res.distance_ratio['mean']:.2f} |"
+            f"{outcome_cells(res)} |"
         )
     if args.out:
         with open(args.out, "w") as f:

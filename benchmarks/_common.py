@@ -1,6 +1,19 @@
-"""``--set FIELD=VALUE`` AirspaceConfig overrides, shared by the benchmark scripts."""
+"""Pieces the benchmark scripts share: ``--set FIELD=VALUE`` config overrides and the
+outcome cells of their markdown tables."""
 
 from __future__ import annotations
+
+
+def outcome_cells(res) -> str:
+    """``reach | aircraft LOS | storm LOS | left / timeout | distance ratio`` of an
+    EvaluationResult, as markdown table cells (rates in % with 95 % intervals)."""
+    from torchrl_maf.evaluation.report import _pct as pct
+
+    return (
+        f"{pct(res, 'reached')} | {pct(res, 'aircraft_los')} | {pct(res, 'storm_los')} | "
+        f"{res.counts['left_airspace']} / {res.counts['timeout']} | "
+        f"{res.distance_ratio['mean']:.2f}"
+    )
 
 
 def add_set_argument(ap, help: str) -> None:
