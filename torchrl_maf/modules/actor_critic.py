@@ -15,12 +15,20 @@ the environment ignores them, so they would only be noise to the critic.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MultiAgentMLP
 
-__all__ = ["make_actor", "make_critic", "CentralCriticInput", "LocalCriticInput"]
+__all__ = [
+    "make_actor",
+    "make_critic",
+    "AnyAgentCountMLP",
+    "CentralCriticInput",
+    "LocalCriticInput",
+]
 
 GROUP = "agents"
 OBS = (GROUP, "observation")
@@ -31,6 +39,45 @@ ACTIVE = (GROUP, "active")
 def _check_positive(name: str, value: int) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{name}={value!r} is invalid: expected an integer >= 1")
+
+
+class AnyAgentCountMLP(MultiAgentMLP):
+    """A shared-parameter, decentralised MultiAgentMLP that takes any number of agents.
+
+    With ``share_params=True`` and ``centralized=False`` the network is one per-agent MLP
+    applied to every agent alike, so the agent count only enters MultiAgentMLP's shape
+    checks. This module folds the agent dimension into the batch and runs the same network
+    with ``n_agents=1``: outputs equal those of a MultiAgentMLP built for the input's agent
+    count (same weights), and its state dict has the same keys and shapes, so the weights of
+    a shared actor trained with 8 aircraft load into it and fly any count.
+
+    Args:
+        **kwargs: MultiAgentMLP's arguments other than ``n_agents``, ``centralized`` and
+            ``share_params`` (fixed to 1, False and True).
+
+    Example:
+        >>> mlp = AnyAgentCountMLP(n_agent_inputs=5, n_agent_outputs=1, num_cells=8, depth=1)
+        >>> mlp(torch.zeros(2, 3, 5)).shape, mlp(torch.zeros(4, 12, 5)).shape
+        (torch.Size([2, 3, 1]), torch.Size([4, 12, 1]))
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(n_agents=1, centralized=False, share_params=True, **kwargs)
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        if x.ndim < 2:
+            raise ValueError(
+                f"AnyAgentCountMLP input has shape {tuple(x.shape)}: expected [..., n_agents, "
+                f"{self.n_agent_inputs}]"
+            )
+        lead = x.shape[:-1]
+        # math.prod, not -1: an empty batch must keep its shape instead of failing to reshape
+        out = super().forward(x.reshape(math.prod(lead), 1, x.shape[-1]))
+        return out.reshape(*lead, out.shape[-1])
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("n_agents=1", "n_agents=any")
 
 
 class LocalCriticInput(nn.Module):
@@ -66,6 +113,7 @@ def make_actor(
     depth: int = 2,
     device: str | torch.device = "cpu",
     action_key=ACTION,
+    any_agent_count: bool = False,
 ) -> TensorDictModule:
     """The deterministic actor: local observation -> tanh-bounded heading change.
 
@@ -77,6 +125,9 @@ def make_actor(
         depth: hidden layers.
         device: parameter device.
         action_key: where the action is written.
+        any_agent_count: with ``share_params``, accept observations of any number of
+            aircraft (:class:`AnyAgentCountMLP`; same outputs, same state dict); the policy
+            files' loader uses it so a shared actor flies scenarios of any size.
 
     Example:
         >>> actor = make_actor(obs_dim=5, n_agents=3)
@@ -92,17 +143,25 @@ def make_actor(
         ("depth", depth),
     ):
         _check_positive(name, v)
-    mlp = MultiAgentMLP(
+    kwargs = dict(
         n_agent_inputs=obs_dim,
         n_agent_outputs=1,
-        n_agents=n_agents,
-        centralized=False,
-        share_params=share_params,
         depth=depth,
         num_cells=num_cells,
         activation_class=nn.ReLU,
         device=device,
     )
+    if any_agent_count:
+        if not share_params:
+            raise ValueError(
+                "any_agent_count=True needs share_params=True: independent actors (one "
+                "network per aircraft) exist for a fixed aircraft count only"
+            )
+        mlp = AnyAgentCountMLP(**kwargs)
+    else:
+        mlp = MultiAgentMLP(
+            n_agents=n_agents, centralized=False, share_params=share_params, **kwargs
+        )
     return TensorDictModule(nn.Sequential(mlp, nn.Tanh()), in_keys=[OBS], out_keys=[action_key])
 
 
