@@ -177,12 +177,19 @@ def hydra_main(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except ValueError as err:
-        print(f"maddpg recipe: {err}", file=sys.stderr)
+        print(f"torchrl-maf train-maddpg: {err}", file=sys.stderr)
         sys.exit(2)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_hydra(hydra_main, "maddpg", argv)
+    return run_hydra(
+        hydra_main,
+        "torchrl-maf train-maddpg",
+        argv,
+        config_dir=CONF,
+        config_name="maddpg",
+        open_keys=("env.overrides",),  # AirspaceConfig fields, validated when the config is built
+    )
 
 
 if __name__ == "__main__":

@@ -209,12 +209,19 @@ def hydra_main(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except ValueError as err:
-        print(f"mappo recipe: {err}", file=sys.stderr)
+        print(f"torchrl-maf train-mappo: {err}", file=sys.stderr)
         sys.exit(2)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_hydra(hydra_main, "mappo", argv)
+    return run_hydra(
+        hydra_main,
+        "torchrl-maf train-mappo",
+        argv,
+        config_dir=CONF,
+        config_name="mappo",
+        open_keys=("env.overrides",),  # AirspaceConfig fields, validated when the config is built
+    )
 
 
 if __name__ == "__main__":

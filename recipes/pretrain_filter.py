@@ -46,8 +46,8 @@ def _settings(raw) -> tuple[StateSetting, ...]:
     return tuple(out)
 
 
-def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
-    """Pre-train with the composed config; returns the held-out figures and the paths."""
+def check_config(cfg: DictConfig) -> None:
+    """Fail before any work on a value that would break pre-training later."""
     if cfg.logger.backend not in LOGGER_BACKENDS:
         raise ValueError(
             f"logger.backend={cfg.logger.backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}"
@@ -65,6 +65,17 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
             f"train.boundary_fraction={cfg.train.boundary_fraction!r} is invalid: "
             "expected a fraction in [0, 1]"
         )
+    _settings(
+        OmegaConf.to_container(cfg.data.settings, resolve=True)
+        if cfg.data.settings is not None
+        else None
+    )
+    AirspaceConfig().replace(**dict(OmegaConf.to_container(cfg.env, resolve=True) or {}))
+
+
+def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+    """Pre-train with the composed config; returns the held-out figures and the paths."""
+    check_config(cfg)
     torch.set_num_threads(int(cfg.torch_threads))
     torch.manual_seed(int(cfg.seed))
     t0 = time.time()
@@ -144,12 +155,24 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
 @hydra.main(config_path=CONF, config_name="pretrain_filter", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    run(cfg)
+    try:
+        run(cfg)
+    except ValueError as err:  # a bad config value: one clear line, not a traceback
+        print(f"torchrl-maf pretrain-filter: {err}", file=sys.stderr)
+        sys.exit(2)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``torchrl-maf pretrain-filter [overrides]``: hydra overrides as arguments."""
-    return run_hydra(hydra_main, "torchrl-maf pretrain-filter", argv)
+    return run_hydra(
+        hydra_main,
+        "torchrl-maf pretrain-filter",
+        argv,
+        config_dir=CONF,
+        config_name="pretrain_filter",
+        open_keys=("env",),  # AirspaceConfig fields, validated when the config is built
+        check=check_config,
+    )
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.training import (
     EpisodeTracker,
     RunLogger,
-    check_algorithm,
+    check_train_config,
     escape_as,
     export_policy,
     final_evaluation,
@@ -55,39 +55,8 @@ CONF = str(Path(__file__).resolve().parent / "conf")
 
 
 def check_config(cfg: DictConfig) -> None:
-    """Fail before any work on values that would break training later."""
-    check_algorithm(OmegaConf.to_container(cfg.algorithm, resolve=True))
-    s = cfg.schedule
-    for key in ("n_envs", "iterations", "updates_per_batch", "batch_size", "buffer_size"):
-        v = s[key]
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"schedule.{key}={v!r} is invalid: expected an integer >= 1")
-    for key in ("lr_actor", "lr_critic", "tau"):
-        if not (isinstance(s[key], (int, float)) and 0 < s[key] <= 1):
-            raise ValueError(f"schedule.{key}={s[key]!r} is invalid: expected 0 < value <= 1")
-    if not (0 <= s.gamma <= 1):
-        raise ValueError(f"schedule.gamma={s.gamma!r} is invalid: expected 0 <= gamma <= 1")
-    if not (0 <= s.sigma_end <= s.sigma_init):
-        raise ValueError(
-            f"schedule.sigma_end={s.sigma_end!r} is invalid: expected "
-            f"0 <= sigma_end <= sigma_init={s.sigma_init!r}"
-        )
-    if not (0 <= cfg.cost_limit < 1):
-        raise ValueError(
-            f"cost_limit={cfg.cost_limit!r} is invalid: expected 0 <= value < 1 "
-            "(a per-aircraft LOS rate)"
-        )
-    if not isinstance(cfg.train_escape, bool):
-        raise ValueError(f"train_escape={cfg.train_escape!r} is invalid: expected true or false")
-    if not (isinstance(cfg.leave_penalty, (int, float)) and cfg.leave_penalty >= 0):
-        raise ValueError(f"leave_penalty={cfg.leave_penalty!r} is invalid: expected a number >= 0")
-    tp = cfg.get("timeout_penalty", 0.0)
-    if isinstance(tp, bool) or not (isinstance(tp, (int, float)) and tp >= 0):
-        raise ValueError(f"timeout_penalty={tp!r} is invalid: expected a number >= 0")
-    if cfg.logger.backend not in ("csv", "wandb", "none"):
-        raise ValueError(
-            f"logger.backend={cfg.logger.backend!r} is invalid; allowed: ['csv', 'wandb', 'none']"
-        )
+    """Fail before any work on values that would break training later (the whole config)."""
+    check_train_config(cfg)
 
 
 def row_eval(row: dict) -> dict:
@@ -385,7 +354,15 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``torchrl-maf train [overrides]``: hydra overrides as arguments."""
-    return run_hydra(hydra_main, "torchrl-maf train", argv)
+    return run_hydra(
+        hydra_main,
+        "torchrl-maf train",
+        argv,
+        config_dir=CONF,
+        config_name="train",
+        open_keys=("env.overrides",),  # AirspaceConfig fields, validated by make_config
+        check=check_config,
+    )
 
 
 if __name__ == "__main__":

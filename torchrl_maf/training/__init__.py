@@ -1,6 +1,7 @@
 """Training infrastructure: checkpoints, logging, the training loop pieces the recipes wire."""
 
 from .checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checks import check_train_config
 from .components import (
     ALGORITHMS,
     FILTERS,
@@ -29,6 +30,7 @@ __all__ = [
     "IdentityFilter",
     "RunLogger",
     "check_algorithm",
+    "check_train_config",
     "export_policy",
     "final_evaluation",
     "list_pretrained",

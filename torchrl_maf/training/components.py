@@ -5,6 +5,7 @@ The recipe (recipes/train.py) wires these; they hold no training state of their 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 from contextlib import contextmanager
 from typing import Any
@@ -134,19 +135,33 @@ def check_algorithm(alg: Mapping[str, Any]) -> None:
 
 
 def make_lagrange(lag: Mapping[str, Any], *, cost_limit: float):
-    """A dual-ascent or PID multiplier from its config block."""
+    """A dual-ascent or PID multiplier from its config block.
+
+    The block holds the settings of both kinds (``recipes/conf/algorithm/*.yaml``), so that
+    ``algorithm.lagrange.type=pid`` works without adding keys; each kind takes the ones its
+    constructor names (dual: ``lr``, ``init``; pid: ``kp``, ``ki``, ``kd``, ``ema_alpha``,
+    ``delay``; both: ``max_value``). A key neither kind knows is an error.
+    """
     kind = lag.get("type", "dual")
-    kwargs = {k: v for k, v in lag.items() if k != "type" and v is not None}
+    classes = {"dual": LagrangeMultiplier, "pid": PIDLagrangeMultiplier}
+    if kind not in classes:
+        raise ValueError(
+            f"algorithm.lagrange.type={kind!r} is invalid; allowed: {list(LAGRANGE_TYPES)}"
+        )
+    accepted = {
+        name: set(inspect.signature(c).parameters) - {"cost_limit"} for name, c in classes.items()
+    }
+    unknown = sorted(set(lag) - {"type"} - set().union(*accepted.values()))
+    if unknown:
+        raise ValueError(
+            f"algorithm.lagrange has unknown key(s) {unknown}; allowed: "
+            f"{sorted(set().union(*accepted.values()) | {'type'})}"
+        )
+    kwargs = {k: v for k, v in lag.items() if k in accepted[kind] and v is not None}
     try:
-        if kind == "dual":
-            return LagrangeMultiplier(cost_limit=cost_limit, **kwargs)
-        if kind == "pid":
-            return PIDLagrangeMultiplier(cost_limit=cost_limit, **kwargs)
-    except TypeError as err:
+        return classes[kind](cost_limit=cost_limit, **kwargs)
+    except (TypeError, ValueError) as err:
         raise ValueError(f"algorithm.lagrange ({kind}): {err}") from None
-    raise ValueError(
-        f"algorithm.lagrange.type={kind!r} is invalid; allowed: {list(LAGRANGE_TYPES)}"
-    )
 
 
 def make_networks(

@@ -1,0 +1,156 @@
+"""Validation of the whole training config, before the first frame is collected.
+
+Every value ``torchrl-maf train`` reads is checked here, evaluation and checkpoint settings
+included, so a typo costs one line on stderr instead of a run: ``eval.final_runs=-3`` used to
+be rejected only after eleven minutes of training.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+from .components import check_algorithm, make_lagrange
+from .logging import LOGGER_BACKENDS
+
+__all__ = ["check_train_config"]
+
+
+def check_train_config(cfg: Mapping[str, Any]) -> None:
+    """Raise a one-line ``ValueError`` naming the first invalid value of a training config.
+
+    Args:
+        cfg: the composed config of ``recipes/conf/train.yaml`` (a DictConfig or a plain dict).
+
+    Example:
+        >>> check_train_config({"schedule": {"n_envs": 0}})
+        Traceback (most recent call last):
+        ...
+        ValueError: schedule.n_envs=0 is invalid: expected an integer >= 1
+    """
+    cfg = _plain(cfg)
+    s = cfg.get("schedule", {})
+    for key in ("n_envs", "iterations", "updates_per_batch", "batch_size", "buffer_size"):
+        _int(s, "schedule", key, lo=1)
+    for key in ("lr_actor", "lr_critic", "tau"):
+        _num(s, "schedule", key, lo=0, hi=1, lo_open=True, what="0 < value <= 1")
+    _num(s, "schedule", "gamma", lo=0, hi=1, what="0 <= gamma <= 1")
+    _num(s, "schedule", "sigma_init", lo=0, what="a number >= 0")
+    _num(s, "schedule", "sigma_end", lo=0, hi=s["sigma_init"], what="0 <= sigma_end <= sigma_init")
+    _num(s, "schedule", "anneal_frac", lo=0, hi=1, lo_open=True, what="0 < value <= 1")
+    _num(s, "schedule", "grad_clip", lo=0, lo_open=True, what="a number > 0")
+    if s["batch_size"] > s["buffer_size"]:
+        raise ValueError(
+            f"schedule.batch_size={s['batch_size']!r} is invalid: expected at most "
+            f"schedule.buffer_size={s['buffer_size']!r}"
+        )
+
+    alg = cfg["algorithm"]
+    check_algorithm(alg)
+    _num(cfg, "", "cost_limit", lo=0, hi=1, hi_open=True, what="0 <= value < 1 (a LOS rate)")
+    if alg["cost_critic"]:
+        # builds the multiplier once, so a bad lagrange.* value fails now, not at the loss
+        make_lagrange(alg.get("lagrange") or {}, cost_limit=float(cfg["cost_limit"]))
+
+    net = cfg.get("network", {})
+    _int(net, "network", "num_cells", lo=1)
+    _int(net, "network", "depth", lo=0)
+    for key in ("train_escape", "progress_bar", "figures"):
+        _bool(cfg, "", key)
+    _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
+    _num(cfg, "", "timeout_penalty", lo=0, what="a number >= 0")
+    _int(cfg, "", "seed", lo=0)
+    _int(cfg, "", "torch_threads", lo=1)
+
+    ev = cfg["eval"]
+    _int(ev, "eval", "every", lo=0)
+    _int(ev, "eval", "runs", lo=1)
+    _int(ev, "eval", "final_runs", lo=1)
+    _int(ev, "eval", "seed", lo=0)
+    ck = cfg["checkpoint"]
+    _int(ck, "checkpoint", "every", lo=0)
+    _bool(ck, "checkpoint", "save_buffer")
+    if cfg.get("stop_after") is not None:
+        _int(cfg, "", "stop_after", lo=1)
+    for key in ("resume", "run_dir"):
+        v = cfg.get(key)
+        if v is not None and not (isinstance(v, str) and v):
+            raise ValueError(f"{key}={v!r} is invalid: expected a path or null")
+
+    lg = cfg["logger"]
+    if lg["backend"] not in LOGGER_BACKENDS:
+        raise ValueError(
+            f"logger.backend={lg['backend']!r} is invalid; allowed: {list(LOGGER_BACKENDS)}"
+        )
+    if lg.get("wandb_mode") not in ("offline", "online", "disabled"):
+        raise ValueError(
+            f"logger.wandb_mode={lg.get('wandb_mode')!r} is invalid; allowed: "
+            "['offline', 'online', 'disabled']"
+        )
+
+    env = cfg["env"]
+    if env.get("n_aircraft") is not None:
+        _int(env, "env", "n_aircraft", lo=1)
+    overrides = env.get("overrides") or {}
+    if not isinstance(overrides, Mapping):
+        raise ValueError(
+            f"env.overrides={overrides!r} is invalid: expected a mapping of AirspaceConfig fields"
+        )
+    from torchrl_maf.envs import make_config  # the simulator's own validation, with its words
+
+    over = dict(overrides)
+    if env.get("n_aircraft") is not None:
+        over["n_aircraft"] = env["n_aircraft"]
+    try:
+        make_config(preset=env["preset"], **over)
+    except (TypeError, KeyError) as err:
+        raise ValueError(f"env: {err}") from None
+
+
+def _plain(cfg) -> dict:
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(cfg, DictConfig):
+            return OmegaConf.to_container(cfg, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        pass
+    return dict(cfg)
+
+
+def _name(section: str, key: str) -> str:
+    return f"{section}.{key}" if section else key
+
+
+def _int(d: Mapping, section: str, key: str, *, lo: int) -> None:
+    v = d.get(key)
+    if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected an integer >= {lo}")
+
+
+def _bool(d: Mapping, section: str, key: str) -> None:
+    v = d.get(key)
+    if not isinstance(v, bool):
+        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected true or false")
+
+
+def _num(
+    d: Mapping,
+    section: str,
+    key: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    what: str,
+) -> None:
+    v = d.get(key)
+    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and v == v  # not NaN
+    if ok and lo is not None:
+        ok = v > lo if lo_open else v >= lo
+    if ok and hi is not None:
+        ok = v < hi if hi_open else v <= hi
+    if not ok or abs(v) == float("inf"):
+        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected {what}")
