@@ -6,10 +6,10 @@ import time
 
 import pytest
 from omegaconf import OmegaConf
+from torchrl_maf_recipes import maddpg, mappo, pretrain_filter, train
 
 from torchrl_maf.objectives import LagrangeMultiplier, PIDLagrangeMultiplier
 from torchrl_maf.training import check_train_config, make_lagrange
-from torchrl_maf_recipes import maddpg, mappo, pretrain_filter, train
 
 CONF = OmegaConf.load(f"{train.CONF}/algorithm/iddpg_maf.yaml")
 

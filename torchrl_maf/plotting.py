@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from torchrl_maf._text import plain
 from torchrl_maf.training.logging import read_progress
 
 __all__ = ["plot_curves", "main"]
@@ -110,7 +111,11 @@ def plot_curves(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="torchrl-maf plot-curves", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="torchrl-maf plot-curves",
+        description=plain(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument(
         "run_dir",
         nargs="+",

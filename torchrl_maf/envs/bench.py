@@ -37,6 +37,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
+from torchrl_maf._text import plain
+
 from .storm_airspace_env import GROUP, StormAirspaceEnv
 
 __all__ = ["FloorEnv", "make_env", "bench_point", "main"]
@@ -263,7 +265,9 @@ def _positive_ints(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="torchrl-maf bench env", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="torchrl-maf bench env", description=plain(__doc__, first_line=True)
+    )
     p.add_argument(
         "--num-envs",
         type=_positive_ints,

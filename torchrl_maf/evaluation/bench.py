@@ -19,6 +19,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from torchrl_maf._text import plain
+
 __all__ = ["main", "small_mlp_policy"]
 
 
@@ -48,7 +50,9 @@ def small_mlp_policy(env, *, num_cells: int = 64, depth: int = 2):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="torchrl-maf bench eval", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="torchrl-maf bench eval", description=plain(__doc__, first_line=True)
+    )
     p.add_argument("--runs", type=int, default=100)
     p.add_argument("--preset", default="paper-n8")
     p.add_argument(

@@ -1,9 +1,12 @@
-"""``torchrl-maf evaluate``: score methods over presets and noise levels, one JSON each.
+"""torchrl-maf evaluate: score methods over presets and noise levels, one JSON each.
 
 Example::
 
     torchrl-maf evaluate --methods straight,mvp,fmt --presets paper-n4,paper-n6,paper-n8 \\
-        --runs 100 --seed 0 --out docs/results/baselines
+        --runs 100 --seed 0 --out results/baselines
+
+Every mistake in the arguments (an unknown method, preset or policy, a missing or broken
+scenario file, a count below 1) is one line on stderr and exit status 2, before any run.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import sys
 from pathlib import Path
 
 from storm_airspace import PRESETS
+
+from torchrl_maf._text import plain
 
 __all__ = ["main", "result_filename"]
 
@@ -31,8 +36,43 @@ def _list(text: str, what: str) -> list[str]:
     return items
 
 
+def _count(value, what: str, *, lo: int) -> int:
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"--{what}={value!r} is invalid: expected an integer >= {lo}") from None
+    if v < lo:
+        raise ValueError(f"--{what}={value!r} is invalid: expected an integer >= {lo}")
+    return v
+
+
+def _sigma(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"--sigma: {text!r} is not a number") from None
+    if not (0.0 <= v < float("inf")):
+        raise ValueError(f"--sigma: {text!r} is invalid: expected a finite number >= 0")
+    return v
+
+
+def _check_scenario(path: str) -> None:
+    """Read the scenario file once up front, so a missing or broken one fails before any run."""
+    from storm_airspace import load_scenario
+
+    if not Path(path).is_file():
+        raise ValueError(f"--scenario {path!r}: no such file")
+    try:
+        load_scenario(path)
+    except (ValueError, TypeError, KeyError, OSError) as err:
+        msg = str(err) if str(path) in str(err) else f"{path}: {err}"
+        raise ValueError(" ".join(f"--scenario {msg}".split())) from None  # one line
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="torchrl-maf evaluate", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="torchrl-maf evaluate", description=plain(__doc__, first_line=True)
+    )
     p.add_argument(
         "--methods",
         default="straight,mvp,fmt",
@@ -53,10 +93,22 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="comma-separated position-noise levels (default: the preset's, 0)",
     )
-    p.add_argument("--runs", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--runs", type=int, default=100, help="scenarios per method and setting (default 100)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the scenario draws: the same seed flies every method on the same "
+        "scenarios (default 0; the shipped policies were tuned on 1000, held out: 2026)",
+    )
     p.add_argument("--max-batch", type=int, default=None, help="runs side by side at most")
-    p.add_argument("--out", required=True, help="directory of the result JSONs")
+    p.add_argument(
+        "--out",
+        default="results/evaluate",
+        help="directory of the result JSONs (default results/evaluate; created if missing)",
+    )
     p.add_argument(
         "--record-runs",
         default="0",
@@ -84,9 +136,16 @@ def main(argv: list[str] | None = None) -> int:
                 if p not in PRESETS:
                     raise ValueError(f"unknown preset {p!r}; allowed: {sorted(PRESETS)}")
                 settings.append(("preset", p))
-        sigmas = [None] if args.sigma is None else [float(s) for s in _list(args.sigma, "sigma")]
-        record = tuple(int(x) for x in args.record_runs.split(",") if x.strip())
-    except ValueError as err:
+        sigmas = [None] if args.sigma is None else [_sigma(s) for s in _list(args.sigma, "sigma")]
+        record = tuple(
+            _count(x, "record-runs", lo=0) for x in args.record_runs.split(",") if x.strip()
+        )
+        _count(args.runs, "runs", lo=1)
+        if args.max_batch is not None:
+            _count(args.max_batch, "max-batch", lo=1)
+        if args.scenario is not None:
+            _check_scenario(args.scenario)
+    except (ValueError, OSError) as err:
         print(f"torchrl-maf evaluate: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)

@@ -1,9 +1,10 @@
 """The method registry: names the ``torchrl-maf evaluate`` command (and users) can score.
 
 A method is a factory ``factory(env) -> policy``; the protocol calls it with the env the
-policy will drive, so planners can take the env's config. ``"policy:NAME"`` resolves lazily
-through :func:`torchrl_maf.load_pretrained_policy` (a learned policy shipped with the package
-or trained by a recipe).
+policy will drive, so planners can take the env's config. ``"policy:NAME"`` is a learned policy
+shipped with the package (:func:`torchrl_maf.list_pretrained`), ``"policy:PATH"`` a policy file
+written by a recipe (``runs/.../policy.pt``); both load through
+:func:`torchrl_maf.training.load_policy`, which never runs code from the file.
 """
 
 from __future__ import annotations
@@ -82,18 +83,27 @@ def resolve_method(name: str) -> Callable[[Any], Any]:
 
 
 def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
-    import torchrl_maf
+    """``policy:NAME`` (a shipped policy) or ``policy:PATH`` (a policy file a recipe wrote)."""
+    from pathlib import Path
 
-    loader = getattr(torchrl_maf, "load_pretrained_policy", None)
-    if loader is None:
+    from torchrl_maf.training.pretrained import list_pretrained, load_policy
+
+    names = list_pretrained()
+    path = Path(policy_name)
+    if policy_name not in names and not path.is_file():
+        hint = "no such file" if policy_name.endswith(".pt") else f"shipped: {names}"
         raise ValueError(
-            f"method 'policy:{policy_name}' needs torchrl_maf.load_pretrained_policy, "
-            "which this installation does not provide"
+            f"method 'policy:{policy_name}': not a shipped policy nor a policy file ({hint})"
         )
+    if policy_name in names:
+        from torchrl_maf.training.pretrained import POLICY_DIR
+
+        path = POLICY_DIR / f"{policy_name}.pt"
+    load_policy(path)  # read it once now: a broken file fails before any run
 
     def factory(env):
         # the env's config sizes a shared actor for the env's aircraft count
-        return loader(policy_name, config=env.config)
+        return load_policy(path, config=env.config)
 
     factory.__name__ = f"policy:{policy_name}"
     return factory

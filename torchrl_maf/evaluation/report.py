@@ -18,6 +18,8 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from torchrl_maf._text import plain
+
 from .paper import ABLATION, PAPER_METHOD, TABLE2, TABLE3, TABLE4
 from .protocol import EvaluationResult
 
@@ -352,7 +354,9 @@ def _relpath(path: Path, base: Path | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="torchrl-maf report", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="torchrl-maf report", description=plain(__doc__, first_line=True)
+    )
     p.add_argument("inputs", nargs="+", help="result JSON files or directories of them")
     p.add_argument("--out", required=True, help="the Markdown file to write")
     p.add_argument(

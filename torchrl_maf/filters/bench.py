@@ -24,6 +24,8 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.modules import MultiAgentMLP
 
+from torchrl_maf._text import plain
+
 from .geometry import ACTION_KEY, MASK_KEY, OBSERVATION_KEY
 from .registry import FILTERS, make_filter
 
@@ -107,7 +109,7 @@ def run(
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="torchrl-maf bench filter",
-        description=__doc__,
+        description=plain(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--num-envs", type=int, default=256)

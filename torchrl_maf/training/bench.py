@@ -24,6 +24,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 
+from torchrl_maf._text import plain
 from torchrl_maf.envs import StormAirspaceEnv
 
 from .components import make_filter, make_loss, make_networks
@@ -38,7 +39,11 @@ def _conf(name: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="torchrl-maf bench train", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="torchrl-maf bench train",
+        description=plain(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--algorithm", default="iddpg_maf", help="algorithm config (iddpg_maf)")
     p.add_argument("--preset", default="paper-n8")
     p.add_argument("--n-envs", type=int, default=None, help="default: the CPU schedule's")

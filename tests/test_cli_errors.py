@@ -1,0 +1,81 @@
+"""Every CLI failure on bad input is one line on stderr and exit status 2, before any work."""
+
+from __future__ import annotations
+
+import pytest
+
+from torchrl_maf import cli
+from torchrl_maf.evaluation import cli as evaluate_cli
+
+
+def _one_line_exit_2(argv, capsys, *words):
+    rc = cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--scenario", "no_such_case.yaml"], ["no_such_case.yaml", "no such file"]),
+        (["--runs", "0"], ["--runs=0"]),
+        (["--max-batch", "-1"], ["--max-batch"]),
+        (["--sigma", "x"], ["--sigma", "'x'"]),
+        (["--sigma", "-0.1"], ["--sigma"]),
+        (["--methods", "straigth"], ["straigth", "straight"]),
+        (["--methods", "policy:nope"], ["policy:nope", "iddpg_maf"]),
+        (["--methods", "policy:mine.pt"], ["policy:mine.pt", "no such file"]),
+        (["--presets", "paper-n9"], ["paper-n9"]),
+    ],
+)
+def test_evaluate_bad_arguments(args, words, capsys, tmp_path):
+    _one_line_exit_2(["evaluate", *args, "--out", str(tmp_path / "out")], capsys, *words)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "aircraft: [{entry: [0, 0]\n",  # YAML that does not parse
+        '{"aircraft": [{"entry": [0, 0], "exit": [10, 10], "entry_stp": 0}]}',  # a typo
+        "",
+    ],
+)
+def test_evaluate_broken_scenario_file(text, capsys, tmp_path):
+    bad = tmp_path / "case.yaml"
+    bad.write_text(text)
+    _one_line_exit_2(["evaluate", "--scenario", str(bad), "--out", str(tmp_path)], capsys, "case")
+
+
+def test_evaluate_policy_file_that_is_not_a_policy(capsys, tmp_path):
+    bad = tmp_path / "policy.pt"
+    bad.write_bytes(b"\x80\x02not a policy")
+    _one_line_exit_2(["evaluate", "--methods", f"policy:{bad}"], capsys, str(bad))
+
+
+def test_unknown_command(capsys):
+    assert cli.main(["evalute"]) == 2
+    assert "evalute" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "cmd", ["evaluate", "report", "plot-curves", "bench env", "bench train", "bench filter"]
+)
+def test_help_is_plain_text(cmd, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*cmd.split(), "--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: torchrl-maf" in out
+    assert "``" not in out and ":func:" not in out and ":class:" not in out, out
+
+
+def test_evaluate_help_explains_every_option():
+    p = evaluate_cli._parser()
+    for action in p._actions:
+        if action.dest != "help":
+            assert action.help, f"--{action.dest} has no help"
