@@ -41,14 +41,16 @@ def test_evaluate_bad_arguments(args, words, capsys, tmp_path):
     "text",
     [
         "aircraft: [{entry: [0, 0]\n",  # YAML that does not parse
-        '{"aircraft": [{"entry": [0, 0], "exit": [10, 10], "entry_stp": 0}]}',  # a typo
+        '{"size_nm": [200, 200], "storms": [],'  # a typo in a key: no silent default
+        ' "aircraft": [{"entry": [0, 100], "exit": [100, 100], "entry_stp": 0}]}',
         "",
     ],
 )
 def test_evaluate_broken_scenario_file(text, capsys, tmp_path):
     bad = tmp_path / "case.yaml"
     bad.write_text(text)
-    _one_line_exit_2(["evaluate", "--scenario", str(bad), "--out", str(tmp_path)], capsys, "case")
+    err = _one_line_exit_2(["evaluate", "--scenario", str(bad), "--out", str(tmp_path)], capsys)
+    assert "case.yaml" in err and ("entry_stp" in err or "entry_stp" not in text), err
 
 
 def test_evaluate_policy_file_that_is_not_a_policy(capsys, tmp_path):
