@@ -31,6 +31,14 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1), np.nan)
 
 
+#: printed under the curves: why training and evaluation differ
+TRAINING_NOTE = (
+    "training: flown with exploration noise (sigma annealed 1 -> 0.03) and, by default, "
+    "without the filter's escape turn; evaluation: deterministic policy, full filter, fixed "
+    "held-out scenarios"
+)
+
+
 def _label(run_dir: Path) -> str:
     cfg = run_dir / "config.yaml"
     if cfg.is_file():
@@ -103,7 +111,17 @@ def plot_curves(
     axes[1].set_ylim(bottom=0)
     for ax in axes:
         ax.legend(fontsize=7)
-    fig.tight_layout()
+    # training LOS sits far above epsilon by design; say why on the figure, not only in docs
+    fig.text(
+        0.5,
+        0.005,
+        TRAINING_NOTE,
+        ha="center",
+        va="bottom",
+        fontsize=7,
+        color="0.35",
+    )
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     out = Path(out) if out is not None else dirs[0] / "learning_curves.png"
     fig.savefig(out, dpi=120)
     plt.close(fig)

@@ -31,6 +31,18 @@ def _ci(res: EvaluationResult, key: str) -> tuple[float, float, float]:
     return 100 * r["rate"], 100 * (r["rate"] - r["ci_low"]), 100 * (r["ci_high"] - r["rate"])
 
 
+def bar_value(percent: float) -> str:
+    """A bar's printed value: whole percents, but a small nonzero rate is never shown as 0.
+
+    Example:
+        >>> [bar_value(v) for v in (0.0, 0.5, 3.0, 62.54)]
+        ['0', '0.5', '3', '63']
+    """
+    if percent == 0 or abs(percent) >= 9.95:
+        return f"{percent:.0f}"
+    return f"{percent:.1f}".removesuffix(".0")
+
+
 def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
     """One panel per number of aircraft; per method the three rates with 95 % intervals."""
     from .report import _order, method_label
@@ -57,7 +69,7 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
                 error_kw={"elinewidth": 0.8},
             )
             for xi, v, up in zip(x + (k - 1) * width, vals[:, 0], vals[:, 2], strict=True):
-                ax.text(xi, v + up + 1.0, f"{v:.0f}", ha="center", va="bottom", fontsize=7)
+                ax.text(xi, v + up + 1.0, bar_value(v), ha="center", va="bottom", fontsize=7)
         ax.set_xticks(
             x, [method_label(r.method) for r in rows], rotation=20 if len(rows) > 4 else 0
         )
