@@ -82,6 +82,23 @@ BAD_CONFIGS = [
     ("time_budget", True),
     ("time_budget", "1.5"),
     ("obs_action_mask", "no"),
+    # magnitudes that never end an episode or make the simulation non-finite
+    ("size_nm", (1e7, 1e7)),
+    ("size_nm", (200.0, 1e300)),
+    ("max_steps", 10**7),
+    ("speed_kt", 1e300),
+    ("dt_s", 1e300),
+    ("separation_nm", 1e300),
+    ("storm_buffer_nm", 1e300),
+    ("storm_semi_major_nm", (10.0, 1e300)),
+    ("storm_speed_kt", (0.0, 1e300)),
+    ("probe_range_nm", 1e300),
+    ("probe_range_nm", 1e-300),
+    ("mask_margin_nm", 1e300),
+    ("mask_boundary_nm", 1e300),
+    ("sigma", 1e300),
+    ("exit_radius_nm", 1e300),
+    ("reward_weights", (-0.5, -1.0, -1e300, -8.0, 10.0)),
 ]
 
 
@@ -92,6 +109,71 @@ def test_bad_config_raises_value_error_naming_field(field, value):
     msg = str(err.value)
     # the field that carries the blame; route length is also blamed for a too-late entry
     assert field in msg or (field == "entry_spread_steps" and "route_length_frac" in msg), msg
+
+
+@pytest.mark.parametrize(
+    "field,value,allowed",
+    [
+        ("size_nm", (1e7, 1e7), "[20, 5000] NM"),
+        ("max_steps", 7_500_000, "[1, 10000]"),
+        ("speed_kt", 1e300, "at most 2000 kt"),
+        ("probe_range_nm", 0.5, "[1, 5000] NM"),
+    ],
+)
+def test_bound_errors_name_the_allowed_range(field, value, allowed):
+    with pytest.raises(ValueError) as err:
+        AirspaceConfig(**{field: value})
+    assert field in str(err.value) and allowed in str(err.value), str(err.value)
+
+
+def _finite_flight(cfg, scenario=None, steps=4):
+    sim = AirspaceSim(cfg, num_envs=2, scenario=scenario, seed=0)
+    sim.reset()
+    for _ in range(steps):
+        for name, v in sim.observe().items():
+            if v.dtype.kind == "f":
+                assert np.isfinite(v).all(), name
+        reward, _ = sim.step(np.ones((2, sim.N)))
+        assert np.isfinite(reward.astype(np.float32)).all()
+
+
+def test_the_simulation_stays_finite_at_the_bounds():
+    # every size and speed at its largest allowed value, together
+    cfg = AirspaceConfig(
+        size_nm=(5000.0, 5000.0),
+        speed_kt=2000.0,
+        dt_s=3600.0,
+        storm_speed_kt=(2000.0, 2000.0),
+        storm_semi_major_nm=(5000.0, 5000.0),
+        probe_range_nm=5000.0,
+        separation_nm=5000.0,
+        sigma=10.0,
+        max_steps=10_000,
+        entry_spread_steps=0,
+        route_length_frac=(0.05, 1.4),
+        reward_weights=(1e6, -1e6, -1e6, -1e6, 1e6),
+    )
+    _finite_flight(cfg)
+    sc = Scenario.from_dict(
+        {
+            "size_nm": [5000, 5000],
+            "aircraft": [
+                {"entry": [0, 0], "exit": [5000, 5000], "entry_step": 9000},
+                {"entry": [5000, 0], "exit": [0, 5000]},
+            ],
+            "storms": [
+                {
+                    "center": [50000, -50000],
+                    "velocity_kt": [-2000, 2000],
+                    "semi_major_nm": 5000,
+                    "semi_minor_nm": 1e-3,
+                    "angle_deg": -360,
+                },
+                {"center": [1, 1], "semi_major_nm": 1e-3, "semi_minor_nm": 1e-3},
+            ],
+        }
+    )
+    _finite_flight(AirspaceConfig(max_steps=10_000, speed_kt=2000.0, dt_s=3600.0), sc)
 
 
 def test_time_budget_leaves_every_aircraft_that_much_time_and_is_off_by_default():
@@ -246,6 +328,20 @@ BAD_SCENARIOS = [
     (("aircraft",), [], "aircraft"),
     (("storms",), {"center": [1, 1]}, "storms"),
     (("extra",), 1, "extra"),
+    # a typo must not silently become a default
+    (("aircraft", 0, "entry_stp"), 5, "aircraft[0]: unknown key(s) ['entry_stp']"),
+    (("storms", 0, "velocity"), [1, 0], "storms[0]: unknown key(s) ['velocity']"),
+    # magnitudes that never end an episode or make the simulation non-finite
+    (("size_nm",), [1e7, 1e7], "size_nm=[10000000.0, 10000000.0]: expected sides in (0, 5000]"),
+    (("size_nm",), [1e300, 200], "size_nm"),
+    (("storms", 0, "center"), [1e300, 0], "storms[0].center"),
+    (("storms", 0, "velocity_kt"), [0, 1e300], "storms[0].velocity_kt"),
+    (("storms", 0, "semi_major_nm"), 1e300, "storms[0].semi_major_nm"),
+    (("storms", 0, "semi_minor_nm"), 1e-300, "storms[0].semi_minor_nm"),
+    (("storms", 0, "angle_deg"), 1e300, "storms[0].angle_deg"),
+    (("aircraft", 1, "entry_step"), 10**20, "aircraft[1].entry_step"),  # was OverflowError
+    (("aircraft", 1, "entry_step"), 1e20, "aircraft[1].entry_step"),
+    (("aircraft", 1, "entry_step"), 10_000, "aircraft[1].entry_step"),
 ]
 
 
@@ -255,7 +351,29 @@ BAD_SCENARIOS = [
 def test_bad_scenario_dict_raises_naming_the_entry(path, value, named):
     with pytest.raises(ValueError) as err:
         Scenario.from_dict(_edit(path, value))
-    assert named in str(err.value)
+    assert named in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_unknown_keys_list_the_allowed_ones():
+    with pytest.raises(ValueError, match=r"allowed: \['entry', 'entry_step', 'exit'\]"):
+        Scenario.from_dict(_edit(("aircraft", 1, "entry_stp"), 3))
+    with pytest.raises(ValueError, match=r"allowed: \['angle_deg', 'center', 'semi_major_nm'"):
+        Scenario.from_dict(_edit(("storms", 0, "semimajor_nm"), 3))
+
+
+@pytest.mark.parametrize("max_steps,latest", [(None, 142), (100, 92)])
+def test_late_entry_step_names_the_aircraft_and_the_allowed_range(max_steps, latest):
+    # (a 100-step cap needs shorter generator routes than the default family's)
+    cfg = AirspaceConfig(max_steps=max_steps, route_length_frac=(0.1, 0.3))
+    # the latest allowed entry flies; one step later is refused with the right message
+    AirspaceSim(cfg, scenario=Scenario.from_dict(_edit(("aircraft", 1, "entry_step"), latest)))
+    late = Scenario.from_dict(_edit(("aircraft", 1, "entry_step"), latest + 1))
+    with pytest.raises(ValueError) as err:
+        AirspaceSim(cfg, scenario=late)
+    msg = str(err.value)
+    assert f"aircraft[1].entry_step={latest + 1}" in msg and f"[0, {latest}]" in msg, msg
+    assert "route_length_frac" not in msg
+    assert ("max_steps=100" in msg) == (max_steps == 100)
 
 
 @pytest.mark.parametrize("suffix", [".yaml", ".json"])
@@ -287,7 +405,29 @@ def test_unparsable_or_wrong_kind_of_file_raises_value_error(tmp_path, name, tex
     path.write_text(text)
     with pytest.raises(ValueError) as err:
         load_scenario(path)
-    assert name in str(err.value)
+    assert name in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_broken_yaml_gives_one_line_with_the_position(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text(
+        "size_nm: [200, 200]\naircraft:\n  - {entry: [0, 50], exit: [200, 150]\n  - x\n"
+    )
+    with pytest.raises(ValueError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert "broken.yaml" in msg and "could not be parsed" in msg and "line 4" in msg, msg
+    assert "\n" not in msg
+
+
+def test_binary_file_or_folder_is_a_value_error_naming_it(tmp_path):
+    path = tmp_path / "binary.yaml"
+    path.write_bytes(b"\xff\xfe\x00 not text")
+    with pytest.raises(ValueError, match="binary.yaml.*could not be read"):
+        load_scenario(path)
+    (tmp_path / "folder.json").mkdir()
+    with pytest.raises(ValueError, match="folder.json.*not a file"):
+        load_scenario(tmp_path / "folder.json")
 
 
 def test_missing_scenario_file():

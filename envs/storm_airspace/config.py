@@ -16,7 +16,30 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["AirspaceConfig", "PRESETS", "preset_config", "OUTCOMES"]
+__all__ = [
+    "AirspaceConfig",
+    "PRESETS",
+    "preset_config",
+    "OUTCOMES",
+    "MAX_SIZE_NM",
+    "MAX_EPISODE_STEPS",
+    "MAX_SPEED_KT",
+]
+
+#: Largest airspace side (NM). The step cap grows with the box (150 steps per 200 NM), so an
+#: unbounded side gives an evaluation that never ends; 5000 NM (3750 steps) is 8x the paper's
+#: largest box.
+MAX_SIZE_NM = 5000.0
+#: Largest episode cap in steps (``max_steps``, and the latest entry step of a scenario).
+MAX_EPISODE_STEPS = 10_000
+#: Largest aircraft or storm speed (kt).
+MAX_SPEED_KT = 2000.0
+#: Largest decision interval (s).
+MAX_DT_S = 3600.0
+#: Largest magnitude of a reward weight; the TorchRL side carries rewards as float32.
+MAX_REWARD_WEIGHT = 1e6
+#: Largest position-noise sigma (a step's displacement times 1 + N(0, sigma**2)).
+MAX_SIGMA = 10.0
 
 #: Outcome codes of an aircraft, as published in ``("agents", "outcome")``.
 OUTCOMES = {
@@ -96,6 +119,15 @@ class AirspaceConfig:
         reward_weights: (dist, heading, sepa, cell, exit) weights of paper Eq. 12/13.
         terminate_on_violation: True (paper protocol): an aircraft's first LOS ends its flight.
             False: it flies on, and every step in violation costs 1.
+
+    Bounds: every number must be finite, and sizes are bounded so that an episode ends and
+    the simulation stays finite: box sides in [20, 5000] NM (:data:`MAX_SIZE_NM`),
+    ``max_steps`` at most 10 000 (:data:`MAX_EPISODE_STEPS`), speeds (``speed_kt``,
+    ``storm_speed_kt``) at most 2000 kt, ``dt_s`` at most 3600 s, distances
+    (``separation_nm``, ``storm_buffer_nm``, ``storm_semi_major_nm``, ``probe_range_nm``,
+    ``mask_margin_nm``, ``mask_boundary_nm``, ``exit_radius_nm``) at most 5000 NM,
+    ``probe_range_nm`` at least 1 NM, ``sigma`` at most 10 and reward weights at most 1e6 in
+    magnitude. A value outside raises ValueError naming the field and the allowed range.
     """
 
     size_nm: tuple[float, float] = (200.0, 200.0)
@@ -183,6 +215,14 @@ class AirspaceConfig:
             ):
                 raise _err(name, v, "expected a finite number > 0")
 
+        def at_most(name, hi, unit, lo=None):
+            # after the type checks: the bounds that keep the simulation finite
+            v = getattr(self, name)
+            if v > hi or (lo is not None and v < lo):
+                low = f"[{lo:g}, " if lo is not None else "at most "
+                high = f"{hi:g}]" if lo is not None else f"{hi:g}"
+                raise _err(name, v, f"expected {low}{high} {unit}".rstrip())
+
         def rng(name, lo, hi, n=2):
             v = getattr(self, name)
             if len(v) != n or not all(math.isfinite(x) for x in v):
@@ -193,32 +233,44 @@ class AirspaceConfig:
         # width and height in any order: (low, high) ranges are the other tuple fields
         if len(self.size_nm) != 2 or not all(math.isfinite(x) for x in self.size_nm):
             raise _err("size_nm", self.size_nm, "expected 2 finite numbers (width, height)")
-        if min(self.size_nm) < 20:
-            raise _err("size_nm", self.size_nm, "both sides must be at least 20 NM")
+        if min(self.size_nm) < 20 or max(self.size_nm) > MAX_SIZE_NM:
+            raise _err("size_nm", self.size_nm, f"both sides must be in [20, {MAX_SIZE_NM:g}] NM")
         positive("n_aircraft", integer=True)
         positive("speed_kt")
+        at_most("speed_kt", MAX_SPEED_KT, "kt")
         positive("dt_s")
+        at_most("dt_s", MAX_DT_S, "s")
         if self.max_steps is not None:
             positive("max_steps", integer=True)
+            if self.max_steps > MAX_EPISODE_STEPS:
+                raise _err(
+                    "max_steps",
+                    self.max_steps,
+                    f"expected None or an integer in [1, {MAX_EPISODE_STEPS}]",
+                )
         if not (0 < self.max_turn_deg <= 180):
             raise _err("max_turn_deg", self.max_turn_deg, "expected 0 < max_turn_deg <= 180")
         positive("separation_nm")
+        at_most("separation_nm", MAX_SIZE_NM, "NM")
         if not (isinstance(self.storm_buffer_nm, (int, float)) and self.storm_buffer_nm >= 0):
             raise _err("storm_buffer_nm", self.storm_buffer_nm, "expected a number >= 0")
+        at_most("storm_buffer_nm", MAX_SIZE_NM, "NM")
         if (
             not isinstance(self.n_storms, int)
             or isinstance(self.n_storms, bool)
             or self.n_storms < 0
         ):
             raise _err("n_storms", self.n_storms, "expected an integer >= 0")
-        rng("storm_semi_major_nm", 0.1, math.inf)
+        rng("storm_semi_major_nm", 0.1, MAX_SIZE_NM)
         rng("storm_axis_ratio", 0.05, 1.0)
-        rng("storm_speed_kt", 0.0, math.inf)
+        rng("storm_speed_kt", 0.0, MAX_SPEED_KT)
         positive("storm_update_steps", integer=True)
         positive("n_probes", integer=True)
         if self.n_probes < 4:
             raise _err("n_probes", self.n_probes, "expected at least 4 probes")
         positive("probe_range_nm")
+        # observations divide storm sizes by the probe range (float32): keep it >= 1 NM
+        at_most("probe_range_nm", MAX_SIZE_NM, "NM", lo=1.0)
         positive("mask_samples_per_bin", integer=True)
         msl = self.mask_storm_lookahead_nm
         if msl is not None and (
@@ -234,12 +286,14 @@ class AirspaceConfig:
             )
         if self.mask_margin_nm < 0:
             raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
+        at_most("mask_margin_nm", MAX_SIZE_NM, "NM")
         if not (0 <= self.desired_buffer_deg <= 180):
             raise _err("desired_buffer_deg", self.desired_buffer_deg, "expected 0..180 deg")
         if not (
             isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma >= 0
         ):
             raise _err("sigma", self.sigma, "expected a finite number >= 0")
+        at_most("sigma", MAX_SIGMA, "")
         if not isinstance(self.entry_spread_steps, int) or self.entry_spread_steps < 0:
             raise _err("entry_spread_steps", self.entry_spread_steps, "expected an integer >= 0")
         tb = self.time_budget
@@ -251,6 +305,7 @@ class AirspaceConfig:
         ):
             raise _err("time_budget", tb, "expected None or a finite factor >= 1")
         positive("exit_radius_nm")
+        at_most("exit_radius_nm", MAX_SIZE_NM, "NM")
         rng("route_length_frac", 0.05, 1.4)
         for name in ("conflict_fraction", "storm_on_route_fraction"):
             v = getattr(self, name)
@@ -261,7 +316,14 @@ class AirspaceConfig:
             if not isinstance(v, int) or v < 0:
                 raise _err(name, v, "expected an integer >= 0")
         rng("reward_weights", 0, 0, n=5)
+        if max(abs(w) for w in self.reward_weights) > MAX_REWARD_WEIGHT:
+            raise _err(
+                "reward_weights",
+                self.reward_weights,
+                f"expected 5 weights of magnitude at most {MAX_REWARD_WEIGHT:g}",
+            )
         positive("mask_boundary_nm")
+        at_most("mask_boundary_nm", MAX_SIZE_NM, "NM")
         if (
             not isinstance(self.mask_fallback_levels, int)
             or not 0 <= self.mask_fallback_levels <= 6

@@ -16,6 +16,19 @@ File format (YAML or JSON), coordinates in NM, x east, y north, origin south-wes
 
 ``angle_deg`` is the compass bearing of the storm's major axis (0 = north-south, 90 =
 east-west), ``center`` its position at step 0.
+
+Keys: top level ``size_nm``, ``aircraft`` (required) and ``storms``; an aircraft ``entry``,
+``exit`` (required) and ``entry_step`` (default 0); a storm ``center``, ``semi_major_nm``,
+``semi_minor_nm`` (required), ``velocity_kt`` (default ``[0, 0]``) and ``angle_deg``
+(default 0). Any other key is an error (a typo must not silently become a default).
+
+Bounds (every number finite; a value outside raises ValueError naming the entry and field):
+box sides in (0, 5000] NM (and at least 20 NM to fly: :class:`AirspaceConfig`); entries and
+exits inside the box; ``entry_step`` an integer from 0 to the latest step that leaves the
+aircraft time to fly before the episode cap (``max_steps``, default ``150 * larger side /
+200``; checked when the scenario meets its config, :meth:`Scenario.config`), and never above
+9999; storm centre coordinates within 50 000 NM of the origin, velocity components at most
+2000 kt in magnitude, semi-axes in [0.001, 5000] NM, ``angle_deg`` in [-360, 360].
 """
 
 from __future__ import annotations
@@ -29,27 +42,46 @@ from typing import Any
 
 import numpy as np
 
-from .config import AirspaceConfig
+from .config import MAX_EPISODE_STEPS, MAX_SIZE_NM, MAX_SPEED_KT, AirspaceConfig
 
 __all__ = ["Scenario", "as_scenario", "load_scenario", "generate_scenario"]
 
 
-def _vec(x: Any, where: str, n: int = 2) -> np.ndarray:
+#: largest magnitude of a storm centre coordinate (NM): ten times the largest box
+MAX_STORM_OFFSET_NM = 10 * MAX_SIZE_NM
+#: smallest storm semi-axis (NM)
+MIN_AXIS_NM = 1e-3
+_AIRCRAFT_KEYS = ("entry", "exit", "entry_step")
+_STORM_KEYS = ("center", "velocity_kt", "semi_major_nm", "semi_minor_nm", "angle_deg")
+
+
+def _vec(x: Any, where: str, n: int = 2, bound: float | None = None, unit: str = "") -> np.ndarray:
     try:
         arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"scenario {where}: expected {n} numbers, got {x!r}") from None
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"scenario {where}: expected {n} finite numbers, got {x!r}")
+    if bound is not None and np.any(np.abs(arr) > bound):
+        raise ValueError(
+            f"scenario {where}={arr.tolist()}: expected {n} numbers in "
+            f"[-{bound:g}, {bound:g}] {unit}".rstrip()
+        )
     return arr
 
 
-def _num(x: Any, where: str, positive: bool = False) -> float:
+def _num(x: Any, where: str, lo: float, hi: float, unit: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
         raise ValueError(f"scenario {where}: expected a finite number, got {x!r}")
-    if positive and x <= 0:
-        raise ValueError(f"scenario {where}: expected a number > 0, got {x!r}")
+    if not lo <= x <= hi:
+        raise ValueError(f"scenario {where}={x!r}: expected a number in [{lo:g}, {hi:g}] {unit}")
     return float(x)
+
+
+def _check_keys(entry: Mapping, allowed: tuple[str, ...], where: str) -> None:
+    unknown = sorted(str(k) for k in set(entry) - set(allowed))
+    if unknown:
+        raise ValueError(f"scenario {where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
 
 
 @dataclass
@@ -108,8 +140,10 @@ class Scenario:
         if "size_nm" not in d or "aircraft" not in d:
             raise ValueError("scenario: 'size_nm' and 'aircraft' are required")
         size = _vec(d["size_nm"], "size_nm")
-        if np.any(size <= 0):
-            raise ValueError(f"scenario size_nm: expected positive sides, got {d['size_nm']!r}")
+        if np.any(size <= 0) or np.any(size > MAX_SIZE_NM):
+            raise ValueError(
+                f"scenario size_nm={d['size_nm']!r}: expected sides in (0, {MAX_SIZE_NM:g}] NM"
+            )
         ac = d["aircraft"]
         if not isinstance(ac, list) or len(ac) == 0:
             raise ValueError("scenario aircraft: expected a non-empty list")
@@ -118,6 +152,7 @@ class Scenario:
             where = f"aircraft[{i}]"
             if not isinstance(a, Mapping):
                 raise ValueError(f"scenario {where}: expected a mapping, got {a!r}")
+            _check_keys(a, _AIRCRAFT_KEYS, where)
             missing = {"entry", "exit"} - set(a)
             if missing:
                 raise ValueError(f"scenario {where}: missing {sorted(missing)}")
@@ -132,8 +167,12 @@ class Scenario:
             if np.hypot(*(x - e)) < 1e-6:
                 raise ValueError(f"scenario {where}: entry and exit coincide")
             st = a.get("entry_step", 0)
-            if isinstance(st, bool) or not isinstance(st, int) or st < 0:
-                raise ValueError(f"scenario {where}.entry_step={st!r}: expected an integer >= 0")
+            if isinstance(st, bool) or not isinstance(st, int) or not 0 <= st < MAX_EPISODE_STEPS:
+                # the upper bound also keeps huge integers out of the int64 array below
+                raise ValueError(
+                    f"scenario {where}.entry_step={st!r}: expected an integer in "
+                    f"[0, {MAX_EPISODE_STEPS - 1}], below the episode cap"
+                )
             entry.append(e)
             exit_.append(x)
             steps.append(st)
@@ -145,18 +184,27 @@ class Scenario:
             where = f"storms[{k}]"
             if not isinstance(s, Mapping):
                 raise ValueError(f"scenario {where}: expected a mapping, got {s!r}")
+            _check_keys(s, _STORM_KEYS, where)
             missing = {"center", "semi_major_nm", "semi_minor_nm"} - set(s)
             if missing:
                 raise ValueError(f"scenario {where}: missing {sorted(missing)}")
-            sc.append(_vec(s["center"], f"{where}.center"))
-            sv.append(_vec(s.get("velocity_kt", [0.0, 0.0]), f"{where}.velocity_kt"))
-            a_ = _num(s["semi_major_nm"], f"{where}.semi_major_nm", positive=True)
-            b_ = _num(s["semi_minor_nm"], f"{where}.semi_minor_nm", positive=True)
+            sc.append(_vec(s["center"], f"{where}.center", bound=MAX_STORM_OFFSET_NM, unit="NM"))
+            sv.append(
+                _vec(
+                    s.get("velocity_kt", [0.0, 0.0]),
+                    f"{where}.velocity_kt",
+                    bound=MAX_SPEED_KT,
+                    unit="kt",
+                )
+            )
+            # semi-axes from 1/1000 NM: the storm distance divides by them
+            a_ = _num(s["semi_major_nm"], f"{where}.semi_major_nm", MIN_AXIS_NM, MAX_SIZE_NM, "NM")
+            b_ = _num(s["semi_minor_nm"], f"{where}.semi_minor_nm", MIN_AXIS_NM, MAX_SIZE_NM, "NM")
             if b_ > a_:
                 raise ValueError(f"scenario {where}: semi_minor_nm={b_} exceeds semi_major_nm={a_}")
             sa.append(a_)
             sb.append(b_)
-            sang.append(_num(s.get("angle_deg", 0.0), f"{where}.angle_deg"))
+            sang.append(_num(s.get("angle_deg", 0.0), f"{where}.angle_deg", -360.0, 360.0, "deg"))
         return cls(
             size_nm=(float(size[0]), float(size[1])),
             entry=np.array(entry),
@@ -203,23 +251,62 @@ class Scenario:
         path.write_text(text)
 
     def config(self, base: AirspaceConfig | None = None) -> AirspaceConfig:
-        """``base`` with size, aircraft and storm counts taken from this scenario."""
+        """``base`` with size, aircraft and storm counts taken from this scenario.
+
+        The episode cap is ``base.max_steps``, or the scaled default of this box
+        (``150 * larger side / 200`` steps). Every entry step must leave its aircraft at least
+        the steps to fly 5 % of the larger side before the cap.
+
+        Raises:
+            ValueError: an entry step is too late for the cap (the message names the aircraft
+                and the allowed range), or ``base`` does not fit the scenario.
+        """
         base = base or AirspaceConfig()
         steps = base.max_steps
         if steps is None:
             # the scaled default cap of this box; computed here rather than through
             # base.replace(size_nm=...), which would validate generator-only fields
-            steps = max(
-                int(math.ceil(150 * max(self.size_nm) / 200.0)), int(self.entry_step.max()) + 1
+            steps = int(math.ceil(150 * max(self.size_nm) / 200.0))
+        latest = self._latest_entry(base.step_nm, steps)
+        late = np.flatnonzero(self.entry_step > latest)
+        if late.size:
+            i = int(late[0])
+            cap = (
+                f"max_steps={steps}"
+                if base.max_steps is not None
+                else f"{steps} steps, the default 150 * {max(self.size_nm):g} / 200; raise it "
+                "with max_steps"
+            )
+            allowed = (
+                f"expected an integer in [0, {latest}]"
+                if latest >= 0
+                else f"no entry step fits: the cap is too short for a {max(self.size_nm):g} NM box"
+            )
+            raise ValueError(
+                f"scenario aircraft[{i}].entry_step={int(self.entry_step[i])} is too late for "
+                f"the episode cap ({cap}): {allowed}, which leaves the aircraft the steps to "
+                "fly 5 % of the larger side"
             )
         return base.replace(
             size_nm=self.size_nm,
             n_aircraft=self.n_aircraft,
             n_storms=self.n_storms,
             max_steps=steps,
-            entry_spread_steps=min(int(self.entry_step.max()), steps - 1),
+            entry_spread_steps=int(self.entry_step.max()),
             route_length_frac=(0.05, 0.05),
         )
+
+    def _latest_entry(self, step_nm: float, steps: int) -> int:
+        """The latest entry step AirspaceConfig's checks accept for a cap of ``steps``: below
+        the cap, with the (here nominal) shortest route, 5 % of the larger side, still flyable
+        in the steps left. The same expression as the config's check, so the two agree."""
+        longest = 0.05 * max(self.size_nm)
+        latest = min(steps - 1, steps - math.ceil(longest / step_nm))
+        while latest >= 0 and longest > step_nm * (steps - latest):
+            latest -= 1
+        while latest + 1 < steps and not longest > step_nm * (steps - latest - 1):
+            latest += 1
+        return latest
 
 
 def _yaml_dump(d: dict) -> str:
@@ -229,28 +316,49 @@ def _yaml_dump(d: dict) -> str:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a YAML or JSON scenario file (see the module docstring for the format)."""
+    """Read a YAML or JSON scenario file (see the module docstring for the format).
+
+    Raises:
+        FileNotFoundError: there is no file at ``path`` (the message names it).
+        ValueError: (one line, naming the file) the file is not ``.yaml``, ``.yml`` or
+            ``.json``, cannot be read as text, cannot be parsed, or is not a valid scenario.
+    """
     path = Path(path)
+    name = repr(str(path))
     if not path.exists():
-        raise FileNotFoundError(f"scenario file {str(path)!r} does not exist")
-    text = path.read_text()
+        raise FileNotFoundError(f"scenario file {name} does not exist")
+    if not path.is_file():
+        raise ValueError(f"scenario file {name} is not a file (expected a .yaml or .json file)")
+    if path.suffix not in (".yaml", ".yml", ".json"):
+        raise ValueError(f"scenario file {name}: expected a .yaml, .yml or .json file")
     try:
-        if path.suffix in (".yaml", ".yml"):
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"scenario file {name} could not be read: {_one_line(err)}") from None
+    try:
+        if path.suffix == ".json":
+            d = json.loads(text)
+        else:
             import yaml
 
             d = yaml.safe_load(text)
-        elif path.suffix == ".json":
-            d = json.loads(text)
-        else:
-            raise ValueError(f"scenario file {str(path)!r}: expected a .yaml, .yml or .json file")
-    except (json.JSONDecodeError, Exception) as err:  # yaml.YAMLError and friends
-        if isinstance(err, ValueError) and "expected a .yaml" in str(err):
-            raise
-        raise ValueError(f"scenario file {str(path)!r} could not be parsed: {err}") from err
+    except Exception as err:  # noqa: BLE001 - json.JSONDecodeError, yaml.YAMLError and friends
+        raise ValueError(f"scenario file {name} could not be parsed: {_one_line(err)}") from None
     try:
         return Scenario.from_dict(d)
     except ValueError as err:
-        raise ValueError(f"{path}: {err}") from None
+        raise ValueError(f"scenario file {name}: {err}") from None
+
+
+def _one_line(err: BaseException) -> str:
+    """An exception as one line: YAML's parser errors span several (with a source excerpt)."""
+    problem, mark = getattr(err, "problem", None), getattr(err, "problem_mark", None)
+    if problem and mark is not None:  # yaml.MarkedYAMLError
+        context = getattr(err, "context", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}"
+        return f"{context + ': ' if context else ''}{problem} at {where}"
+    first = next((line.strip() for line in str(err).splitlines() if line.strip()), "")
+    return first or type(err).__name__
 
 
 def as_scenario(scenario: Any) -> Scenario | None:
