@@ -7,11 +7,13 @@ Everything with logic lives in :mod:`torchrl_maf.training`; this file only wires
     torchrl-maf train                                   # iddpg_maf, CPU schedule, paper-n8
     torchrl-maf train algorithm=iddpg env.n_aircraft=4
     torchrl-maf train schedule=paper                    # the paper's Table 1
-    torchrl-maf train resume=runs/iddpg_maf/<stamp>/checkpoint.pt
+    torchrl-maf train resume=runs/iddpg_maf/<stamp>     # continue a run in its own folder
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import random
 import sys
 import time
@@ -45,8 +47,13 @@ from torchrl_maf.training import (
     penalise_timeout,
     rng_state,
     rollout_rates,
-    save_checkpoint,
     set_rng_state,
+)
+from torchrl_maf.training.checkpoint import (
+    claim_run_dir,
+    resume_config,
+    save_training_checkpoint,
+    write_text_atomic,
 )
 
 ACTION = ("agents", "action")
@@ -71,15 +78,90 @@ def env_config(cfg: DictConfig):
     return make_config(preset=cfg.env.preset, **over)
 
 
-def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
-    """Train with the composed config; returns the final evaluation and the run folder."""
+class _DropStorageInit(logging.Filter):
+    """TorchRL logs ``Initialized LazyTensorStorage`` (INFO) on the first buffer write, which
+    breaks the progress bar: drop that line only, every other record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (
+            record.levelno == logging.INFO
+            and record.getMessage().startswith("Initialized LazyTensorStorage")
+        )
+
+
+@contextlib.contextmanager
+def _quiet_storage_init():
+    log, drop = logging.getLogger("torchrl"), _DropStorageInit()
+    log.addFilter(drop)
+    try:
+        yield
+    finally:
+        log.removeFilter(drop)
+
+
+def _command_line_keys() -> list[str] | None:
+    """The config keys set on hydra's command line; None when not run by hydra (``run(cfg)``)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not HydraConfig.initialized():
+        return None
+    task = list(HydraConfig.get().overrides.task)
+    return [o.key_or_group for o in OverridesParser.create().parse_overrides(task)]
+
+
+def _resume(cfg: DictConfig, run_dir: str | Path | None) -> tuple[DictConfig, dict, Path]:
+    """The stored config, the checkpoint and the run folder of ``resume=``."""
+    path = Path(cfg.resume)
+    ckpt = load_checkpoint(path)  # a one-line ValueError for anything but a training checkpoint
+    folder = path if path.is_dir() else path.parent
+    merged = resume_config(
+        ckpt["config"],
+        OmegaConf.to_container(cfg, resolve=True),
+        changed=_command_line_keys(),
+        source=str(path),
+    )
+    cfg = OmegaConf.create(merged)
     check_config(cfg)
+    wanted = run_dir if run_dir is not None else cfg.run_dir
+    if wanted and Path(wanted).resolve() != folder.resolve():
+        raise ValueError(
+            f"resume={str(path)!r} continues in its own run folder {str(folder)!r}, not "
+            f"run_dir={str(wanted)!r}: leave run_dir unset"
+        )
+    return cfg, ckpt, folder
+
+
+def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+    """Train with the composed config; returns the final evaluation and the run folder.
+
+    Args:
+        cfg: the composed ``train`` config.
+        run_dir: the run folder (default ``cfg.run_dir``; null: a fresh ``runs/ALG/STAMP``).
+            A folder that already holds a run is refused, unless this run resumes it.
+
+    With ``cfg.resume`` (a checkpoint or its run folder) the run continues in the
+    checkpoint's folder with the checkpoint's config; only the keys of
+    :data:`~torchrl_maf.training.checkpoint.RESUME_OVERRIDABLE` may differ (a ValueError
+    lists any other difference). Everything logged after the checkpoint is dropped first, so
+    each iteration appears once in ``progress.csv``.
+    """
+    check_config(cfg)
+    ckpt = None
+    if cfg.resume:
+        cfg, ckpt, run_dir = _resume(cfg, run_dir)
+    elif run_dir is None and cfg.run_dir:
+        run_dir = cfg.run_dir
+    base = Path("runs") / str(cfg.algorithm.name)
+    with (
+        claim_run_dir(run_dir, base=base, resuming=ckpt is not None) as folder,
+        _quiet_storage_init(),
+    ):
+        return _train(cfg, folder, ckpt)
+
+
+def _train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     t_start = time.time()
-    if run_dir is None:
-        run_dir = cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, run_dir / "config.yaml")
     torch.set_num_threads(int(cfg.torch_threads))
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -144,28 +226,43 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
 
     # ---- state, resume
     counters = {"iteration": 0, "frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
-    if cfg.resume:
-        ckpt = load_checkpoint(cfg.resume)
-        loss.load_state_dict(ckpt["loss"])
-        opt_actor.load_state_dict(ckpt["opt_actor"])
-        opt_critic.load_state_dict(ckpt["opt_critic"])
-        noise.load_state_dict(ckpt["noise"])
-        counters.update(ckpt["counters"])
-        if ckpt.get("buffer") is not None:
-            buffer.load_state_dict(ckpt["buffer"])
-        set_rng_state(ckpt["rng"], env.sim)
+    if ckpt is not None:
+        try:
+            loss.load_state_dict(ckpt["loss"])
+            opt_actor.load_state_dict(ckpt["opt_actor"])
+            opt_critic.load_state_dict(ckpt["opt_critic"])
+            noise.load_state_dict(ckpt["noise"])
+            if ckpt["buffer"] is not None:
+                buffer.load_state_dict(ckpt["buffer"])
+            set_rng_state(ckpt["rng"], env.sim)
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
+            # the configs agree, so only a damaged or hand-made file gets here
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+            raise ValueError(
+                f"resume={str(cfg.resume)!r}: its saved state does not fit the networks its "
+                f"config builds ({first})"
+            ) from None
+        counters.update({k: ckpt["counters"][k] for k in counters})
         eval_env.set_seed(cfg.eval.seed)
+        print(
+            f"resuming {run_dir} at iteration {counters['iteration']} of {s.iterations} "
+            f"({alg.name}, schedule {s.get('name', '?')}, seed {cfg.seed})"
+        )
+    else:
+        print(f"run folder: {run_dir}")
+    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     logger = RunLogger(
         run_dir,
         backend=cfg.logger.backend,
         exp_name=str(alg.name),
         project=cfg.logger.project,
         wandb_mode=cfg.logger.wandb_mode,
+        resume_step=counters["iteration"] if ckpt is not None else None,
     )
     tracker = EpisodeTracker(s.n_envs)
 
     def checkpoint(path: Path, with_buffer: bool) -> None:
-        save_checkpoint(
+        save_training_checkpoint(
             path,
             {
                 "loss": loss.state_dict(),

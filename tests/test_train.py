@@ -69,21 +69,24 @@ def test_filter_is_a_config_choice(tmp_path):
     assert res["counters"]["updates"] > 0
 
 
-def test_resumed_run_gives_the_same_next_iteration_losses(tmp_path):
+def test_resumed_run_is_bit_identical_to_the_uninterrupted_run(tmp_path):
     common = ["algorithm=iddpg_lag", "schedule.iterations=3", "checkpoint.save_buffer=true"]
     straight = run(_cfg(*common), run_dir=tmp_path / "straight")
     run(_cfg(*common, "stop_after=2"), run_dir=tmp_path / "first")
-    resumed = run(
-        _cfg(*common, f"resume={tmp_path / 'first' / 'checkpoint.pt'}"),
-        run_dir=tmp_path / "resumed",
-    )
+    ck = load_checkpoint(tmp_path / "first")  # the checkpoint at iteration 2
+    # resume continues in the checkpoint's own folder (run_dir left unset)
+    resumed = run(_cfg(*common, f"resume={tmp_path / 'first' / 'checkpoint.pt'}"))
+    assert resumed["run_dir"] == str(tmp_path / "first")
     assert resumed["counters"]["iteration"] == 3
     assert len(resumed["losses"]) == len(straight["losses"]) > 0
     for a, b in zip(resumed["losses"], straight["losses"], strict=True):
         for k in ("loss_actor", "loss_value", "loss_cost_value", "lagrangian"):
-            assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-7), k
-    ck = load_checkpoint(tmp_path / "first")
-    assert {"loss", "opt_actor", "opt_critic", "noise", "counters", "rng"} <= set(ck)
+            assert a[k] == b[k], k
+    end_a, end_b = load_checkpoint(tmp_path / "first"), load_checkpoint(tmp_path / "straight")
+    assert all(torch.equal(end_a["loss"][k], end_b["loss"][k]) for k in end_b["loss"])
+    assert [r["iteration"] for r in read_progress(tmp_path / "first")] == [1, 2, 3]
+    assert {"loss", "opt_actor", "opt_critic", "noise", "counters", "rng", "buffer"} <= set(ck)
+    assert ck["format"] == "torchrl-maf-train-checkpoint" and ck["format_version"] == 1
     assert ck["counters"]["iteration"] == 2
     assert any(k.startswith("target_value_network_params") for k in ck["loss"])
     assert "lagrange.lagrangian" in ck["loss"]
@@ -99,7 +102,7 @@ def test_checkpoint_write_is_atomic(tmp_path):
 
     with pytest.raises(RuntimeError, match="boom"):
         save_checkpoint(path, {"a": Unpicklable()})
-    assert torch.equal(load_checkpoint(path)["a"], torch.ones(2))  # old one intact
+    assert torch.equal(torch.load(path, weights_only=True)["a"], torch.ones(2))  # old intact
     assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]  # no temporary left behind
     with pytest.raises(ValueError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "missing.pt")

@@ -29,7 +29,8 @@ eval:
   seed: 1000              # evaluation scenarios are fixed by this seed
 
 checkpoint:
-  every: 20               # iterations between periodic checkpoints (0: only the final one)
+  every: 20               # iterations between periodic checkpoints (0: only the final one);
+                          # a killed run loses at most this many iterations
   save_buffer: false      # include the replay buffer (large): needed for a bit-exact resume
 
 logger:
@@ -38,13 +39,23 @@ logger:
   wandb_mode: offline
 
 stop_after: null          # run at most this many iterations now (the schedule stays the same)
-resume: null              # path of a checkpoint.pt (or its run folder) to continue
-run_dir: null             # null: hydra's output folder
+resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
+                          # stored config (only stop_after, progress_bar, figures, torch_threads,
+                          # logger.*, checkpoint.*, eval.every, eval.final_runs may change)
+run_dir: null             # null: a fresh runs/<algorithm>/<YYYYmmdd-HHMMSS>[-N]; a folder that
+                          # already holds a run is refused (resume it instead)
 progress_bar: true
 figures: true
 
+# The recipe makes its run folder itself (unique, locked; see run_dir), so hydra writes
+# nothing: no output folder of its own (".": the current one, already there), no .hydra/
+# copy (config.yaml in the run folder is the run's config), and no job log file (train.log
+# stayed empty: the recipe reports through progress.csv, logs/, eval.json and stdout).
 hydra:
   run:
-    dir: runs/${algorithm.name}/${now:%Y%m%d-%H%M%S}
+    dir: .
+  output_subdir: null
+  job_logging:
+    root: null             # leave python logging alone: warnings still reach stderr
   job:
     chdir: false

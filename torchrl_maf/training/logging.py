@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 from typing import Any
+
+from .checkpoint import write_text_atomic
 
 __all__ = ["RunLogger", "LOGGER_BACKENDS", "read_progress"]
 
@@ -24,6 +27,11 @@ class RunLogger:
         project: wandb project.
         wandb_mode: ``"offline"`` (default: nothing leaves the machine), ``"online"`` or
             ``"disabled"``.
+        resume_step: continue a run from its checkpoint at this step: what was logged after
+            it (``progress.csv`` rows with a larger ``iteration``, the CSV logger's scalars
+            with a larger step) is dropped first, so that each step appears once when the
+            resumed run logs it again. wandb keeps its own history (a resumed run is a new
+            wandb run in the same folder).
 
     Example:
         >>> import tempfile
@@ -42,6 +50,7 @@ class RunLogger:
         exp_name: str = "train",
         project: str = "torchrl-maf",
         wandb_mode: str = "offline",
+        resume_step: int | None = None,
     ) -> None:
         if backend not in LOGGER_BACKENDS:
             raise ValueError(f"logger={backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}")
@@ -49,6 +58,8 @@ class RunLogger:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.run_dir / "progress.csv"
         self._fields: list[str] | None = None
+        if resume_step is not None:
+            self._truncate(int(resume_step), self.run_dir / "logs" / exp_name / "scalars")
         if self.path.exists():  # resumed run: keep appending with the same columns
             with self.path.open() as f:
                 self._fields = next(csv.reader(f), None)
@@ -73,6 +84,31 @@ class RunLogger:
                 mode=wandb_mode,
             )
 
+    def _truncate(self, step: int, scalars: Path) -> None:
+        """Drop what was logged after ``step`` (and any row a kill left half-written)."""
+        if self.path.exists():
+            with self.path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            if rows:
+                header, body = rows[0], rows[1:]
+                col = header.index("iteration") if "iteration" in header else None
+                keep = []
+                for i, r in enumerate(body):
+                    if len(r) != len(header):
+                        continue
+                    at = _number(r[col]) if col is not None else i + 1  # one row per step
+                    if at is not None and at <= step:
+                        keep.append(r)
+                if len(keep) != len(body):
+                    buf = io.StringIO()
+                    csv.writer(buf).writerows([header, *keep])
+                    write_text_atomic(self.path, buf.getvalue())
+        for path in sorted(scalars.glob("*.csv")) if scalars.is_dir() else ():
+            lines = path.read_text().splitlines()
+            keep = [ln for ln in lines if _step_of(ln) is not None and _step_of(ln) <= step]
+            if len(keep) != len(lines):
+                write_text_atomic(path, "".join(ln + "\n" for ln in keep))
+
     def log(self, row: dict[str, Any], step: int) -> None:
         new = [k for k in row if k not in (self._fields or [])]
         if self._fields is None:
@@ -83,16 +119,32 @@ class RunLogger:
             with self.path.open() as f:
                 old = list(csv.DictReader(f))
             self._fields += new
-            with self.path.open("w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=self._fields, restval="")
-                w.writeheader()
-                w.writerows(old)
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=self._fields, restval="")
+            w.writeheader()
+            w.writerows(old)
+            write_text_atomic(self.path, buf.getvalue())  # a kill here keeps the old file
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow([row.get(k, "") for k in self._fields])
         if self.logger is not None:
             for k, v in row.items():
                 if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
                     self.logger.log_scalar(k, v, step=step)
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def _step_of(line: str) -> float | None:
+    """The step of a TorchRL CSVLogger scalar line ``step,value`` (None: not one)."""
+    step, sep, value = line.partition(",")
+    if not sep or _number(value) is None:
+        return None
+    return _number(step)
 
 
 def read_progress(run_dir: str | Path) -> list[dict[str, float]]:
