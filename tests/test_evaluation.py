@@ -220,6 +220,15 @@ def test_save_load_round_trip(tmp_path, mvp_result):
         (lambda d: d["rates"]["reached"].update(rate=1.5), "rates"),
         (lambda d: d["config"].update(n_aircraft="x"), "bad 'config'"),
         (lambda d: d.update(format_version=99), "format_version"),
+        # numbers that contradict each other: a tampered rate must not reach a table
+        (lambda d: d["rates"]["reached"].update(rate=0.99), r"rates\['reached'\]\['rate'\]"),
+        (lambda d: d["rates"]["total_los"].update(rate=0.0), "aircraft_los \\+ storm_los"),
+        (lambda d: d["rates"]["timeout"].update(ci_high=1.0), r"\['ci_high'\].*Wilson"),
+        (lambda d: d["rates"].update(bogus=d["rates"]["reached"]), "unknown key 'bogus'"),
+        (lambda d: d.update(n_aircraft=6, n_runs=4), "config.n_aircraft"),
+        (lambda d: d.update(sigma=0.5), "config.sigma"),
+        (lambda d: d["distance_ratio"].update(n=d["distance_ratio"]["n"] + 1), "reached"),
+        (lambda d: d.update(steps=10**6), "steps"),
     ],
 )
 def test_bad_result_files_raise_clear_errors(tmp_path, mvp_result, mutate, message):
@@ -229,7 +238,48 @@ def test_bad_result_files_raise_clear_errors(tmp_path, mvp_result, mutate, messa
     path.write_text(json.dumps(d))
     with pytest.raises(ValueError, match=message) as err:
         EvaluationResult.load(path)
-    assert "bad.json" in str(err.value)
+    assert "bad.json" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_rate_in_a_tampered_file_is_refused_and_rounded_rates_pass(tmp_path, mvp_result):
+    d = mvp_result.to_dict()
+    reached = d["counts"]["reached"]
+    n = d["n_runs"] * d["n_aircraft"]
+    # another writer rounding to 0.1 % is fine
+    for r in d["rates"].values():
+        r.update({k: round(v, 3) for k, v in r.items()})
+    path = tmp_path / "rounded.json"
+    path.write_text(json.dumps(d))
+    assert EvaluationResult.load(path).counts["reached"] == reached
+    # a goal reach its own counts contradict is not
+    d["rates"]["reached"]["rate"] = min(1.0, reached / n + 0.01)
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=rf"rounded.json.*rates\['reached'\].*{reached} of {n}"):
+        EvaluationResult.load(path)
+
+
+def test_committed_result_files_pass_the_consistency_checks():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "docs" / "results"
+    files = []
+    for f in sorted(root.rglob("*.json")):
+        d = json.loads(f.read_text())
+        if isinstance(d, dict) and d.get("format") == "torchrl-maf/evaluation":
+            files.append(f)
+    assert len(files) > 10, root
+    for f in files:
+        EvaluationResult.load(f)
+
+
+def test_a_lambda_policy_gets_a_readable_method_label():
+    res = evaluate(lambda env: straight(env), preset="paper-n4", n_runs=1, record_runs=())
+    assert res.method == "policy"
+    assert evaluate(straight, preset="paper-n4", n_runs=1, record_runs=()).method == "straight"
+    from storm_airspace import preset_config
+
+    planner = StraightLinePolicy(config=preset_config("paper-n4"))
+    assert evaluate(planner, preset="paper-n4", n_runs=1).method == "StraightLinePolicy"
 
 
 def test_unreadable_result_files_raise_clear_errors(tmp_path):

@@ -220,9 +220,10 @@ class EvaluationResult:
                     f"{where}: rates[{k!r}] must have rate, ci_low, ci_high in [0, 1], got {r!r}"
                 )
         try:
-            AirspaceConfig.from_dict(d["config"])
+            cfg = AirspaceConfig.from_dict(d["config"])
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: bad 'config': {err}") from None
+        _check_consistent(d, cfg, total, where)
         return cls(
             method=str(d["method"]),
             preset=d.get("preset"),
@@ -269,6 +270,65 @@ class EvaluationResult:
             f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
             f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
             f"timeout {self.counts['timeout']}; distance ratio {ratio})"
+        )
+
+
+#: how far a stored rate or interval end may be from the one its counts give: rounding to
+#: 0.1 % passes, a changed number does not
+RATE_TOLERANCE = 5e-4
+
+
+def _check_consistent(d: Mapping, cfg: AirspaceConfig, total: int, where: str) -> None:
+    """The numbers of a result must agree with each other: the rates and their Wilson
+    intervals with the counts, the aircraft count and sigma with the config, the distance
+    ratio's sample size with the reached count. A table printed from a tampered or damaged
+    file would otherwise show a rate its own counts contradict."""
+    counts, rates = d["counts"], d["rates"]
+    if d["n_aircraft"] != cfg.n_aircraft:
+        raise ValueError(
+            f"{where}: n_aircraft={d['n_aircraft']!r} but config.n_aircraft={cfg.n_aircraft}"
+        )
+    sigma = d["sigma"]
+    if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or sigma != cfg.sigma:
+        raise ValueError(f"{where}: sigma={sigma!r} but config.sigma={cfg.sigma!r}")
+    expected = dict(counts)
+    expected["total_los"] = counts["aircraft_los"] + counts["storm_los"]
+    for k, r in rates.items():
+        if k not in expected:
+            raise ValueError(
+                f"{where}: rates has an unknown key {k!r}; allowed: {sorted(expected)}"
+            )
+        c = expected[k]
+        want = c / total
+        if abs(r["rate"] - want) > RATE_TOLERANCE:
+            count = f"counts[{k!r}]" if k in counts else "aircraft_los + storm_los"
+            raise ValueError(
+                f"{where}: rates[{k!r}]['rate']={r['rate']!r} does not match {count} = {c} of "
+                f"{total} aircraft-runs ({want:.4f})"
+            )
+        lo, hi = wilson_interval(c, total)
+        for f, v in (("ci_low", lo), ("ci_high", hi)):
+            if abs(r[f] - v) > RATE_TOLERANCE:
+                raise ValueError(
+                    f"{where}: rates[{k!r}][{f!r}]={r[f]!r} is not the 95 % Wilson interval "
+                    f"of {c} of {total} ({v:.4f})"
+                )
+    dr = d["distance_ratio"]
+    n = dr.get("n") if isinstance(dr, Mapping) else None
+    if n is not None and n != counts["reached"]:
+        raise ValueError(
+            f"{where}: distance_ratio['n']={n!r} but counts['reached']={counts['reached']} "
+            "(the ratio is over the reached aircraft)"
+        )
+    steps = d.get("steps", 0)
+    if (
+        isinstance(steps, bool)
+        or not isinstance(steps, int)
+        or not 0 <= steps <= (cfg.episode_steps + 1)
+    ):
+        raise ValueError(
+            f"{where}: steps={steps!r} is not an integer in [0, {cfg.episode_steps + 1}] "
+            "(the episode cap)"
         )
 
 
@@ -439,9 +499,20 @@ def evaluate(
 
 
 def _method_name(policy: Any) -> str:
-    if _is_factory(policy):
-        return getattr(policy, "__name__", "policy")
-    return type(policy).__name__
+    """The default method label: a factory's or function's name, else the class name.
+
+    Anonymous callables (lambdas, partials) get ``"policy"``, as ``<lambda>`` in a table says
+    nothing; pass ``method=`` to name them.
+    """
+    if _is_factory(policy) or inspect.isfunction(policy) or inspect.ismethod(policy):
+        name = getattr(policy, "__name__", None)
+    elif isinstance(policy, torch.nn.Module) or not callable(policy):
+        name = type(policy).__name__
+    else:
+        name = getattr(policy, "__name__", None) or type(policy).__name__
+    if not name or name.startswith("<") or name == "partial":
+        return "policy"
+    return name
 
 
 def _merge_stats(old: dict | None, new: dict) -> dict:
