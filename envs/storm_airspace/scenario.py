@@ -9,7 +9,7 @@ File format (YAML or JSON), coordinates in NM, x east, y north, origin south-wes
 
     size_nm: [200, 200]
     aircraft:
-      - {entry: [0, 50], exit: [150, 200], entry_step: 0}
+      - {entry: [0, 100], exit: [90, 200], entry_step: 0}
     storms:
       - {center: [100, 100], velocity_kt: [-60, 0], semi_major_nm: 20,
          semi_minor_nm: 12, angle_deg: 30}
