@@ -330,6 +330,42 @@ def test_every_block_is_accounted_for():
                 raise AssertionError(f"{page.relative_to(ROOT)}:{n}: fence this command")
 
 
+def test_links_resolve_inside_the_repository():
+    """Relative links of the pages point at files of this repository (nothing outside it)."""
+    for page in PAGES:
+        text = page.read_text()
+        assert "../shared" not in text and "shared/design" not in text, page
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"^(https?:|mailto:|#)", target):
+                continue
+            path = (page.parent / target.split("#")[0]).resolve()
+            assert path.is_relative_to(ROOT), f"{page.name}: {target} is outside the repo"
+            assert path.exists(), f"{page.name}: {target} does not exist"
+
+
+def test_config_table_lists_every_field():
+    """docs/environment.md's configuration table has every AirspaceConfig field, with its
+    default."""
+    import dataclasses
+
+    from storm_airspace import AirspaceConfig
+
+    page = ROOT / "docs" / "environment.md"
+    rows = _table_rows(page, "## Configuration")
+    documented = {r[0].strip("`"): r[1] for r in rows}
+    fields = {f.name: f.default for f in dataclasses.fields(AirspaceConfig)}
+    assert list(documented) == list(fields), "the table's fields differ from AirspaceConfig's"
+    for name, default in fields.items():
+        cell = documented[name]
+        if isinstance(default, tuple):
+            assert [float(x) for x in re.findall(r"-?[\d.]+", cell)] == list(default), name
+        elif isinstance(default, bool) or default is None:
+            assert cell == str(default), name
+        else:  # a number, or a fraction such as 1/3
+            num, _, den = cell.partition("/")
+            assert float(num) / float(den or 1) == pytest.approx(default), name
+
+
 def _table_rows(page: Path, anchor: str) -> list[tuple[str, ...]]:
     """The cells of the Markdown table right after the line containing ``anchor``."""
     lines = page.read_text().splitlines()
