@@ -113,14 +113,15 @@ def _command_line_keys() -> list[str] | None:
 def _resume(cfg: DictConfig, run_dir: str | Path | None) -> tuple[DictConfig, dict, Path]:
     """The stored config, the checkpoint and the run folder of ``resume=``."""
     path = Path(cfg.resume)
+    folder, path = (path, path / "checkpoint.pt") if path.is_dir() else (path.parent, path)
     ckpt = load_checkpoint(path)  # a one-line ValueError for anything but a training checkpoint
-    folder = path if path.is_dir() else path.parent
     merged = resume_config(
         ckpt["config"],
         OmegaConf.to_container(cfg, resolve=True),
         changed=_command_line_keys(),
         source=str(path),
     )
+    merged["resume"] = str(path)  # the file itself, for the messages and config.yaml
     cfg = OmegaConf.create(merged)
     check_config(cfg)
     wanted = run_dir if run_dir is not None else cfg.run_dir
