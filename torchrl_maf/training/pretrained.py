@@ -12,7 +12,8 @@ Every unreadable or foreign file raises a one-line ValueError naming the file.
 What a loaded policy fits:
 
 * A shared-parameter actor (IDDPG, IDDPG-MAF; ``share_params=True``) is one per-aircraft
-  network, so it flies any aircraft count as is (:class:`~torchrl_maf.modules.AnyAgentCountMLP`).
+  network, so it flies any aircraft count as is
+  (:class:`~torchrl_maf.modules.actor_critic.AnyAgentCountMLP`).
 * An independent actor (DDPG; ``share_params=False``) has one network per aircraft and flies
   its training count only.
 * Both need the observation layout they were trained on (``n_probes``, ``n_obs_storms``,
