@@ -426,6 +426,19 @@ def test_readme_command_list_matches_the_cli():
     assert sorted(names) == sorted(BENCHES), "README's bench names differ from torchrl_maf.bench"
 
 
+def test_every_listed_command_takes_help(workdir, capsys):
+    """The README: "Each takes `--help` (`torchrl-maf bench NAME --help` for a benchmark)"."""
+    from torchrl_maf.bench import BENCHES
+    from torchrl_maf.cli import SUBCOMMANDS
+
+    for name in SUBCOMMANDS:
+        for argv in [[name, b] for b in BENCHES] if name == "bench" else [[name]]:
+            cmd = shlex.join(["torchrl-maf", *argv, "--help"])
+            assert run_command(cmd, workdir, small=False) == 0, cmd
+            out = capsys.readouterr().out.lower()
+            assert "usage:" in out or "powered by hydra" in out, cmd
+
+
 # ---------------------------------------------------------------------------------------------
 # doctests
 
@@ -435,9 +448,7 @@ def _modules(package: str) -> list[str]:
     return [package] + [m.name for m in pkgutil.walk_packages(pkg.__path__, f"{package}.")]
 
 
-DOCTEST_MODULES = [
-    m for p in ("torchrl_maf", "storm_airspace", "torchrl_maf_recipes") for m in _modules(p)
-]
+DOCTEST_PACKAGES = ("torchrl_maf", "storm_airspace", "torchrl_maf_recipes")
 
 
 def test_docstring_examples(tmp_path, monkeypatch):
@@ -446,7 +457,7 @@ def test_docstring_examples(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MPLBACKEND", "Agg")
     attempted, failures = 0, []
-    for name in DOCTEST_MODULES:
+    for name in [m for p in DOCTEST_PACKAGES for m in _modules(p)]:
         module = importlib.import_module(name)
         res = doctest.testmod(module, report=False)
         attempted += res.attempted
