@@ -103,7 +103,7 @@ COMMAND_SUBS = [(r"\bstop_after=\d+", "stop_after=1")]
 #: (regex, replacement) applied to python blocks
 PY_SMALL = [(r"\bn_runs=100\b", "n_runs=4")]
 
-MIN_DOCTEST_EXAMPLES = 140
+MIN_DOCTEST_EXAMPLES = 150
 
 
 # ---------------------------------------------------------------------------------------------
