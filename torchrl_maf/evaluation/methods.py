@@ -2,8 +2,8 @@
 
 A method is a factory ``factory(env) -> policy``; the protocol calls it with the env the
 policy will drive, so planners can take the env's config. ``"policy:NAME"`` is a learned policy
-shipped with the package (:func:`torchrl_maf.training.list_pretrained`), ``"policy:PATH"`` a policy file
-written by a recipe (``runs/.../policy.pt``); both load through
+shipped with the package (:func:`torchrl_maf.training.list_pretrained`), ``"policy:PATH"`` a
+policy file written by a recipe (``runs/.../policy.pt``); both load through
 :func:`torchrl_maf.training.load_policy`, which never runs code from the file.
 """
 
