@@ -238,7 +238,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             set_rng_state(ckpt["rng"], env.sim)
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
             # the configs agree, so only a damaged or hand-made file gets here
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+            first = " ".join(str(err).split())[:200] or type(err).__name__
             raise ValueError(
                 f"resume={str(cfg.resume)!r}: its saved state does not fit the networks its "
                 f"config builds ({first})"

@@ -12,6 +12,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -92,7 +93,7 @@ class _Payload:
         return (open, (self.marker, "w"))
 
 
-def _damage(kind: str, good: dict, path: Path, tmp_path: Path) -> None:
+def _damage(kind: str, good: dict, path: Path) -> None:
     if kind == "truncated":
         data = path.read_bytes()
         path.write_bytes(data[: len(data) // 2])
@@ -128,7 +129,7 @@ BROKEN = {
     "random bytes": "not a torch.save file|truncated",
     "json": "not a torch.save file",
     "mafnet checkpoint": "MAF-Net filter checkpoint",
-    "policy file": "policy file|is not a torchrl-maf training checkpoint",
+    "policy file": "is not a torchrl-maf training checkpoint",
     "missing key": "lacks \\['opt_actor'\\]",
     "other format version": "format_version 99",
     "older checkpoint": "could run code",
@@ -137,18 +138,16 @@ BROKEN = {
 
 
 @pytest.mark.parametrize("kind", list(BROKEN))
-def test_broken_or_foreign_checkpoint_is_one_line_and_touches_nothing(
-    kind, run_copy, tmp_path, capsys
-):
+def test_broken_or_foreign_checkpoint_is_one_line_and_touches_nothing(kind, run_copy, capsys):
     ck = run_copy / "checkpoint.pt"
     good = torch.load(ck, weights_only=True)
-    _damage(kind, good, ck, tmp_path)
+    _damage(kind, good, ck)
     before = _snapshot(run_copy)
     assert main([f"resume={run_copy}", "progress_bar=false"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     assert str(ck) in err and err.startswith("torchrl-maf train: ")
-    assert __import__("re").search(BROKEN[kind], err), err
+    assert re.search(BROKEN[kind], err), err
     assert _snapshot(run_copy) == before  # nothing lost, overwritten or added
 
 
@@ -210,10 +209,14 @@ def test_resume_keeps_the_stored_config_and_takes_only_allowed_overrides():
     current = {"seed": 0, "eval": {"every": 20, "final_runs": 100}, "stop_after": None}
     current["resume"] = "runs/x"
     # command line `resume=runs/x eval.every=2`: the rest is the stored run's
-    out = resume_config(stored, {**current, "eval": {"every": 2, "final_runs": 100}},
-                        changed=["resume", "eval.every"])  # fmt: skip
-    assert out == {"seed": 3, "eval": {"every": 2, "final_runs": 7}, "stop_after": None,
-                   "resume": "runs/x"}  # fmt: skip
+    now = {**current, "eval": {"every": 2, "final_runs": 100}}
+    out = resume_config(stored, now, changed=["resume", "eval.every"])
+    assert out == {
+        "seed": 3,
+        "eval": {"every": 2, "final_runs": 7},
+        "stop_after": None,
+        "resume": "runs/x",
+    }
     with pytest.raises(ValueError, match="seed: 3 -> 0"):
         resume_config(stored, current, changed=["seed"])
     # keys the stored config has no place for (added to the recipe later): today's default
@@ -355,7 +358,8 @@ def test_run_folders_are_unique_even_within_one_second(tmp_path):
     now = datetime(2026, 1, 2, 3, 4, 5)
     a, b, c = (new_run_dir(tmp_path / "runs" / "iddpg", now=now) for _ in range(3))
     assert len({a, b, c}) == 3 and all(p.is_dir() for p in (a, b, c))
-    assert [p.name for p in (a, b, c)] == ["20260102-030405", "20260102-030405-2", "20260102-030405-3"]  # fmt: skip
+    stamp = "20260102-030405"
+    assert [p.name for p in (a, b, c)] == [stamp, f"{stamp}-2", f"{stamp}-3"]
 
 
 def test_a_run_folder_is_held_by_one_run(run_copy, tmp_path):

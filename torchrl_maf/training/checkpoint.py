@@ -187,14 +187,17 @@ def load_safely(path: str | Path, *, expected: str) -> Any:
     except Exception as err:  # every way a file can fail to unpickle: one line, no traceback
         text = str(err)
         m = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+        detail = re.search(r"WeightsUnpickler error:\s*([^\n]+)", text)
         if m:
             why = f"it holds a pickled object ({m.group(1)}) that could run code; not loaded"
         elif "zip archive" in text or "central directory" in text or isinstance(err, EOFError):
             why = "truncated or not a torch.save file"
+        elif detail:  # torch's own text around it is advice to load without weights_only
+            why = f"not a torch.save file ({detail.group(1).strip()[:120]})"
         else:
-            first = text.strip().splitlines()[0] if text.strip() else ""
-            why = f"not a torch.save file: {type(err).__name__}: {first[:120]}"
-        raise ValueError(f"{str(path)!r} is not {expected} ({why})") from None
+            one = " ".join(text.split())[:120]
+            why = f"not a torch.save file ({type(err).__name__}: {one})"
+        raise ValueError(f"{str(path)!r} is not {expected}: {why}") from None
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
@@ -210,7 +213,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoint.pt"
-    expected = "a torchrl-maf training checkpoint (a checkpoint.pt written by torchrl-maf train)"
+    expected = "a torchrl-maf training checkpoint (the checkpoint.pt of a torchrl-maf train run)"
     if not path.is_file():
         raise ValueError(
             f"resume={str(path)!r}: no such checkpoint file (expected a "
