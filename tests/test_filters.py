@@ -383,8 +383,9 @@ def test_pretrain_rejects_bad_values(tmp_path, monkeypatch, capsys, override, ma
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
-    assert main([f"run_dir={tmp_path}", override]) == 1  # hydra reports the error and exits
-    assert match in capsys.readouterr().err
+    assert main([f"run_dir={tmp_path}", override]) == 2  # one line, before any work
+    err = capsys.readouterr().err.strip()
+    assert match in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "mafnet.pt").exists()
 
 
