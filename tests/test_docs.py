@@ -198,11 +198,12 @@ def resolve_placeholders(words: list[str], cwd: Path) -> list[str]:
     out = []
     for w in words:
         if re.search(r"<[^<>/]+>", w):
-            key, eq, path = w.partition("=") if re.match(r"^[\w.+]+=", w) else ("", "", w)
+            # a prefix such as ``resume=`` or ``policy:`` stays as it is
+            prefix, path = re.match(r"^([\w.+-]+[=:])?(.*)$", w).groups()
             pattern = re.sub(r"<[^<>/]+>", "*", path)
             found = sorted(glob.glob(str(cwd / pattern)), key=os.path.getmtime)
             assert found, f"{w!r}: no earlier command made anything matching {pattern!r}"
-            w = key + eq + os.path.relpath(found[-1], cwd)
+            w = (prefix or "") + os.path.relpath(found[-1], cwd)
         out.append(w)
     return out
 
