@@ -219,10 +219,14 @@ def _argv(argv: list[str]):
 
 
 def _exit_code(fn) -> int:
+    from hydra.core.global_hydra import GlobalHydra
+
     try:
         rc = fn()
     except SystemExit as stop:
         rc = stop.code
+    finally:  # a recipe that stopped half-way leaves no hydra state to the next command
+        GlobalHydra.instance().clear()
     if isinstance(rc, str):  # sys.exit("message")
         print(rc, file=sys.stderr)
         return 1
