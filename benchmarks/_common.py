@@ -22,25 +22,11 @@ def add_set_argument(ap, help: str) -> None:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """``["a=1", "b=true", "c=none"]`` -> ``{"a": 1, "b": True, "c": None}``."""
-    out = {}
-    for item in items:
-        key, eq, text = item.partition("=")
-        if not eq or not key:
-            raise SystemExit(f"--set {item!r} is invalid: expected FIELD=VALUE")
-        out[key] = _value(text)
-    return out
+    """``["route_length_frac=0.3,0.5", "time_budget=2"]`` -> typed AirspaceConfig overrides
+    (:func:`storm_airspace.parse_overrides`); a bad one exits with its one-line error."""
+    from storm_airspace import parse_overrides as parse
 
-
-def _value(text: str):
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    if low in ("none", "null"):
-        return None
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
+    try:
+        return parse(items)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None

@@ -110,7 +110,9 @@ def _command_line_keys() -> list[str] | None:
     return [o.key_or_group for o in OverridesParser.create().parse_overrides(task)]
 
 
-def _resume(cfg: DictConfig, run_dir: str | Path | None) -> tuple[DictConfig, dict, Path]:
+def _resume(
+    cfg: DictConfig, run_dir: str | Path | None, set_keys: list[str] | None
+) -> tuple[DictConfig, dict, Path]:
     """The stored config, the checkpoint and the run folder of ``resume=``."""
     path = Path(cfg.resume)
     folder, path = (path, path / "checkpoint.pt") if path.is_dir() else (path.parent, path)
@@ -118,7 +120,7 @@ def _resume(cfg: DictConfig, run_dir: str | Path | None) -> tuple[DictConfig, di
     merged = resume_config(
         ckpt["config"],
         OmegaConf.to_container(cfg, resolve=True),
-        changed=_command_line_keys(),
+        changed=set_keys,
         source=str(path),
     )
     merged["resume"] = str(path)  # the file itself, for the messages and config.yaml
@@ -133,13 +135,17 @@ def _resume(cfg: DictConfig, run_dir: str | Path | None) -> tuple[DictConfig, di
     return cfg, ckpt, folder
 
 
-def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
+def run(
+    cfg: DictConfig, run_dir: str | Path | None = None, *, set_keys: list[str] | None = None
+) -> dict:
     """Train with the composed config; returns the final evaluation and the run folder.
 
     Args:
         cfg: the composed ``train`` config.
         run_dir: the run folder (default ``cfg.run_dir``; null: a fresh ``runs/ALG/STAMP``).
             A folder that already holds a run is refused, unless this run resumes it.
+        set_keys: on resume, the keys this invocation set (hydra's command line); None:
+            every key of ``cfg`` counts as set and must match the checkpoint's.
 
     With ``cfg.resume`` (a checkpoint or its run folder) the run continues in the
     checkpoint's folder with the checkpoint's config; only the keys of
@@ -150,7 +156,7 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     check_config(cfg)
     ckpt = None
     if cfg.resume:
-        cfg, ckpt, run_dir = _resume(cfg, run_dir)
+        cfg, ckpt, run_dir = _resume(cfg, run_dir, set_keys)
     elif run_dir is None and cfg.run_dir:
         run_dir = cfg.run_dir
     base = Path("runs") / str(cfg.algorithm.name)
@@ -444,7 +450,7 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
 @hydra.main(config_path=CONF, config_name="train", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
     try:
-        run(cfg)
+        run(cfg, set_keys=_command_line_keys())
     except ValueError as err:  # a bad config value: one clear line, not a traceback
         print(f"torchrl-maf train: {err}", file=sys.stderr)
         sys.exit(2)

@@ -365,6 +365,8 @@ def test_config_table_lists_every_field():
             assert [float(x) for x in re.findall(r"-?[\d.]+", cell)] == list(default), name
         elif isinstance(default, bool) or default is None:
             assert cell == str(default), name
+        elif isinstance(default, str):
+            assert cell.strip('"`') == default, name
         else:  # a number, or a fraction such as 1/3
             num, _, den = cell.partition("/")
             assert float(num) / float(den or 1) == pytest.approx(default), name

@@ -423,7 +423,8 @@ def test_closed_loop_maf_cuts_losses_of_straight_line_flying():
 
 
 def test_escape_turn_cuts_storm_losses_in_closed_loop():
-    """Straight-line flying behind MAF-Net on 12 paper-n8 scenarios: with the escape turn
+    """Straight-line flying behind MAF-Net on 12 stress-n8 scenarios (storms aimed at the
+    routes, so aircraft do get cornered): with the escape turn
     (the default) cornered aircraft turn towards the nearest safe bin instead of flying on,
     and far fewer of them end in a storm."""
     from tensordict.nn import TensorDictSequential
@@ -433,7 +434,7 @@ def test_escape_turn_cuts_storm_losses_in_closed_loop():
 
     storm = {}
     for escape in (False, True):
-        env = StormAirspaceEnv(preset="paper-n8", num_envs=12, seed=3, mask_fallback_levels=0)
+        env = StormAirspaceEnv(preset="stress-n8", num_envs=12, seed=3, mask_fallback_levels=0)
         filt = make_filter("maf", config=env.config, escape=escape)
         assert filt.escape is escape
         policy = TensorDictSequential(StraightLinePolicy(config=env.config), filt)

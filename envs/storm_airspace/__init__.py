@@ -3,7 +3,18 @@
 Imports no torch. See docs/environment.md for units, conventions, the reward and the mask.
 """
 
-from .config import OUTCOMES, PRESETS, AirspaceConfig, preset_config
+from .config import (
+    OUTCOMES,
+    PAPER_FAMILY,
+    PRESET_FAMILIES,
+    PRESETS,
+    STORM_TESTS,
+    STRESS_FAMILY,
+    AirspaceConfig,
+    config_family,
+    parse_overrides,
+    preset_config,
+)
 from .scenario import Scenario, as_scenario, generate_scenario, load_scenario
 from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim, obs_layout
 
@@ -12,12 +23,18 @@ __all__ = [
     "AirspaceSim",
     "OUTCOMES",
     "PRESETS",
+    "PRESET_FAMILIES",
+    "PAPER_FAMILY",
+    "STRESS_FAMILY",
+    "STORM_TESTS",
     "Scenario",
     "as_scenario",
     "generate_scenario",
     "load_scenario",
     "obs_layout",
     "preset_config",
+    "config_family",
+    "parse_overrides",
     "parallel_env",
     "FLYING",
     "REACHED",

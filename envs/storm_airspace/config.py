@@ -24,6 +24,12 @@ __all__ = [
     "MAX_SIZE_NM",
     "MAX_EPISODE_STEPS",
     "MAX_SPEED_KT",
+    "STORM_TESTS",
+    "PAPER_FAMILY",
+    "STRESS_FAMILY",
+    "PRESET_FAMILIES",
+    "config_family",
+    "parse_overrides",
 ]
 
 #: Largest airspace side (NM). The step cap grows with the box (150 steps per 200 NM), so an
@@ -40,6 +46,9 @@ MAX_DT_S = 3600.0
 MAX_REWARD_WEIGHT = 1e6
 #: Largest position-noise sigma (a step's displacement times 1 + N(0, sigma**2)).
 MAX_SIGMA = 10.0
+
+#: Aircraft-storm violation tests (``AirspaceConfig.storm_test``).
+STORM_TESTS = ("ellipse", "circle")
 
 #: Outcome codes of an aircraft, as published in ``("agents", "outcome")``.
 OUTCOMES = {
@@ -78,6 +87,12 @@ class AirspaceConfig:
         storm_speed_kt: range of storm cell speeds (kt).
         storm_update_steps: storm positions are updated every this many steps (they jump by
             their velocity times the elapsed time).
+        storm_test: the aircraft-storm violation test, used alike by the LOS outcome, the
+            mask, the probes and the observation. ``"ellipse"``: closer than
+            ``storm_buffer_nm`` to the cell's ellipse. ``"circle"``: paper Eq. 4, closer than
+            ``semi_major + storm_buffer_nm`` to the cell's centroid (the cell counts as the
+            disc of its major-axis radius; scenarios keep their semi-minor axes, so both tests
+            fly the same draws).
         n_probes: probes (and mask bins) around each aircraft, evenly spaced in absolute
             heading; bin k covers ``[k, k+1) * 360 / n_probes`` deg.
         probe_range_nm: probe detection radius (NM); also the mask look-ahead distance.
@@ -143,6 +158,7 @@ class AirspaceConfig:
     storm_axis_ratio: tuple[float, float] = (0.4, 0.8)
     storm_speed_kt: tuple[float, float] = (50.0, 90.0)
     storm_update_steps: int = 5
+    storm_test: str = "ellipse"
     n_probes: int = 12
     probe_range_nm: float = 30.0
     mask_samples_per_bin: int = 3
@@ -195,6 +211,8 @@ class AirspaceConfig:
         for f in dataclasses.fields(self):
             v, d = getattr(self, f.name), f.default
             if isinstance(d, bool) or not isinstance(d, (int, float)):
+                continue
+            if v is None and "None" in str(f.type):  # optional: checked on its own below
                 continue
             if isinstance(d, int) and (isinstance(v, bool) or not isinstance(v, numbers.Integral)):
                 raise _err(f.name, v, "expected an integer")
@@ -265,6 +283,8 @@ class AirspaceConfig:
         rng("storm_axis_ratio", 0.05, 1.0)
         rng("storm_speed_kt", 0.0, MAX_SPEED_KT)
         positive("storm_update_steps", integer=True)
+        if self.storm_test not in STORM_TESTS:
+            raise _err("storm_test", self.storm_test, f"allowed: {list(STORM_TESTS)}")
         positive("n_probes", integer=True)
         if self.n_probes < 4:
             raise _err("n_probes", self.n_probes, "expected at least 4 probes")
@@ -345,7 +365,17 @@ class AirspaceConfig:
                 f"must be below the episode cap of {self.episode_steps} steps",
             )
         longest = self.route_length_frac[1] * max(self.size_nm)
-        if longest > self.step_nm * (self.episode_steps - self.entry_spread_steps):
+        if tb is not None:
+            need = tb * max(longest - self.exit_radius_nm, 0.0) / self.step_nm
+            if need > self.episode_steps:
+                raise _err(
+                    "time_budget",
+                    tb,
+                    f"the longest route ({longest:.0f} NM) needs {need:.0f} steps at this "
+                    f"budget, more than the episode cap of {self.episode_steps} steps; lower "
+                    "time_budget or route_length_frac, or raise max_steps",
+                )
+        elif longest > self.step_nm * (self.episode_steps - self.entry_spread_steps):
             raise _err(
                 "route_length_frac",
                 self.route_length_frac,
@@ -391,8 +421,33 @@ class AirspaceConfig:
         return cls().replace(**dict(d))
 
 
-def _scale_preset(size: float, n: int, n_storms: int) -> dict:
+#: The paper's reading of what it leaves unstated (docs/environment.md, "Scenario families"):
+#: storms placed independently of the routes, routes of 0.3-0.5 of the larger side, and
+#: entries early enough to leave each aircraft twice its straight flight time before the cap.
+#: Its Table 2 (no timeouts) and Table 4 (99 % goal reach at a distance ratio of 1.33 +- 0.32
+#: under a 150-step cap) rule out the harder stress reading below. Its storm violation is the
+#: paper's own Eq. 4 (``storm_test="circle"``): the choice and its measured cost are in
+#: docs/results/paper_family.md.
+PAPER_FAMILY: dict[str, Any] = dict(
+    storm_on_route_fraction=0.0, route_length_frac=(0.3, 0.5), time_budget=2.0, storm_test="circle"
+)
+#: The project's first reading (the ``paper-*`` / ``scale-*`` presets until 2026-12-15, so
+#: every result published before then used it): a third of the storms aimed to sit on a
+#: route, routes of 0.45-0.7 of the side, entries spread regardless of the route's length.
+#: These stay the defaults of :class:`AirspaceConfig`, so that every config stored before the
+#: change (policy files, checkpoints, result JSONs: dicts without the newer fields) keeps its
+#: meaning; build the paper's benchmark with ``preset_config("paper-n8")``.
+STRESS_FAMILY: dict[str, Any] = dict(
+    storm_on_route_fraction=1 / 3,
+    route_length_frac=(0.45, 0.7),
+    time_budget=None,
+    storm_test="ellipse",
+)
+
+
+def _scale_preset(size: float, n: int, n_storms: int, family: dict) -> dict:
     return dict(
+        family,
         size_nm=(size, size),
         n_aircraft=n,
         n_storms=n_storms,
@@ -400,26 +455,119 @@ def _scale_preset(size: float, n: int, n_storms: int) -> dict:
     )
 
 
-#: Named scenario families: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper.
+#: Table 3 of the paper: box side (NM), aircraft, and our storm count (not stated).
+_SCALES = ((200, 5, 3), (300, 12, 5), (400, 20, 6), (500, 30, 8), (600, 45, 9))
+
+#: Named scenario families: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper in
+#: the paper's reading, and the same settings in the stress reading (``stress-*``).
 PRESETS: dict[str, dict] = {
-    "paper-n4": dict(n_aircraft=4),
-    "paper-n6": dict(n_aircraft=6),
-    "paper-n8": dict(n_aircraft=8),
-    "scale-200": _scale_preset(200, 5, 3),
-    "scale-300": _scale_preset(300, 12, 5),
-    "scale-400": _scale_preset(400, 20, 6),
-    "scale-500": _scale_preset(500, 30, 8),
-    "scale-600": _scale_preset(600, 45, 9),
+    **{f"paper-n{n}": dict(PAPER_FAMILY, n_aircraft=n) for n in (4, 6, 8)},
+    **{f"scale-{s}": _scale_preset(s, n, k, PAPER_FAMILY) for s, n, k in _SCALES},
+    **{f"stress-n{n}": dict(STRESS_FAMILY, n_aircraft=n) for n in (4, 6, 8)},
+    **{f"stress-scale-{s}": _scale_preset(s, n, k, STRESS_FAMILY) for s, n, k in _SCALES},
 }
+#: Preset family of each preset name: ``"paper"`` or ``"stress"``.
+PRESET_FAMILIES: dict[str, str] = {
+    name: ("stress" if name.startswith("stress-") else "paper") for name in PRESETS
+}
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` strings (a command line's ``--set``) as AirspaceConfig overrides.
+
+    Each value is read by its field's type: ``true``/``false`` for flags, ``none``/``null``
+    for optional fields, comma-separated numbers for tuple fields, else a number or a word.
+    Names and types are checked here; ranges (which may depend on the other fields) when
+    the caller builds its config.
+
+    Example:
+        >>> parse_overrides(["route_length_frac=0.3,0.5", "time_budget=2", "storm_test=circle"])
+        {'route_length_frac': (0.3, 0.5), 'time_budget': 2.0, 'storm_test': 'circle'}
+    """
+    fields = {f.name: f for f in dataclasses.fields(AirspaceConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, eq, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
+        if not eq or not key:
+            raise ValueError(f"--set {item!r} is invalid: expected FIELD=VALUE")
+        if key not in fields:
+            raise ValueError(
+                f"--set {item!r}: unknown AirspaceConfig field {key!r}; allowed: {sorted(fields)}"
+            )
+        out[key] = _field_value(key, text, fields[key])
+    return out
+
+
+def _field_value(key: str, text: str, f: dataclasses.Field) -> Any:
+    kind, low = str(f.type), text.lower()
+    if "None" in kind and low in ("none", "null"):
+        return None
+    try:
+        if kind.startswith("tuple"):
+            parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
+            return tuple(float(p) for p in parts)
+        if kind == "bool":
+            if low not in ("true", "false"):
+                raise ValueError
+            return low == "true"
+        if kind.startswith("int"):
+            return int(text)
+        if kind.startswith("float"):
+            return float(text)
+    except ValueError:
+        want = {"bool": "true or false"}.get(kind, kind.replace("tuple", "a tuple"))
+        raise ValueError(f"--set {key}={text!r} is invalid: expected {want}") from None
+    return text
+
+
+def config_family(config: AirspaceConfig | Mapping[str, Any]) -> str:
+    """Which reading of the unstated scenario choices a config uses.
+
+    ``"paper"`` or ``"stress"`` when its storm placement, route lengths and time budget are
+    those of :data:`PAPER_FAMILY` or :data:`STRESS_FAMILY`, else ``"custom"``. Results store
+    their config, so a result written when ``paper-n8`` still meant the stress reading is
+    labelled by what it flew, not by its preset name.
+
+    Example:
+        >>> config_family(preset_config("paper-n8")), config_family(AirspaceConfig())
+        ('paper', 'stress')
+    """
+    cfg = config if isinstance(config, AirspaceConfig) else AirspaceConfig.from_dict(config)
+    for name, fam in (("paper", PAPER_FAMILY), ("stress", STRESS_FAMILY)):
+        if all(_same(getattr(cfg, k), v) for k, v in fam.items()):
+            return name
+    return "custom"
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is None or b is None or isinstance(b, str):
+        return a == b
+    if isinstance(b, tuple):
+        return len(a) == len(b) and all(
+            math.isclose(x, y, abs_tol=1e-9) for x, y in zip(a, b, strict=True)
+        )
+    return math.isclose(a, b, abs_tol=1e-9)
 
 
 def preset_config(name: str, **overrides: Any) -> AirspaceConfig:
     """The config of a named preset, with optional field overrides.
 
+    Args:
+        name: a key of :data:`PRESETS`: ``paper-n4/n6/n8`` and ``scale-200..600`` (the
+            paper's reading), ``stress-n4/n6/n8`` and ``stress-scale-200..600`` (the harder
+            reading every result before 2026-12-15 used).
+        **overrides: AirspaceConfig fields to change.
+
     Example:
         >>> preset_config("paper-n8").n_aircraft
         8
+        >>> preset_config("stress-n8").storm_on_route_fraction > 0
+        True
     """
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; allowed: {sorted(PRESETS)}")
+    if not isinstance(name, str) or name not in PRESETS:
+        families = sorted(set(PRESET_FAMILIES.values()))
+        raise ValueError(
+            f"unknown preset {name!r}; allowed: {sorted(PRESETS)} (families: {families})"
+        )
     return AirspaceConfig().replace(**{**PRESETS[name], **overrides})

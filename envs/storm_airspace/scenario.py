@@ -487,7 +487,13 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
                     np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
                     and abs(int(t_entry[i]) - int(t_entry[j])) < gap
                 ):
-                    t_entry[i] = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
+                    later = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
+                    earlier = int(t_entry[j]) - gap
+                    # with a time budget, keep it: go in front of the other aircraft instead
+                    if cfg.time_budget is not None and later > latest[i] and earlier >= 0:
+                        t_entry[i] = earlier
+                    else:
+                        t_entry[i] = later
                     moved = True
         if not moved:
             break

@@ -232,7 +232,9 @@ class AirspaceSim:
         self.s_c0[e] = sc.storm_center
         self.s_v[e] = sc.storm_velocity_kt * self.cfg.dt_s / 3600.0
         self.s_a[e] = sc.storm_semi_major_nm
-        self.s_b[e] = sc.storm_semi_minor_nm
+        # paper Eq. 4 tests the disc of the major-axis radius: a circle cell everywhere
+        circle = self.cfg.storm_test == "circle"
+        self.s_b[e] = sc.storm_semi_major_nm if circle else sc.storm_semi_minor_nm
         self.s_ang[e] = np.deg2rad(sc.storm_angle_deg)
 
     def _enter(self, idx: np.ndarray | None = None) -> np.ndarray:

@@ -1,10 +1,20 @@
 """The evaluation protocol, the method registry, tables and figures (see docs/evaluation.md)."""
 
 from .methods import METHODS, available_methods, register_method, resolve_method
-from .protocol import FORMAT, OUTCOME_KEYS, EvaluationResult, evaluate, wilson_interval
+from .protocol import (
+    EPISODE_KEYS,
+    FORMAT,
+    OUTCOME_KEYS,
+    EvaluationResult,
+    episode_outcomes,
+    evaluate,
+    wilson_interval,
+)
 
 __all__ = [
+    "EPISODE_KEYS",
     "EvaluationResult",
+    "episode_outcomes",
     "FORMAT",
     "METHODS",
     "OUTCOME_KEYS",

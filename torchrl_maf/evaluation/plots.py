@@ -249,17 +249,19 @@ def draw_figures(
     results: list[EvaluationResult], out: Path, trajectory_preset: str | None = None
 ) -> list[tuple[str, Path]]:
     """Every figure the results allow; returns ``(caption, path)`` pairs."""
-    from .report import _PAPER_PRESETS, _sweeps, method_label
+    from .report import _PAPER_PRESETS, _sweeps, family, method_label
 
     out.mkdir(parents=True, exist_ok=True)
     figs = []
     t2 = [r for r in results if r.preset in _PAPER_PRESETS and r.sigma == 0]
-    if t2:
+    families = sorted({family(r) for r in t2})
+    for fam in families:  # one figure per scenario family: their numbers do not compare
+        name = "bars_by_n.png" if len(families) == 1 else f"bars_by_n__{fam}.png"
         figs.append(
             (
                 "Aircraft LOS, storm LOS and goal reach per method and number of "
-                "aircraft (95 % Wilson intervals)",
-                plot_bars_by_n(t2, out / "bars_by_n.png"),
+                f"aircraft, {fam} family (95 % Wilson intervals)",
+                plot_bars_by_n([r for r in t2 if family(r) == fam], out / name),
             )
         )
     for (method, setting), rows in _sweeps(results).items():

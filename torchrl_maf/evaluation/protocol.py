@@ -36,7 +36,15 @@ import torchrl_maf
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.envs.storm_airspace_env import make_config
 
-__all__ = ["evaluate", "EvaluationResult", "wilson_interval", "OUTCOME_KEYS", "FORMAT"]
+__all__ = [
+    "evaluate",
+    "EvaluationResult",
+    "wilson_interval",
+    "episode_outcomes",
+    "OUTCOME_KEYS",
+    "EPISODE_KEYS",
+    "FORMAT",
+]
 
 #: outcome key -> simulator outcome code; the keys partition the aircraft-runs
 OUTCOME_KEYS: dict[str, int] = {
@@ -45,6 +53,14 @@ OUTCOME_KEYS: dict[str, int] = {
     "storm_los": 3,
     "left_airspace": 4,
     "timeout": 5,
+}
+#: per-episode outcome key -> what a run must show; the paper never says whether its rates
+#: count aircraft or episodes, so results carry both
+EPISODE_KEYS: dict[str, str] = {
+    "all_reached": "every aircraft of the run reached its exit",
+    "any_aircraft_los": "at least one aircraft-aircraft loss of separation",
+    "any_storm_los": "at least one aircraft-storm loss of separation",
+    "any_los": "at least one loss of separation of either kind",
 }
 FORMAT = "torchrl-maf/evaluation"
 FORMAT_VERSION = 1
@@ -101,6 +117,10 @@ class EvaluationResult:
         counts: aircraft-runs per outcome key (they sum to ``n_runs * n_aircraft``).
         rates: per outcome key (and ``total_los``) ``{"rate", "ci_low", "ci_high"}``, 95 %
             Wilson intervals.
+        episode_counts: runs per :data:`EPISODE_KEYS` key (all reached, any aircraft LOS,
+            any storm LOS, any LOS), out of ``n_runs``; empty in files written before
+            2026-12-15.
+        episode_rates: the same as fractions of ``n_runs``, with 95 % Wilson intervals.
         distance_ratio: flown distance / (straight entry-to-exit distance minus the exit
             radius, i.e. what a straight flight needs) over the reached aircraft,
             ``{"mean", "sd", "n"}``.
@@ -127,6 +147,8 @@ class EvaluationResult:
     preset: str | None = None
     scenario: dict | None = None
     steps: int = 0
+    episode_counts: dict = field(default_factory=dict)
+    episode_rates: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -155,6 +177,8 @@ class EvaluationResult:
             "steps": self.steps,
             "counts": dict(self.counts),
             "rates": _jsonable(self.rates),
+            "episode_counts": dict(self.episode_counts),
+            "episode_rates": _jsonable(self.episode_rates),
             "distance_ratio": _jsonable(self.distance_ratio),
             "heading_changes": _jsonable(self.heading_changes),
             "timing": _jsonable(self.timing),
@@ -224,6 +248,7 @@ class EvaluationResult:
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: bad 'config': {err}") from None
         _check_consistent(d, cfg, total, where)
+        _check_episodes(d, where)
         return cls(
             method=str(d["method"]),
             preset=d.get("preset"),
@@ -236,6 +261,8 @@ class EvaluationResult:
             steps=int(d.get("steps", 0)),
             counts=dict(counts),
             rates=dict(rates),
+            episode_counts=dict(d.get("episode_counts") or {}),
+            episode_rates=dict(d.get("episode_rates") or {}),
             distance_ratio=dict(d["distance_ratio"]),
             heading_changes=dict(d["heading_changes"]),
             timing=dict(d["timing"]),
@@ -256,7 +283,8 @@ class EvaluationResult:
         return cls.from_dict(d, where=f"result file {str(path)!r}")
 
     def summary(self) -> str:
-        """One line: aircraft LOS / storm LOS / goal reach in %."""
+        """One line: aircraft LOS / storm LOS / goal reach in % of aircraft-runs, then the
+        per-episode rates (when the result has them)."""
         r = self.rates
         d = self.distance_ratio
         ratio = (
@@ -269,13 +297,52 @@ class EvaluationResult:
             f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
             f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
             f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
-            f"timeout {self.counts['timeout']}; distance ratio {ratio})"
+            f"timeout {self.counts['timeout']}; distance ratio {ratio})" + self._episode_part()
+        )
+
+    def _episode_part(self) -> str:
+        if not self.episode_rates:
+            return ""
+        e = self.episode_rates
+        return (
+            f"  episodes: all reached {100 * e['all_reached']['rate']:.1f} %, any aircraft "
+            f"LOS {100 * e['any_aircraft_los']['rate']:.1f} %, any storm LOS "
+            f"{100 * e['any_storm_los']['rate']:.1f} %"
         )
 
 
 #: how far a stored rate or interval end may be from the one its counts give: rounding to
 #: 0.1 % passes, a changed number does not
 RATE_TOLERANCE = 5e-4
+
+
+def _check_episodes(d: Mapping, where: str) -> None:
+    """Per-episode counts within ``n_runs``, their rates and intervals matching them (both
+    absent in files written before per-episode rates existed)."""
+    ec, er = d.get("episode_counts") or {}, d.get("episode_rates") or {}
+    if not ec and not er:
+        return
+    n = d["n_runs"]
+    if not isinstance(ec, Mapping) or set(ec) != set(EPISODE_KEYS):
+        raise ValueError(f"{where}: 'episode_counts' must have exactly {sorted(EPISODE_KEYS)}")
+    if not isinstance(er, Mapping) or set(er) != set(EPISODE_KEYS):
+        raise ValueError(f"{where}: 'episode_rates' must have exactly {sorted(EPISODE_KEYS)}")
+    for k, c in ec.items():
+        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= n:
+            raise ValueError(f"{where}: episode_counts[{k!r}]={c!r} is not an integer in [0, {n}]")
+        r = er[k]
+        lo, hi = wilson_interval(c, n)
+        for f, v in (("rate", c / n), ("ci_low", lo), ("ci_high", hi)):
+            got = r.get(f) if isinstance(r, Mapping) else None
+            if not isinstance(got, (int, float)) or abs(got - v) > RATE_TOLERANCE:
+                raise ValueError(
+                    f"{where}: episode_rates[{k!r}][{f!r}]={got!r} does not match "
+                    f"episode_counts[{k!r}] = {c} of {n} runs ({v:.4f})"
+                )
+    if ec["any_los"] > ec["any_aircraft_los"] + ec["any_storm_los"] or ec["any_los"] < max(
+        ec["any_aircraft_los"], ec["any_storm_los"]
+    ):
+        raise ValueError(f"{where}: episode_counts['any_los'] is inconsistent with its parts")
 
 
 def _check_consistent(d: Mapping, cfg: AirspaceConfig, total: int, where: str) -> None:
@@ -566,6 +633,26 @@ def _trajectory(env: StormAirspaceEnv, r: int, snaps: list[dict]) -> dict:
     }
 
 
+def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
+    """Runs per :data:`EPISODE_KEYS` key, from per-aircraft outcome codes [runs, aircraft].
+
+    Example:
+        >>> episode_outcomes(np.array([[1, 1, 1], [1, 2, 2], [3, 1, 5], [1, 1, 1]]))
+        {'all_reached': 2, 'any_aircraft_los': 1, 'any_storm_los': 1, 'any_los': 2}
+    """
+    o = np.asarray(outcome)
+    if o.ndim != 2:
+        raise ValueError(f"outcome of shape {o.shape} is invalid: expected [runs, aircraft]")
+    ac = (o == OUTCOME_KEYS["aircraft_los"]).any(-1)
+    st = (o == OUTCOME_KEYS["storm_los"]).any(-1)
+    return {
+        "all_reached": int((o == OUTCOME_KEYS["reached"]).all(-1).sum()),
+        "any_aircraft_los": int(ac.sum()),
+        "any_storm_los": int(st.sum()),
+        "any_los": int((ac | st).sum()),
+    }
+
+
 def _result(
     m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall, stats, trajectories
 ) -> EvaluationResult:
@@ -581,6 +668,11 @@ def _result(
     los = counts["aircraft_los"] + counts["storm_los"]
     lo, hi = wilson_interval(los, n)
     rates["total_los"] = {"rate": los / n, "ci_low": lo, "ci_high": hi}
+    episode_counts = episode_outcomes(m["outcome"])
+    episode_rates = {}
+    for k, c in episode_counts.items():
+        lo, hi = wilson_interval(c, n_runs)
+        episode_rates[k] = {"rate": c / n_runs, "ci_low": lo, "ci_high": hi}
     reached = outcome == OUTCOME_KEYS["reached"]
     # the simulator takes an aircraft out within exit_radius_nm of its exit, so the distance
     # a straight flight needs is the straight distance minus that radius (ratio 1 = straight)
@@ -608,6 +700,8 @@ def _result(
         steps=int(steps),
         counts=counts,
         rates=rates,
+        episode_counts=episode_counts,
+        episode_rates=episode_rates,
         distance_ratio={
             "mean": float(ratio.mean()) if ratio.size else float("nan"),
             "sd": float(ratio.std(ddof=1)) if ratio.size > 1 else 0.0,

@@ -18,6 +18,8 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from storm_airspace import config_family
+
 from torchrl_maf._text import plain
 
 from .paper import ABLATION, PAPER_METHOD, TABLE2, TABLE3, TABLE4
@@ -57,7 +59,32 @@ _ORDER = [
     "maf_h3",
     "maf_full",
 ]
-_PAPER_PRESETS = {"paper-n4": 4, "paper-n6": 6, "paper-n8": 8}
+#: Table 2 settings: preset -> number of aircraft, in both scenario families
+_PAPER_PRESETS = {f"{fam}-n{n}": n for fam in ("paper", "stress") for n in (4, 6, 8)}
+#: how each scenario family is introduced above its tables
+_FAMILY_NOTE = {
+    "paper": "paper family (storms independent of routes, routes 0.3-0.5 of the side, "
+    "entries leaving twice the straight flight time; presets `paper-*`, `scale-*`)",
+    "stress": "stress family (a third of the storms aimed at routes, routes 0.45-0.7 of the "
+    "side, entries regardless of route length; presets `stress-*`, called `paper-*` / "
+    "`scale-*` in every result written before 2026-12-15)",
+    "custom": "custom scenario family",
+}
+
+
+def family(res: EvaluationResult) -> str:
+    """The scenario family a result flew (``paper``, ``stress`` or ``custom``), read from
+    its stored config: older files call stress-family presets ``paper-*``."""
+    try:
+        return config_family(res.config)
+    except (TypeError, ValueError):
+        return "custom"
+
+
+def _base_preset(res: EvaluationResult) -> str | None:
+    """``stress-scale-300`` and ``scale-300`` -> ``scale-300``: the paper's setting name."""
+    p = res.preset
+    return p[len("stress-") :] if p and p.startswith("stress-") else p
 
 
 def method_key(method: str) -> str:
@@ -119,27 +146,47 @@ def _fmt_paper(vals: Sequence[float | None]) -> str:
 
 
 def _dedupe(results: list[EvaluationResult]) -> list[EvaluationResult]:
-    # the last file wins for one (method, setting, sigma, seed, runs)
+    # the last file wins for one (method, setting, family, sigma, seed, runs)
     seen = {}
     for r in results:
         setting = r.preset or (r.scenario and "scenario") or "custom"
-        seen[(r.method, setting, r.sigma, r.seed, r.n_runs, r.n_aircraft)] = r
+        seen[(r.method, setting, family(r), r.sigma, r.seed, r.n_runs, r.n_aircraft)] = r
     return list(seen.values())
+
+
+def _episodes(res: EvaluationResult) -> str:
+    e = res.episode_rates
+    if not e:
+        return "—"
+    return " / ".join(
+        f"{100 * e[k]['rate']:.1f}" for k in ("all_reached", "any_aircraft_los", "any_storm_los")
+    )
 
 
 def _table2(results) -> list[str]:
     rows = [r for r in results if r.preset in _PAPER_PRESETS and r.sigma == 0]
     if not rows:
         return []
+    out = []
+    for fam in sorted({family(r) for r in rows}):
+        mine = [r for r in rows if family(r) == fam]
+        out += _table2_family(mine, fam)
+    return out
+
+
+def _table2_family(rows, fam: str) -> list[str]:
     out = [
-        "## Table 2: aircraft LOS / storm LOS / goal reach per number of aircraft",
+        f"## Table 2: aircraft LOS / storm LOS / goal reach per number of aircraft ({fam})",
         "",
-        "Rates in % of aircraft-runs with 95 % Wilson intervals; *paper* is the paper's "
-        "Table 2 row of the same method (aircraft LOS / storm LOS / goal reach).",
+        f"Scenarios of the {_FAMILY_NOTE[fam]}. Rates in % of aircraft-runs with 95 % Wilson "
+        "intervals; *paper* is the paper's Table 2 row of the same method (aircraft LOS / "
+        "storm LOS / goal reach); *episodes* are % of runs in which every aircraft reached / "
+        "any aircraft LOS / any storm LOS happened (— for files without per-episode rates).",
         "",
         "| N | Method | Aircraft LOS % | Storm LOS % | Goal reach % | Paper (A / S / G) "
-        "| Left / timeout % | Distance ratio | Runs |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Episodes (all reached / any A / any S) % | Left / timeout % | Distance ratio "
+        "| Runs |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r.n_aircraft, _order(r.method))):
         label = PAPER_METHOD.get(method_key(r.method))
@@ -148,8 +195,8 @@ def _table2(results) -> list[str]:
         out.append(
             f"| {r.n_aircraft} | {method_label(r.method)} | {_pct(r, 'aircraft_los')} | "
             f"{_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
-            f"{_fmt_paper(paper) if paper else '—'} | {other:.1f} | {_dr(r)} | "
-            f"{r.n_runs} |"
+            f"{_fmt_paper(paper) if paper else '—'} | {_episodes(r)} | {other:.1f} | "
+            f"{_dr(r)} | {r.n_runs} |"
         )
     # the paper's rows of methods we have no result for, for reference
     have = {(r.n_aircraft, PAPER_METHOD.get(method_key(r.method))) for r in rows}
@@ -165,26 +212,31 @@ def _table2(results) -> list[str]:
 
 
 def _table3(results) -> list[str]:
-    rows = [r for r in results if r.preset in TABLE3 and r.sigma == 0]
+    rows = [r for r in results if _base_preset(r) in TABLE3 and r.sigma == 0]
     if not rows:
         return []
-    out = [
-        "## Table 3: larger airspaces (goal reach)",
-        "",
-        "*Paper* is IDDPG-MAF's goal reach in the paper's Table 3.",
-        "",
-        "| Airspace (NM) | N | Method | Goal reach % | Aircraft LOS % | Storm LOS % | "
-        "Paper goal reach % (IDDPG-MAF) | Runs |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in sorted(rows, key=lambda r: (TABLE3[r.preset][0], _order(r.method))):
-        side, _, paper = TABLE3[r.preset]
-        out.append(
-            f"| {side}×{side} | {r.n_aircraft} | {method_label(r.method)} | "
-            f"{_pct(r, 'reached')} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
-            f"{paper} | {r.n_runs} |"
-        )
-    return out + [""]
+    out = []
+    for fam in sorted({family(r) for r in rows}):
+        out += [
+            f"## Table 3: larger airspaces (goal reach, {fam})",
+            "",
+            f"Scenarios of the {_FAMILY_NOTE[fam]}. *Paper* is IDDPG-MAF's goal reach in the "
+            "paper's Table 3.",
+            "",
+            "| Airspace (NM) | N | Method | Goal reach % | Aircraft LOS % | Storm LOS % | "
+            "Episodes (all reached / any A / any S) % | Paper goal reach % (IDDPG-MAF) | Runs |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        mine = [r for r in rows if family(r) == fam]
+        for r in sorted(mine, key=lambda r: (TABLE3[_base_preset(r)][0], _order(r.method))):
+            side, _, paper = TABLE3[_base_preset(r)]
+            out.append(
+                f"| {side}×{side} | {r.n_aircraft} | {method_label(r.method)} | "
+                f"{_pct(r, 'reached')} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
+                f"{_episodes(r)} | {paper} | {r.n_runs} |"
+            )
+        out.append("")
+    return out
 
 
 def _sweeps(results) -> dict[tuple[str, str], list[EvaluationResult]]:
