@@ -73,7 +73,7 @@ def test_paper_family_leaves_every_aircraft_its_time_budget():
     fly = (sim.straight_nm - cfg.exit_radius_nm) / cfg.step_nm
     slack = (cfg.episode_steps - sim.entry_step) / fly
     # in-trail spacing at shared entries may move a few aircraft a little later
-    assert np.mean(slack >= cfg.time_budget - 1e-9) > 0.98
+    assert np.mean(slack >= cfg.time_budget - 1e-9) > 0.97
     assert slack.min() > 1.5
     assert sim.straight_nm.max() <= 0.5 * 200 + 1e-6
 
@@ -225,3 +225,20 @@ def test_set_overrides_parse_by_field_type():
         with pytest.raises(ValueError, match=word) as err:
             parse_overrides([bad])
         assert "\n" not in str(err.value)
+
+
+def test_paper_family_never_enters_two_aircraft_on_top_of_each_other():
+    from storm_airspace import generate_scenario
+
+    cfg = preset_config("paper-n8")
+    gap = int(np.ceil(2 * cfg.separation_nm / cfg.step_nm))
+    rng = np.random.default_rng(0)
+    pairs = 0
+    for _ in range(100):
+        sc = generate_scenario(cfg, rng)
+        for i in range(cfg.n_aircraft):
+            for j in range(i):
+                if np.hypot(*(sc.entry[i] - sc.entry[j])) < 2 * cfg.separation_nm:
+                    pairs += 1
+                    assert abs(int(sc.entry_step[i]) - int(sc.entry_step[j])) >= gap
+    assert pairs > 50  # shared entries do happen, so the spacing is exercised

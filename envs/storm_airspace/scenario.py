@@ -411,6 +411,29 @@ def _segment_cross(p1, p2, q1, q2):
     return None
 
 
+def _space_entries(entry, t_entry, latest, gap: int, near_nm: float) -> np.ndarray:
+    """Entry steps at least ``gap`` apart for entries closer than ``near_nm``, keeping each
+    aircraft's time budget where a free slot allows: aircraft are placed in order of their
+    drawn step, each at the free step nearest to it, preferring ones within ``[0, latest]``."""
+    n = len(t_entry)
+    out = np.asarray(t_entry, np.int64).copy()
+    placed: list[int] = []
+    for i in np.argsort(out, kind="stable"):
+        near = [j for j in placed if np.hypot(*(entry[i] - entry[j])) < near_nm]
+        if near:
+            busy = [(out[j] - gap + 1, out[j] + gap - 1) for j in near]
+            free = [
+                t
+                for t in range(0, int(max(latest[i], out[i])) + gap * (n + 1) + 1)
+                if all(not lo <= t <= hi for lo, hi in busy)
+            ]
+            inside = [t for t in free if t <= latest[i]]
+            pool = inside or free
+            out[i] = min(pool, key=lambda t: (abs(t - int(out[i])), t))
+        placed.append(int(i))
+    return out
+
+
 def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario:
     """Draw one random scenario of ``cfg`` with built-in conflicts and storm encounters.
 
@@ -479,24 +502,21 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
                 break
     # in-trail spacing at shared entries: nobody enters on top of another aircraft
     gap = int(math.ceil(2 * cfg.separation_nm / step))
-    for _ in range(n):
-        moved = False
-        for i in range(n):
-            for j in range(i):
-                if (
-                    np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
-                    and abs(int(t_entry[i]) - int(t_entry[j])) < gap
-                ):
-                    later = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
-                    earlier = int(t_entry[j]) - gap
-                    # with a time budget, keep it: go in front of the other aircraft instead
-                    if cfg.time_budget is not None and later > latest[i] and earlier >= 0:
-                        t_entry[i] = earlier
-                    else:
-                        t_entry[i] = later
-                    moved = True
-        if not moved:
-            break
+    if cfg.time_budget is None:  # the stress family's rule (its scenarios stay as published)
+        for _ in range(n):
+            moved = False
+            for i in range(n):
+                for j in range(i):
+                    if (
+                        np.hypot(*(entry[i] - entry[j])) < 2 * cfg.separation_nm
+                        and abs(int(t_entry[i]) - int(t_entry[j])) < gap
+                    ):
+                        t_entry[i] = min(int(t_entry[j]) + gap, cfg.episode_steps - 1)
+                        moved = True
+            if not moved:
+                break
+    else:
+        t_entry = _space_entries(entry, t_entry, latest, gap, 2 * cfg.separation_nm)
     t_exit = t_entry + length / step
 
     # storms
