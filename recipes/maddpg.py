@@ -31,6 +31,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
+from torchrl_maf.training.checkpoint import new_run_dir
 from torchrl_maf.training.metrics import batch_outcomes
 
 CONF = str(Path(__file__).resolve().parent / "conf")
@@ -86,7 +87,10 @@ def run(cfg: DictConfig) -> dict:
         raise ValueError(f"critic={cfg.critic!r} is invalid: expected 'centralised' or 'local'")
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    run_dir = Path(cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    run_dir = (
+        Path(cfg.run_dir) if cfg.run_dir else new_run_dir(Path("runs") / f"maddpg_{cfg.critic}")
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
     env = StormAirspaceEnv(

@@ -29,6 +29,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
+from torchrl_maf.training.checkpoint import new_run_dir
 from torchrl_maf.training.metrics import batch_outcomes
 
 CONF = str(Path(__file__).resolve().parent / "conf")
@@ -118,7 +119,8 @@ def run(cfg: DictConfig) -> dict:
         raise ValueError(f"variant={cfg.variant!r} is invalid: expected 'mappo' or 'ippo'")
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    run_dir = Path(cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    run_dir = Path(cfg.run_dir) if cfg.run_dir else new_run_dir(Path("runs") / str(cfg.variant))
+    run_dir.mkdir(parents=True, exist_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_env(cfg, cfg.env.n_envs, cfg.seed)
     policy = make_policy(env, cfg)

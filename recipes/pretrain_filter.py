@@ -25,6 +25,7 @@ from torchrl_maf.cli import run_hydra
 from torchrl_maf.filters import MAFNet, save_checkpoint
 from torchrl_maf.filters.data import DEFAULT_SETTINGS, StateSetting, sample_states
 from torchrl_maf.filters.pretrain import pretrain
+from torchrl_maf.training.checkpoint import new_run_dir
 from torchrl_maf.training.logging import LOGGER_BACKENDS, RunLogger
 
 CONF = str(Path(__file__).resolve().parent / "conf")
@@ -80,8 +81,9 @@ def run(cfg: DictConfig, run_dir: str | Path | None = None) -> dict:
     torch.manual_seed(int(cfg.seed))
     t0 = time.time()
     if run_dir is None:
-        run_dir = cfg.run_dir or hydra.core.hydra_config.HydraConfig.get().runtime.output_dir
+        run_dir = cfg.run_dir or new_run_dir(Path("runs") / "pretrain_filter")
     run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
     env_cfg = AirspaceConfig().replace(**dict(OmegaConf.to_container(cfg.env, resolve=True) or {}))
     settings = _settings(
         OmegaConf.to_container(cfg.data.settings, resolve=True)

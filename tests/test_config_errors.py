@@ -107,3 +107,22 @@ def test_pid_multiplier_trains_as_documented(tmp_path):
     )
     assert rc == 0
     assert (tmp_path / "progress.csv").is_file()
+
+
+def test_recipes_with_run_dir_leave_nothing_else_behind(tmp_path, monkeypatch):
+    # hydra writes no .hydra/ folder, log or output folder of its own: the run folder is all
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    argv = [
+        "train.steps=2",
+        "data.n_states=500",
+        "data.heldout_states=200",
+        "train.batch_size=64",
+        "progress_bar=false",
+        "logger.backend=none",
+        f"run_dir={out}",
+    ]
+    assert pretrain_filter.main(argv) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert not any(p.name == ".hydra" for p in out.rglob("*"))
+    assert (out / "mafnet.pt").is_file()

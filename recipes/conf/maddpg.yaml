@@ -38,6 +38,9 @@ run_dir: null
 
 hydra:
   run:
-    dir: runs/maddpg_${critic}/${now:%Y%m%d-%H%M%S}
+    dir: .                 # hydra writes nothing: the recipe makes its own run folder
+  output_subdir: null
+  job_logging:
+    root: null             # leave python logging alone: warnings still reach stderr
   job:
     chdir: false

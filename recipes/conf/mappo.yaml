@@ -32,10 +32,13 @@ eval:
   runs: 100               # final evaluation: the paper's 100 runs
   seed: 1000
 
-run_dir: null             # null: hydra's output folder
+run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>
 
 hydra:
   run:
-    dir: runs/${variant}/${now:%Y%m%d-%H%M%S}
+    dir: .                 # hydra writes nothing: the recipe makes its own run folder
+  output_subdir: null
+  job_logging:
+    root: null             # leave python logging alone: warnings still reach stderr
   job:
     chdir: false

@@ -42,6 +42,15 @@ logger:
 seed: 0
 torch_threads: 1
 progress_bar: true
-run_dir: null             # null: hydra's output folder
+run_dir: null             # null: a fresh runs/pretrain_filter/<YYYYmmdd-HHMMSS>
 checkpoint: null          # null: <run_dir>/mafnet.pt; the shipped one is
                           # torchrl_maf/assets/mafnet_default.pt
+
+hydra:
+  run:
+    dir: .                 # hydra writes nothing: the recipe makes its own run folder
+  output_subdir: null
+  job_logging:
+    root: null             # leave python logging alone: warnings still reach stderr
+  job:
+    chdir: false
