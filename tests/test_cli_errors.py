@@ -64,6 +64,13 @@ def test_unknown_command(capsys):
     assert "evalute" in capsys.readouterr().err
 
 
+def test_bench_help_lists_the_benchmarks(capsys):
+    assert cli.main(["bench", "--help"]) == 0
+    out = capsys.readouterr().out
+    for name in ("env", "filter", "train", "eval"):
+        assert f"  {name} " in out
+
+
 @pytest.mark.parametrize(
     "cmd", ["evaluate", "report", "plot-curves", "bench env", "bench train", "bench filter"]
 )

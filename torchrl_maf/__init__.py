@@ -10,3 +10,10 @@ def load_pretrained_policy(name: str, **kwargs):
     from torchrl_maf.training.pretrained import load_pretrained_policy as _load
 
     return _load(name, **kwargs)
+
+
+def list_pretrained() -> list[str]:
+    """Names of the shipped policies; see :func:`torchrl_maf.training.list_pretrained`."""
+    from torchrl_maf.training.pretrained import list_pretrained as _list
+
+    return _list()

@@ -20,6 +20,12 @@ BENCHES: dict[str, str] = {
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print("usage: torchrl-maf bench <name> [args]  (torchrl-maf bench <name> --help)\n")
+        print("benchmarks (results and commands in docs/benchmarks.md):")
+        for name, module in BENCHES.items():
+            print(f"  {name:<8} {module}")
+        return 0
     if not argv or argv[0] not in BENCHES:
         got = argv[0] if argv else None
         print(f"torchrl-maf bench: expected one of {sorted(BENCHES)}, got {got!r}", file=sys.stderr)

@@ -31,6 +31,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -317,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     print(_table(results))
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as f:
             json.dump({"argv": sys.argv, "results": results}, f, indent=2)
     return 0

@@ -16,6 +16,7 @@ import argparse
 import json
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -145,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['ratio_grad']:>7.2f}"
         )
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         with open(args.json, "w") as f:
             json.dump(res, f, indent=2)
     return 0
