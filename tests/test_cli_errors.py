@@ -88,3 +88,26 @@ def test_evaluate_help_explains_every_option():
     for action in p._actions:
         if action.dest != "help":
             assert action.help, f"--{action.dest} has no help"
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--preset", "nope"],
+        ["evaluate", "--runs", "x"],
+        ["report", "--no-such-flag"],
+        ["plot-curves"],
+        ["bench", "env", "--num-envs", "0"],
+        ["bench", "train", "--iterations", "0"],
+        ["bench", "eval", "--runs", "-1"],
+        ["bench", "filter", "--filters", "nope"],
+    ],
+)
+def test_argument_errors_are_one_line(argv, capsys):
+    try:
+        rc = cli.main(argv)
+    except SystemExit as stop:  # argparse exits from inside the subcommand
+        rc = stop.code
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert len(err.splitlines()) == 1 and err.startswith("torchrl-maf"), err

@@ -24,6 +24,8 @@ import numpy as np
 from storm_airspace import OUTCOMES, PRESETS, AirspaceSim, preset_config
 from storm_airspace.geometry import wrap_deg
 
+from torchrl_maf._text import ArgumentParser
+
 __all__ = ["main", "straight_to_exit", "summarize", "format_table", "wilson_interval"]
 
 #: outcome names reported, in table order (``flying`` is absent: every run is flown to the end)
@@ -122,7 +124,7 @@ def _positive_int(text: str) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="torchrl-maf demo",
         description="Roll out the scripted fly-straight-to-the-exit policy on a preset, print "
         "the metrics table, write metrics.json and the trajectory figure of run 0.",

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.training.logging import read_progress
 
 __all__ = ["plot_curves", "main"]
@@ -129,7 +129,7 @@ def plot_curves(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="torchrl-maf plot-curves",
         description=plain(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,

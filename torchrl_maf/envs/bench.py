@@ -38,7 +38,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 
 from .storm_airspace_env import GROUP, StormAirspaceEnv
 
@@ -266,9 +266,7 @@ def _positive_ints(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="torchrl-maf bench env", description=plain(__doc__, first_line=True)
-    )
+    p = ArgumentParser(prog="torchrl-maf bench env", description=plain(__doc__, first_line=True))
     p.add_argument(
         "--num-envs",
         type=_positive_ints,

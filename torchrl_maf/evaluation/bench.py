@@ -12,14 +12,13 @@ Example::
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import statistics
 import sys
 from pathlib import Path
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 
 __all__ = ["main", "small_mlp_policy"]
 
@@ -50,9 +49,7 @@ def small_mlp_policy(env, *, num_cells: int = 64, depth: int = 2):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="torchrl-maf bench eval", description=plain(__doc__, first_line=True)
-    )
+    p = ArgumentParser(prog="torchrl-maf bench eval", description=plain(__doc__, first_line=True))
     p.add_argument("--runs", type=int, default=100)
     p.add_argument("--preset", default="paper-n8")
     p.add_argument(
@@ -73,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     try:
         factories = {m: (small_mlp_policy if m == "mlp" else resolve_method(m)) for m in methods}
+        for key in ("runs", "repeats", "threads"):
+            if getattr(args, key) < 1:
+                raise ValueError(f"--{key}={getattr(args, key)} is invalid: expected >= 1")
     except ValueError as err:
         print(f"torchrl-maf bench eval: {err}", file=sys.stderr)
         return 2

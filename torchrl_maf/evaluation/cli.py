@@ -18,7 +18,7 @@ from pathlib import Path
 
 from storm_airspace import PRESETS
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 
 __all__ = ["main", "result_filename"]
 
@@ -70,9 +70,7 @@ def _check_scenario(path: str) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="torchrl-maf evaluate", description=plain(__doc__, first_line=True)
-    )
+    p = ArgumentParser(prog="torchrl-maf evaluate", description=plain(__doc__, first_line=True))
     p.add_argument(
         "--methods",
         default="straight,mvp,fmt",

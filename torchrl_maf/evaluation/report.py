@@ -12,7 +12,6 @@ default): grouped bars per N, each sigma sweep, and the trajectories of one run 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from storm_airspace import config_family
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 
 from .paper import ABLATION, PAPER_METHOD, TABLE2, TABLE3, TABLE4
 from .protocol import EvaluationResult
@@ -406,9 +405,7 @@ def _relpath(path: Path, base: Path | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="torchrl-maf report", description=plain(__doc__, first_line=True)
-    )
+    p = ArgumentParser(prog="torchrl-maf report", description=plain(__doc__, first_line=True))
     p.add_argument("inputs", nargs="+", help="result JSON files or directories of them")
     p.add_argument("--out", required=True, help="the Markdown file to write")
     p.add_argument(

@@ -25,7 +25,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.modules import MultiAgentMLP
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 
 from .geometry import ACTION_KEY, MASK_KEY, OBSERVATION_KEY
 from .registry import FILTERS, make_filter
@@ -108,7 +108,7 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="torchrl-maf bench filter",
         description=plain(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,

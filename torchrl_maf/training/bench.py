@@ -24,7 +24,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
 
-from torchrl_maf._text import plain
+from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.envs import StormAirspaceEnv
 
 from .components import make_filter, make_loss, make_networks
@@ -39,7 +39,7 @@ def _conf(name: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="torchrl-maf bench train",
         description=plain(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
