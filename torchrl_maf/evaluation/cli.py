@@ -16,7 +16,7 @@ import re
 import sys
 from pathlib import Path
 
-from storm_airspace import PRESETS
+from storm_airspace import PRESETS, parse_overrides, preset_config
 
 from torchrl_maf._text import ArgumentParser, plain
 
@@ -108,6 +108,15 @@ def _parser() -> argparse.ArgumentParser:
         help="directory of the result JSONs (default results/evaluate; created if missing)",
     )
     p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="AirspaceConfig fields on top of each preset or scenario, e.g. "
+        "storm_test=circle route_length_frac=0.3,0.5 (a scenario file is flown with the "
+        "AirspaceConfig defaults otherwise: the ellipse storm test)",
+    )
+    p.add_argument(
         "--record-runs",
         default="0",
         help="comma-separated runs whose trajectories are kept ('' for none)",
@@ -143,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
             _count(args.max_batch, "max-batch", lo=1)
         if args.scenario is not None:
             _check_scenario(args.scenario)
+        overrides = parse_overrides(args.set)
+        for kind, name in settings:  # every setting must take the overrides, before any run
+            if kind == "preset":
+                preset_config(name, **overrides)
     except (ValueError, OSError) as err:
         print(f"torchrl-maf evaluate: {err}", file=sys.stderr)
         return 2
@@ -155,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                         factories[m],
                         preset=name if kind == "preset" else None,
                         scenario=args.scenario if kind == "scenario" else None,
+                        config=overrides or None,
                         n_runs=args.runs,
                         seed=args.seed,
                         sigma=sigma,

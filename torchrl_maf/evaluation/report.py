@@ -28,6 +28,7 @@ __all__ = ["main", "load_results", "render_report", "method_key", "method_label"
 
 _LABELS = {
     "straight": "Straight line",
+    "straight+maf": "Straight line + MAF-Net",
     "mvp": "MVP",
     "fmt": "FMT*",
     "ddpg": "DDPG",
@@ -44,6 +45,7 @@ _LABELS = {
 }
 _ORDER = [
     "straight",
+    "straight+maf",
     "mvp",
     "fmt",
     "maddpg",
