@@ -1,0 +1,81 @@
+"""How much of a policy's flying is the filter's: decisions it changes, and how often the
+mask leaves a desired heading at all.
+
+For each method (a shipped policy name or policy.pt path, or ``straight+maf``), flies
+``--runs`` scenarios of ``--preset`` (seed ``--seed``) and counts, over the decisions of
+active aircraft: the share the filter moved by more than ``--tol`` (action units, 1 = 30 deg),
+and the share with at least one desired bin in the mask. Where a desired bin exists,
+straight-to-exit is already what the filter steers to; the learner's own choices matter in
+the rest.
+
+    python benchmarks/filter_share.py iddpg_maf straight+maf --preset paper-n8 --runs 100
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+from storm_airspace import preset_config
+from tensordict.nn import TensorDictSequential
+
+from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.filters import make_filter
+from torchrl_maf.planners import StraightLinePolicy
+from torchrl_maf.training.pretrained import POLICY_DIR, load_policy
+
+
+def share(policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
+    env = StormAirspaceEnv(cfg, num_envs=runs, seed=seed)
+    td = env.reset()
+    changed = desired = total = 0
+    with torch.no_grad():
+        while not env.sim.done.all():
+            active = td["agents", "active"].squeeze(-1)
+            out = policy(td)
+            a, raw = out["agents", "action"].squeeze(-1), out["agents", "action_raw"].squeeze(-1)
+            changed += int(((a - raw).abs() > tol)[active].sum())
+            desired += int((td["agents", "action_mask"] == 1).any(-1)[active].sum())
+            total += int(active.sum())
+            td = env.step(out)["next"]
+    o = env.sim.outcome
+    return {
+        "filter_changed": changed / total,
+        "desired_available": desired / total,
+        "reached": float((o == 1).mean()),
+        "timeout": float((o == 5).mean()),
+        "decisions": total,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("methods", nargs="+", help="policy names, policy.pt paths, straight+maf")
+    ap.add_argument("--preset", default="paper-n8")
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--tol", type=float, default=0.05)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    cfg = preset_config(args.preset)
+    print("| method | decisions | filter changed | desired bin available | reached | timeout |")
+    print("|---|---|---|---|---|---|")
+    for m in args.methods:
+        if m == "straight+maf":
+            pol = TensorDictSequential(
+                StraightLinePolicy(config=cfg), make_filter("maf", config=cfg)
+            )
+        else:
+            path = Path(m) if m.endswith(".pt") else POLICY_DIR / f"{m}.pt"
+            pol = load_policy(path, config=cfg)
+        r = share(pol, cfg, runs=args.runs, seed=args.seed, tol=args.tol)
+        print(
+            f"| {m} | {r['decisions']} | {r['filter_changed']:.1%} | "
+            f"{r['desired_available']:.1%} | {r['reached']:.1%} | {r['timeout']:.1%} |",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
