@@ -205,7 +205,7 @@ def test_report_labels_old_results_by_the_family_they_flew():
     )
     old.preset = "paper-n4"  # its name at the time
     text = render_report([new, old])
-    assert "per number of aircraft (paper)" in text and "per number of aircraft (stress)" in text
+    assert "aircraft (paper family)" in text and "aircraft (stress family)" in text
 
 
 def test_set_overrides_parse_by_field_type():

@@ -230,17 +230,33 @@ def test_shipped_policies_load_and_fly(name):
 
 @pytest.mark.slow
 def test_shipped_iddpg_maf_meets_the_paper_targets():
-    """100 held-out evaluation runs on paper-n8 (seed 2026: neither training's seed 0 nor its
-    periodic evaluation's 1000): reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %."""
-    import torchrl_maf
-    from torchrl_maf.envs import StormAirspaceEnv
+    """Issue 10's targets on 300 held-out paper-n8 runs (seed 2026: neither training's seed 0
+    nor its periodic evaluation's 1000): reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %,
+    and learning adds to the filter: at least 3 points more reach than straight flight behind
+    the same filter, with no more LOS of either kind."""
+    from storm_airspace import preset_config
+    from tensordict.nn import TensorDictSequential
 
-    policy = torchrl_maf.load_pretrained_policy("iddpg_maf")
-    env = StormAirspaceEnv(policy.env_config, num_envs=100, seed=2026)
-    rates = rollout_rates(policy, env)
-    assert rates["reached"] >= 0.95
-    assert rates["aircraft_los"] <= 0.01
-    assert rates["storm_los"] <= 0.02
+    import torchrl_maf
+    from torchrl_maf.evaluation import evaluate
+    from torchrl_maf.filters import make_filter
+    from torchrl_maf.planners import StraightLinePolicy
+
+    cfg = preset_config("paper-n8")
+    policy = torchrl_maf.load_pretrained_policy("iddpg_maf", config=cfg)
+    res = evaluate(policy, config=cfg, n_runs=300, seed=2026)
+    base = evaluate(
+        TensorDictSequential(StraightLinePolicy(config=cfg), make_filter("maf", config=cfg)),
+        config=cfg,
+        n_runs=300,
+        seed=2026,
+    )
+    assert res.rate("reached") >= 0.95
+    assert res.rate("aircraft_los") <= 0.01
+    assert res.rate("storm_los") <= 0.02
+    assert res.rate("reached") >= base.rate("reached") + 0.03
+    assert res.counts["aircraft_los"] <= base.counts["aircraft_los"]
+    assert res.counts["storm_los"] <= base.counts["storm_los"]
 
 
 @pytest.mark.slow

@@ -177,7 +177,7 @@ def _table2(results) -> list[str]:
 
 def _table2_family(rows, fam: str) -> list[str]:
     out = [
-        f"## Table 2: aircraft LOS / storm LOS / goal reach per number of aircraft ({fam})",
+        f"## Table 2: aircraft LOS / storm LOS / goal reach per number of aircraft ({fam} family)",
         "",
         f"Scenarios of the {_FAMILY_NOTE[fam]}. Rates in % of aircraft-runs with 95 % Wilson "
         "intervals; *paper* is the paper's Table 2 row of the same method (aircraft LOS / "
@@ -219,7 +219,7 @@ def _table3(results) -> list[str]:
     out = []
     for fam in sorted({family(r) for r in rows}):
         out += [
-            f"## Table 3: larger airspaces (goal reach, {fam})",
+            f"## Table 3: larger airspaces (goal reach, {fam} family)",
             "",
             f"Scenarios of the {_FAMILY_NOTE[fam]}. *Paper* is IDDPG-MAF's goal reach in the "
             "paper's Table 3.",
@@ -264,18 +264,18 @@ def _table4(results) -> list[str]:
     ]
     for (method, setting), rows in sorted(sweeps.items(), key=lambda kv: _order(kv[0][0])):
         out += [
-            f"### {method_label(method)} on {setting}",
+            f"### {method_label(method)} on {setting} ({family(rows[0])} family)",
             "",
             "| sigma | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
-            "Paper (A / S / G, ratio) |",
-            "|---|---|---|---|---|---|",
+            "Paper (A / S / G, ratio) | Episodes (all reached / any A / any S) % |",
+            "|---|---|---|---|---|---|---|",
         ]
         for r in rows:
             p = TABLE4.get(round(r.sigma, 3))
             paper = f"{_fmt_paper(p[:3])}, {p[3]:.2f} ± {p[4]:.2f}" if p else "—"
             out.append(
                 f"| {r.sigma:g} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
-                f"{_pct(r, 'reached')} | {_dr(r)} | {paper} |"
+                f"{_pct(r, 'reached')} | {_dr(r)} | {paper} | {_episodes(r)} |"
             )
         out.append("")
     return out
@@ -292,8 +292,8 @@ def _ablation(results) -> list[str]:
         "reach %, distance ratio); — where it gives none.",
         "",
         "| Setting | Variant | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
-        "Paper |",
-        "|---|---|---|---|---|---|---|",
+        "Paper | Episodes (all reached / any A / any S) % |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r.preset or "", _order(r.method))):
         p = ABLATION[method_key(r.method)]
@@ -301,7 +301,7 @@ def _ablation(results) -> list[str]:
         out.append(
             f"| {r.preset or 'scenario'} | {method_label(r.method)} | "
             f"{_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
-            f"{_dr(r)} | {paper} |"
+            f"{_dr(r)} | {paper} | {_episodes(r)} |"
         )
     return out + [""]
 
