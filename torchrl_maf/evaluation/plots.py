@@ -70,18 +70,33 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
             )
             for xi, v, up in zip(x + (k - 1) * width, vals[:, 0], vals[:, 2], strict=True):
                 ax.text(xi, v + up + 1.0, bar_value(v), ha="center", va="bottom", fontsize=7)
+        many = len(rows) > 4
         ax.set_xticks(
-            x, [method_label(r.method) for r in rows], rotation=20 if len(rows) > 4 else 0
+            x,
+            [method_label(r.method) for r in rows],
+            rotation=30 if many else 0,
+            ha="right" if many else "center",
+            rotation_mode="anchor",
         )
         ax.set_title(f"N = {n} aircraft")
         ax.set_ylim(0, 112)
         ax.grid(axis="y", alpha=0.3)
         ax.set_axisbelow(True)
     axes[0][0].set_ylabel("% of aircraft-runs (95 % Wilson CI)")
-    axes[0][-1].legend(loc="upper left", fontsize=8, framealpha=0.9)
+    # one legend for all panels, in a row under the title: it never covers a bar
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        labels,
+        loc="upper center",
+        ncol=3,
+        fontsize=8,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.93),
+    )
     runs = sorted({r.n_runs for r in results})
     fig.suptitle(f"Outcome per aircraft, {'/'.join(map(str, runs))} runs per setting")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -28,7 +28,7 @@ __all__ = ["main", "load_results", "render_report", "method_key", "method_label"
 
 _LABELS = {
     "straight": "Straight line",
-    "straight+maf": "Straight line + MAF-Net",
+    "straight+maf": "Straight + MAF-Net",
     "mvp": "MVP",
     "fmt": "FMT*",
     "ddpg": "DDPG",
