@@ -98,9 +98,10 @@ def main() -> None:
         print("Table 2 (paper-n4/6/8)")
         for n in (4, 6, 8):
             preset = f"paper-n{n}"
-            learned = ["policy:iddpg", "policy:iddpg_maf"] + (["policy:ddpg"] if n == 8 else [])
-            for m in ["straight", "straight+maf", "mvp", *learned]:
+            for m in ["straight", "straight+maf", "mvp", "policy:iddpg", "policy:iddpg_maf"]:
                 _run(m, preset, out, **kw)
+            # DDPG's independent actors fly only their training count: one policy per N
+            _run("policy:ddpg", preset, out, policy="ddpg" if n == 8 else f"ddpg_n{n}", **kw)
             _run("fmt", preset, out, runs=args.fmt_runs or args.runs, seed=args.seed)
     if "table3" in parts:
         print("Table 3 (scale-200..600)")
