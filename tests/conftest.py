@@ -10,6 +10,18 @@ import numpy as np
 import pytest
 from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
+#: overrides that make ``torchrl-maf train`` a seconds-long smoke run (tests only)
+TINY_TRAIN = [
+    "schedule=tiny",
+    "env.preset=paper-n4",
+    "eval.runs=2",
+    "eval.final_runs=2",
+    "progress_bar=false",
+    "logger.backend=none",
+    "figures=false",
+    "network.num_cells=16",
+]
+
 
 def scene(aircraft, storms=(), size=(200.0, 200.0)) -> Scenario:
     """A Scenario from ``(entry, exit[, entry_step])`` tuples and storm dicts."""

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import TINY_TRAIN
 from hydra import compose, initialize_config_dir
 from torchrl_maf_recipes.train import CONF, _DropStorageInit, main, run
 
@@ -38,17 +39,7 @@ from torchrl_maf.training.checkpoint import (
     save_training_checkpoint,
 )
 
-TINY = [
-    "schedule=tiny",
-    "env.preset=paper-n4",
-    "eval.runs=2",
-    "eval.final_runs=2",
-    "progress_bar=false",
-    "logger.backend=none",
-    "figures=false",
-    "network.num_cells=16",
-    "algorithm=iddpg_lag",
-]
+TINY = [*TINY_TRAIN, "algorithm=iddpg_lag"]
 ASSETS = Path(__file__).resolve().parent.parent / "torchrl_maf" / "assets"
 
 

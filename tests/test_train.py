@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from conftest import TINY_TRAIN
 from hydra import compose, initialize_config_dir
 from torchrl_maf_recipes.train import CONF, check_config, main, run
 
@@ -19,16 +20,7 @@ from torchrl_maf.training import (
     save_checkpoint,
 )
 
-TINY = [
-    "schedule=tiny",
-    "env.preset=paper-n4",
-    "eval.runs=2",
-    "eval.final_runs=2",
-    "progress_bar=false",
-    "logger.backend=none",
-    "figures=false",
-    "network.num_cells=16",
-]
+TINY = TINY_TRAIN
 
 
 def _cfg(*overrides):
