@@ -1,5 +1,5 @@
-"""Pieces the benchmark scripts share: ``--set FIELD=VALUE`` config overrides and the
-outcome cells of their markdown tables."""
+"""Pieces the benchmark scripts share: ``--set FIELD=VALUE`` config overrides, an evaluation
+method flown behind a filter (``straight+maf``), and the outcome cells of their tables."""
 
 from __future__ import annotations
 
@@ -30,3 +30,24 @@ def parse_overrides(items: list[str]) -> dict:
         return parse(items)
     except ValueError as err:
         raise SystemExit(str(err)) from None
+
+
+def behind_filter(method: str, filter_name: str):
+    """A factory ``env -> policy``: evaluation method ``method``'s headings (``straight``,
+    ``mvp``, ``fmt``, ...), then the action filter ``filter_name`` built for the env."""
+    import torch
+    from tensordict.nn import TensorDictSequential
+
+    from torchrl_maf.evaluation.methods import resolve_method
+    from torchrl_maf.filters import make_filter
+
+    make = resolve_method(method)
+
+    def factory(env):
+        pol, f = make(env), make_filter(filter_name, config=env.config)
+        if isinstance(pol, torch.nn.Module):
+            return TensorDictSequential(pol, f)
+        return lambda td: f(pol(td))
+
+    factory.__name__ = f"{method}+{filter_name}"
+    return factory

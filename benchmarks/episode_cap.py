@@ -31,9 +31,8 @@ import json
 from pathlib import Path
 
 import torch
-from _common import add_set_argument, outcome_cells, parse_overrides
+from _common import add_set_argument, behind_filter, outcome_cells, parse_overrides
 from storm_airspace import AirspaceConfig, preset_config
-from tensordict.nn import TensorDictSequential
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
@@ -48,20 +47,8 @@ def _method(name: str, cap: int, overrides: dict):
     base, _, filt = name.partition("+")
     if base == "straight" or base in available_methods():
         cfg = preset_config("paper-n8").replace(max_steps=cap, **overrides)
-        if not filt:
-            return resolve_method(base), cfg.to_dict()
-        from torchrl_maf.filters import make_filter
-        from torchrl_maf.planners import StraightLinePolicy
-
-        if base == "straight":
-            pol = StraightLinePolicy(config=cfg)
-            return TensorDictSequential(pol, make_filter(filt, config=cfg)), cfg.to_dict()
-
-        def behind_filter(env):  # a planner's headings, then the filter
-            planner, f = resolve_method(base)(env), make_filter(filt, config=env.config)
-            return lambda td: f(planner(td))
-
-        return behind_filter, cfg.to_dict()
+        factory = behind_filter(base, filt) if filt else resolve_method(base)
+        return factory, cfg.to_dict()
     pol = load_policy(name) if name.endswith(".pt") else torchrl_maf.load_pretrained_policy(name)
     cfg = AirspaceConfig.from_dict(pol.env_config).replace(max_steps=cap, **overrides)
     return pol, cfg.to_dict()

@@ -18,9 +18,8 @@ import json
 from pathlib import Path
 
 import torch
-from _common import add_set_argument, outcome_cells, parse_overrides
+from _common import add_set_argument, behind_filter, outcome_cells, parse_overrides
 from storm_airspace import STORM_TESTS, preset_config
-from tensordict.nn import TensorDictSequential
 
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.methods import resolve_method
@@ -33,19 +32,7 @@ def _method(name: str, cfg):
     if base in list_pretrained() or base.endswith(".pt"):
         path = Path(base) if base.endswith(".pt") else POLICY_DIR / f"{base}.pt"
         return load_policy(path, config=cfg)
-    if not filt:
-        return resolve_method(base)
-    from torchrl_maf.filters import make_filter
-
-    def behind_filter(env):  # the method's headings, then the filter
-        pol, f = resolve_method(base)(env), make_filter(filt, config=env.config)
-        return (
-            TensorDictSequential(pol, f)
-            if isinstance(pol, torch.nn.Module)
-            else (lambda td: f(pol(td)))
-        )
-
-    return behind_filter
+    return behind_filter(base, filt) if filt else resolve_method(base)
 
 
 def _episode_cells(res) -> str:

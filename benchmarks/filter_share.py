@@ -17,18 +17,17 @@ import argparse
 from pathlib import Path
 
 import torch
+from _common import behind_filter
 from storm_airspace import preset_config
-from tensordict.nn import TensorDictSequential
 
 from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.filters import make_filter
-from torchrl_maf.planners import StraightLinePolicy
 from torchrl_maf.training.pretrained import POLICY_DIR, load_policy
 
 
-def share(policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
+def share(make_policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
     env = StormAirspaceEnv(cfg, num_envs=runs, seed=seed)
     td = env.reset()
+    policy = make_policy(env)
     changed = desired = total = 0
     with torch.no_grad():
         while not env.sim.done.all():
@@ -51,7 +50,7 @@ def share(policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("methods", nargs="+", help="policy names, policy.pt paths, straight+maf")
+    ap.add_argument("methods", nargs="+", help="policy names, policy.pt paths, METHOD+FILTER")
     ap.add_argument("--preset", default="paper-n8")
     ap.add_argument("--runs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
@@ -62,14 +61,12 @@ def main() -> None:
     print("| method | decisions | filter changed | desired bin available | reached | timeout |")
     print("|---|---|---|---|---|---|")
     for m in args.methods:
-        if m == "straight+maf":
-            pol = TensorDictSequential(
-                StraightLinePolicy(config=cfg), make_filter("maf", config=cfg)
-            )
+        if "+" in m:
+            make = behind_filter(*m.split("+", 1))
         else:
             path = Path(m) if m.endswith(".pt") else POLICY_DIR / f"{m}.pt"
-            pol = load_policy(path, config=cfg)
-        r = share(pol, cfg, runs=args.runs, seed=args.seed, tol=args.tol)
+            make = lambda env, path=path: load_policy(path, config=env.config)  # noqa: E731
+        r = share(make, cfg, runs=args.runs, seed=args.seed, tol=args.tol)
         print(
             f"| {m} | {r['decisions']} | {r['filter_changed']:.1%} | "
             f"{r['desired_available']:.1%} | {r['reached']:.1%} | {r['timeout']:.1%} |",

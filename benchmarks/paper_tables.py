@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import torch
+from _common import behind_filter
 from storm_airspace import preset_config
-from tensordict.nn import TensorDictSequential
 
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.cli import result_filename
@@ -33,16 +33,8 @@ PARTS = ("table2", "table3", "table4", "ablation")
 SIGMAS = tuple(round(0.1 * k, 1) for k in range(11))
 
 
-def _straight_maf(env):
-    from torchrl_maf.filters import make_filter
-    from torchrl_maf.planners import StraightLinePolicy
-
-    return TensorDictSequential(
-        StraightLinePolicy(config=env.config), make_filter("maf", config=env.config)
-    )
-
-
-_straight_maf.__name__ = "straight+maf"
+#: straight-to-exit behind the MAF-Net filter IDDPG-MAF uses
+_straight_maf = behind_filter("straight", "maf")
 
 
 def _policy(name: str, cfg):
