@@ -186,6 +186,11 @@ def _train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     # ---- networks, filter, policies
     alg_d = OmegaConf.to_container(alg, resolve=True)
     net_kw = dict(num_cells=cfg.network.num_cells, depth=cfg.network.depth)
+    if cfg.network.get("exit_prior", False):  # learn a correction to straight-to-exit
+        net_kw.update(
+            exit_prior_index=env.sim.layout["exit_bearing_rel"].start,
+            max_turn_deg=float(ecfg.max_turn_deg),
+        )
     nets = make_networks(
         alg_d, obs_dim=obs_dim, state_dim=state_dim, n_agents=env.n_agents, **net_kw
     )

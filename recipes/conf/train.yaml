@@ -14,6 +14,7 @@ env:
 network:
   num_cells: 128           # hidden width of actor and critics (x depth)
   depth: 2
+  exit_prior: false        # true: the actor learns a correction to straight-to-exit
 
 train_escape: false       # the filter's escape turn while learning (evaluation always flies it)
 leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box

@@ -26,6 +26,7 @@ __all__ = [
     "make_actor",
     "make_critic",
     "AnyAgentCountMLP",
+    "ExitPriorHead",
     "CentralCriticInput",
     "LocalCriticInput",
 ]
@@ -114,6 +115,8 @@ def make_actor(
     device: str | torch.device = "cpu",
     action_key=ACTION,
     any_agent_count: bool = False,
+    exit_prior_index: int | None = None,
+    max_turn_deg: float = 30.0,
 ) -> TensorDictModule:
     """The deterministic actor: local observation -> tanh-bounded heading change.
 
@@ -128,6 +131,11 @@ def make_actor(
         any_agent_count: with ``share_params``, accept observations of any number of
             aircraft (:class:`AnyAgentCountMLP`; same outputs, same state dict); the policy
             files' loader uses it so a shared actor flies scenarios of any size.
+        exit_prior_index: if given, the index of the ``(sin, cos)`` pair of the exit's
+            relative bearing in the observation (``obs_layout(cfg)["exit_bearing_rel"]``):
+            the network then learns a correction to turning straight at the exit
+            (:class:`ExitPriorHead`) instead of the whole heading change.
+        max_turn_deg: the env's ``max_turn_deg`` (action 1), used by the exit prior only.
 
     Example:
         >>> actor = make_actor(obs_dim=5, n_agents=3)
@@ -162,7 +170,49 @@ def make_actor(
         mlp = MultiAgentMLP(
             n_agents=n_agents, centralized=False, share_params=share_params, **kwargs
         )
+    if exit_prior_index is not None:
+        if not isinstance(exit_prior_index, int) or not 0 <= exit_prior_index <= obs_dim - 2:
+            raise ValueError(
+                f"exit_prior_index={exit_prior_index!r} is invalid: expected an integer in "
+                f"[0, {obs_dim - 2}] (the sin of the exit bearing in a {obs_dim}-long observation)"
+            )
+        head = ExitPriorHead(mlp, index=exit_prior_index, max_turn_deg=float(max_turn_deg))
+        return TensorDictModule(head, in_keys=[OBS], out_keys=[action_key])
     return TensorDictModule(nn.Sequential(mlp, nn.Tanh()), in_keys=[OBS], out_keys=[action_key])
+
+
+class ExitPriorHead(nn.Module):
+    """``tanh(atanh(prior) + mlp(obs))``: a learned correction to flying straight at the exit.
+
+    ``prior`` is the straight-line policy's action (the exit's relative bearing over the
+    largest turn, clipped inside (-1, 1)), so an untrained network already flies close to
+    straight-to-exit and exploration starts from that baseline instead of from random
+    headings. The output stays in (-1, 1) and differentiable everywhere.
+
+    Args:
+        mlp: the per-aircraft network, ``[..., N, obs_dim] -> [..., N, 1]``.
+        index: position of the exit bearing's sin in the observation (cos follows it).
+        max_turn_deg: the env's largest heading change per step.
+
+    Example:
+        >>> head = ExitPriorHead(lambda x: torch.zeros(*x.shape[:-1], 1), index=0,
+        ...                      max_turn_deg=30.0)
+        >>> obs = torch.tensor([[[0.5, 0.866]]])  # exit 30 deg to the right
+        >>> round(float(head(obs)), 3)
+        0.999
+    """
+
+    def __init__(self, mlp: nn.Module, *, index: int, max_turn_deg: float) -> None:
+        super().__init__()
+        self.mlp = mlp
+        self.index = int(index)
+        self.max_turn = math.radians(max_turn_deg)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        i = self.index
+        turn = torch.atan2(obs[..., i : i + 1], obs[..., i + 1 : i + 2])
+        prior = (turn / self.max_turn).clamp(-0.999, 0.999)
+        return torch.tanh(torch.atanh(prior) + self.mlp(obs))
 
 
 def make_critic(

@@ -56,6 +56,10 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     net = cfg.get("network", {})
     _int(net, "network", "num_cells", lo=1)
     _int(net, "network", "depth", lo=0)
+    if not isinstance(net.get("exit_prior", False), bool):
+        raise ValueError(
+            f"network.exit_prior={net.get('exit_prior')!r} is invalid: expected true or false"
+        )
     for key in ("train_escape", "progress_bar", "figures"):
         _bool(cfg, "", key)
     _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")

@@ -173,8 +173,13 @@ def make_networks(
     num_cells: int = 256,
     depth: int = 2,
     device="cpu",
+    exit_prior_index: int | None = None,
+    max_turn_deg: float = 30.0,
 ) -> dict[str, nn.Module]:
-    """Actor, reward critic and (if the algorithm has one) cost critic."""
+    """Actor, reward critic and (if the algorithm has one) cost critic.
+
+    ``exit_prior_index`` (with ``max_turn_deg``) makes the actor learn a correction to
+    straight-to-exit (:class:`~torchrl_maf.modules.actor_critic.ExitPriorHead`)."""
     check_algorithm(alg)
     share = alg["share_params"]
     common = dict(
@@ -184,7 +189,12 @@ def make_networks(
         common, state_dim=state_dim, centralised=alg["centralised_critic"], share_params=share
     )
     nets = {
-        "actor": make_actor(share_params=share, **common),
+        "actor": make_actor(
+            share_params=share,
+            exit_prior_index=exit_prior_index,
+            max_turn_deg=max_turn_deg,
+            **common,
+        ),
         "critic": make_critic(**critic_kw),
         "cost_critic": make_critic(out_key=COST_VALUE, **critic_kw) if alg["cost_critic"] else None,
     }
