@@ -15,6 +15,7 @@ from .config import (
     parse_overrides,
     preset_config,
 )
+from .outcomes import FINAL_OUTCOMES, Outcome
 from .scenario import Scenario, as_scenario, generate_scenario, load_scenario
 from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim, obs_layout
 
@@ -22,6 +23,8 @@ __all__ = [
     "AirspaceConfig",
     "AirspaceSim",
     "OUTCOMES",
+    "Outcome",
+    "FINAL_OUTCOMES",
     "PRESETS",
     "PRESET_FAMILIES",
     "PAPER_FAMILY",

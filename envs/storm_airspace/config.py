@@ -16,6 +16,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from .outcomes import OUTCOMES
+
 __all__ = [
     "AirspaceConfig",
     "PRESETS",
@@ -49,16 +51,6 @@ MAX_SIGMA = 10.0
 
 #: Aircraft-storm violation tests (``AirspaceConfig.storm_test``).
 STORM_TESTS = ("ellipse", "circle")
-
-#: Outcome codes of an aircraft, as published in ``("agents", "outcome")``.
-OUTCOMES = {
-    0: "flying",  # or waiting for its entry step
-    1: "reached",
-    2: "aircraft_los",
-    3: "storm_los",
-    4: "left_airspace",
-    5: "timeout",
-}
 
 
 def _err(name: str, value: Any, allowed: str) -> ValueError:

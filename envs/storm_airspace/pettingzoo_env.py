@@ -18,8 +18,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from .config import AirspaceConfig, preset_config
+from .outcomes import Outcome
 from .scenario import Scenario, as_scenario
-from .sim import FLYING, TIMEOUT, AirspaceSim
+from .sim import AirspaceSim
 
 __all__ = ["StormAirspaceParallelEnv", "parallel_env", "observation_bounds"]
 
@@ -258,10 +259,13 @@ class StormAirspaceParallelEnv(ParallelEnv):
         oc = self.sim.outcome[0]
         obs = self._observations(live)
         rewards = {self.possible_agents[i]: float(reward[0, i]) for i in live}
-        terms = {self.possible_agents[i]: bool(oc[i] not in (FLYING, TIMEOUT)) for i in live}
-        truncs = {self.possible_agents[i]: bool(oc[i] == TIMEOUT) for i in live}
+        terms = {
+            self.possible_agents[i]: bool(oc[i] not in (Outcome.FLYING, Outcome.TIMEOUT))
+            for i in live
+        }
+        truncs = {self.possible_agents[i]: bool(oc[i] == Outcome.TIMEOUT) for i in live}
         infos = self._infos(live, cost[0])
-        self.agents = [ag for ag in self.agents if oc[self._index[ag]] == FLYING]
+        self.agents = [ag for ag in self.agents if oc[self._index[ag]] == Outcome.FLYING]
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terms, truncs, infos

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import OUTCOMES
-from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim
+from .outcomes import FINAL_OUTCOMES, OUTCOMES, Outcome
+from .sim import AirspaceSim
 
 __all__ = [
     "LOSEvent",
@@ -51,16 +51,16 @@ _STORM_EDGE = "#b2182b"
 _STORM_FILL = "#f4a582"
 _BUFFER = "#d6604d"
 _END_STYLE = {
-    AIRCRAFT_LOS: dict(marker="X", s=110, c="#d7191c", edgecolors="k", linewidths=0.8),
-    STORM_LOS: dict(marker="D", s=70, c="#7b3294", edgecolors="k", linewidths=0.8),
-    LEFT: dict(marker="s", s=50, c="0.35", edgecolors="k", linewidths=0.8),
-    TIMEOUT: dict(marker="o", s=55, c="none", edgecolors="k", linewidths=1.2),
+    Outcome.AIRCRAFT_LOS: dict(marker="X", s=110, c="#d7191c", edgecolors="k", linewidths=0.8),
+    Outcome.STORM_LOS: dict(marker="D", s=70, c="#7b3294", edgecolors="k", linewidths=0.8),
+    Outcome.LEFT_AIRSPACE: dict(marker="s", s=50, c="0.35", edgecolors="k", linewidths=0.8),
+    Outcome.TIMEOUT: dict(marker="o", s=55, c="none", edgecolors="k", linewidths=1.2),
 }
 _END_LABEL = {
-    AIRCRAFT_LOS: "aircraft LOS (< separation)",
-    STORM_LOS: "storm LOS (< storm buffer)",
-    LEFT: "left airspace",
-    TIMEOUT: "timeout",
+    Outcome.AIRCRAFT_LOS: "aircraft LOS (< separation)",
+    Outcome.STORM_LOS: "storm LOS (< storm buffer)",
+    Outcome.LEFT_AIRSPACE: Outcome.LEFT_AIRSPACE.label,
+    Outcome.TIMEOUT: Outcome.TIMEOUT.label,
 }
 
 
@@ -219,7 +219,7 @@ class TrajectoryRecorder:
         rec = self._rec
         if rec is None or t == 0 or t < rec.t[-1]:
             rec = self._rec = self._start()
-        elif t == rec.t[-1] or (rec.final_outcome != FLYING).all():
+        elif t == rec.t[-1] or (rec.final_outcome != Outcome.FLYING).all():
             return
         rec.t.append(t)
         rec.pos.append(sim.pos[e].copy())
@@ -228,7 +228,7 @@ class TrajectoryRecorder:
         rec.outcome.append(sim.outcome[e].copy())
         rec.storm_center.append(sim.storm_center[e].copy())
         fv = sim.first_violation[e]
-        for i in np.flatnonzero((fv != FLYING) & (self._first_violation == FLYING)):
+        for i in np.flatnonzero((fv != Outcome.FLYING) & (self._first_violation == Outcome.FLYING)):
             x, y = sim.pos[e, i]
             rec.events.append(LOSEvent(t, int(i), int(fv[i]), (float(x), float(y))))
         self._first_violation = fv.copy()
@@ -357,7 +357,11 @@ def _snapshot_frames(rec: Recording, n: int) -> list[int]:
     even = np.linspace(0, last, max(n, 2)) if n > 1 else np.array([float(last)])
     spacing = last / max(len(even) - 1, 1)
     los = np.array(
-        [rec.t.index(ev.step) for ev in rec.events if ev.kind == STORM_LOS and ev.step in rec.t]
+        [
+            rec.t.index(ev.step)
+            for ev in rec.events
+            if ev.kind == Outcome.STORM_LOS and ev.step in rec.t
+        ]
     )
     frames = set()
     for j, v in enumerate(even):
@@ -380,7 +384,7 @@ def _flown_segments(rec: Recording, upto: int) -> list[np.ndarray]:
     for i in range(rec.n_aircraft):
         oc = np.stack([o[i] for o in rec.outcome[: upto + 1]])
         started = t >= rec.entry_step[i]
-        ended = np.flatnonzero(oc != FLYING)
+        ended = np.flatnonzero(oc != Outcome.FLYING)
         stop = ended[0] + 1 if ended.size else len(t)
         keep = np.flatnonzero(started[:stop])
         out.append(pos[keep, i] if keep.size else np.zeros((0, 2)))
@@ -434,7 +438,7 @@ def _legend_handles(rec: Recording, outcomes_seen, snapshot_minutes=None):
                     label=f"storm buffer ({rec.storm_buffer_nm:g} NM)",
                 )
             )
-    for code in (AIRCRAFT_LOS, STORM_LOS, LEFT, TIMEOUT):
+    for code in (Outcome.AIRCRAFT_LOS, Outcome.STORM_LOS, Outcome.LEFT_AIRSPACE, Outcome.TIMEOUT):
         if code in outcomes_seen:
             st = _END_STYLE[code]
             mfc = st["c"] if st["c"] != "none" else "none"
@@ -456,15 +460,10 @@ def _legend_handles(rec: Recording, outcomes_seen, snapshot_minutes=None):
 def _outcome_summary(rec: Recording) -> str:
     counts = rec.outcome_counts()
     parts = [f"{counts['reached']}/{rec.n_aircraft} reached"]
-    for name, short in (
-        ("aircraft_los", "aircraft LOS"),
-        ("storm_los", "storm LOS"),
-        ("left_airspace", "left"),
-        ("timeout", "timeout"),
-        ("flying", "flying"),
-    ):
-        if counts[name]:
-            parts.append(f"{counts[name]} {short}")
+    # the failures, then those still flying (a recording cut short)
+    for o in (*FINAL_OUTCOMES[1:], Outcome.FLYING):
+        if counts[o.key]:
+            parts.append(f"{counts[o.key]} {o.label}")
     return ", ".join(parts)
 
 
@@ -483,7 +482,7 @@ def _draw_ends(ax, rec: Recording, tracks, upto: int, *, sizes: float = 1.0) -> 
         st = dict(_END_STYLE[ev.kind])
         st["s"] = st["s"] * sizes
         ax.scatter(*ev.pos, zorder=7, **st)
-        if ev.kind == AIRCRAFT_LOS:
+        if ev.kind == Outcome.AIRCRAFT_LOS:
             ax.add_patch(
                 Circle(
                     ev.pos,
@@ -498,7 +497,7 @@ def _draw_ends(ax, rec: Recording, tracks, upto: int, *, sizes: float = 1.0) -> 
         seen.add(ev.kind)
         marked.add(ev.aircraft)
     for i in range(rec.n_aircraft):
-        if oc[i] in (LEFT, TIMEOUT) and i not in marked and len(tracks[i]):
+        if oc[i] in (Outcome.LEFT_AIRSPACE, Outcome.TIMEOUT) and i not in marked and len(tracks[i]):
             st = dict(_END_STYLE[int(oc[i])])
             st["s"] = st["s"] * sizes
             ax.scatter(*tracks[i][-1], zorder=7, **st)
@@ -710,12 +709,12 @@ def _draw_frame_dynamic(ax, rec: Recording, k: int, colors, title: str | None) -
 def _outcome_summary_at(rec: Recording, k: int) -> str:
     oc = rec.outcome[k]
     counts = np.bincount(oc, minlength=len(OUTCOMES))
-    n_wait = int(((oc == FLYING) & ~rec.active[k]).sum())
+    n_wait = int(((oc == Outcome.FLYING) & ~rec.active[k]).sum())
     parts = [f"{int(rec.active[k].sum())} flying"]
     if n_wait:
         parts.append(f"{n_wait} waiting")
-    parts.append(f"{counts[REACHED]} reached")
-    n_los = counts[AIRCRAFT_LOS] + counts[STORM_LOS]
+    parts.append(f"{counts[Outcome.REACHED]} reached")
+    n_los = counts[Outcome.AIRCRAFT_LOS] + counts[Outcome.STORM_LOS]
     if n_los:
         parts.append(f"{n_los} LOS")
     return ", ".join(parts)

@@ -17,11 +17,18 @@ from .geometry import (
     heading_vec,
     ray_box,
 )
+from .outcomes import Outcome
 from .scenario import Scenario, generate_scenario
 
 __all__ = ["AirspaceSim", "FLYING", "REACHED", "AIRCRAFT_LOS", "STORM_LOS", "LEFT", "TIMEOUT"]
 
-FLYING, REACHED, AIRCRAFT_LOS, STORM_LOS, LEFT, TIMEOUT = range(6)
+# the pre-enum module-level names, kept as aliases of the members (ints, so numpy takes them)
+FLYING = Outcome.FLYING
+REACHED = Outcome.REACHED
+AIRCRAFT_LOS = Outcome.AIRCRAFT_LOS
+STORM_LOS = Outcome.STORM_LOS
+LEFT = Outcome.LEFT_AIRSPACE
+TIMEOUT = Outcome.TIMEOUT
 
 
 def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
@@ -183,7 +190,7 @@ class AirspaceSim:
     @property
     def done(self) -> np.ndarray:
         """[E] every aircraft of the scenario has an outcome."""
-        return (self.outcome != FLYING).all(-1)
+        return (self.outcome != Outcome.FLYING).all(-1)
 
     @property
     def straight_nm(self) -> np.ndarray:
@@ -224,9 +231,9 @@ class AirspaceSim:
         self.pos[e] = sc.entry
         d = sc.exit - sc.entry
         self.hdg[e] = np.arctan2(d[:, 0], d[:, 1])
-        self.outcome[e] = FLYING
+        self.outcome[e] = Outcome.FLYING
         self.active[e] = False
-        self.first_violation[e] = FLYING
+        self.first_violation[e] = Outcome.FLYING
         self.flown_nm[e] = 0.0
         self.heading_changes[e] = 0
         self.s_c0[e] = sc.storm_center
@@ -239,7 +246,7 @@ class AirspaceSim:
 
     def _enter(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Activate aircraft whose entry step is now; returns the [E, N] newly entered."""
-        new = (self.entry_step == self.t[:, None]) & (self.outcome == FLYING) & ~self.active
+        new = (self.entry_step == self.t[:, None]) & (self.outcome == Outcome.FLYING) & ~self.active
         if idx is not None:
             keep = np.zeros(self.E, bool)
             keep[idx] = True
@@ -318,25 +325,33 @@ class AirspaceSim:
         cost = (los_ac | los_st).astype(np.float64)
 
         # outcomes: violations first, then exit, then leaving the box, then the time cap
-        viol = np.where(los_ac, AIRCRAFT_LOS, np.where(los_st, STORM_LOS, FLYING))
+        viol = np.where(
+            los_ac, Outcome.AIRCRAFT_LOS, np.where(los_st, Outcome.STORM_LOS, Outcome.FLYING)
+        )
         self.first_violation = np.where(
-            (self.first_violation == FLYING) & (viol != FLYING), viol, self.first_violation
+            (self.first_violation == Outcome.FLYING) & (viol != Outcome.FLYING),
+            viol,
+            self.first_violation,
         )
-        end = np.full_like(self.outcome, FLYING)
-        end = np.where(left, LEFT, end)
-        end = np.where(reached, REACHED, end)
+        end = np.full_like(self.outcome, Outcome.FLYING)
+        end = np.where(left, Outcome.LEFT_AIRSPACE, end)
+        end = np.where(reached, Outcome.REACHED, end)
         if cfg.terminate_on_violation:
-            end = np.where(viol != FLYING, viol, end)
+            end = np.where(viol != Outcome.FLYING, viol, end)
         timeout = (
-            (self.t >= cfg.episode_steps)[:, None] & (self.outcome == FLYING) & (end == FLYING)
+            (self.t >= cfg.episode_steps)[:, None]
+            & (self.outcome == Outcome.FLYING)
+            & (end == Outcome.FLYING)
         )
-        end = np.where(timeout, TIMEOUT, end)
+        end = np.where(timeout, Outcome.TIMEOUT, end)
         if not cfg.terminate_on_violation:
             # an aircraft that lost separation is counted by its first violation
             end = np.where(
-                (end != FLYING) & (self.first_violation != FLYING), self.first_violation, end
+                (end != Outcome.FLYING) & (self.first_violation != Outcome.FLYING),
+                self.first_violation,
+                end,
             )
-        ended = end != FLYING
+        ended = end != Outcome.FLYING
         self.outcome = np.where(ended, end, self.outcome)
         self.active &= ~ended
         self.ended_now = ended
@@ -499,7 +514,7 @@ class AirspaceSim:
         E, N, B = self.E, self.N, self.B
         T = cfg.probe_range_nm / cfg.step_nm
         geo = _geo if _geo is not None else (self._pair_offsets(), None)
-        alive = self.outcome == FLYING
+        alive = self.outcome == Outcome.FLYING
         # per (aircraft, sample heading) look-ahead in steps: T, or the step at which that
         # heading lands in the exit disc (the aircraft ends there, so what lies beyond the
         # exit cannot hurt it)
@@ -849,7 +864,7 @@ class AirspaceSim:
                 hv,
                 to_exit / L,
                 self.active[..., None],
-                ((self.outcome == FLYING) & ~self.active)[..., None],
+                ((self.outcome == Outcome.FLYING) & ~self.active)[..., None],
             ],
             -1,
         )  # [E, N, 8]

@@ -7,14 +7,25 @@ from typing import Any
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig, AirspaceSim, Scenario, as_scenario, preset_config
+from storm_airspace import (
+    AirspaceConfig,
+    AirspaceSim,
+    Outcome,
+    Scenario,
+    as_scenario,
+    preset_config,
+)
+from storm_airspace.render import TrajectoryRecorder
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_maf import keys
+
 __all__ = ["StormAirspaceEnv", "make_config"]
 
-GROUP = "agents"
+#: the multi-agent group (kept here for existing imports; the table is torchrl_maf.keys)
+GROUP = keys.GROUP
 
 
 def make_config(
@@ -45,14 +56,18 @@ class StormAirspaceEnv(EnvBase):
     * ``("agents", "active")`` [E, N, 1] bool: the aircraft has entered and not finished.
     * ``("agents", "reward")``, ``("agents", "cost")`` [E, N, 1]: Eq. 12 reward; 1 in a step
       with loss of separation.
-    * ``("agents", "outcome")`` [E, N, 1] int64: 0 flying or waiting, 1 reached, 2 aircraft
-      LOS, 3 storm LOS, 4 left airspace, 5 timeout.
+    * ``("agents", "outcome")`` [E, N, 1] int64: a :class:`storm_airspace.Outcome` code (0
+      flying or waiting, 1 reached, 2 aircraft LOS, 3 storm LOS, 4 left airspace, 5 timeout).
     * ``("agents", "done" | "terminated" | "truncated")`` [E, N, 1]: per-aircraft flags, kept
       True once the aircraft has finished. They are observations, not done keys, so that a
       finished aircraft does not trigger a reset of the scenario it belongs to.
     * ``"state"`` [E, state]: global state for centralised critics.
     * ``"done" | "terminated" | "truncated"`` [E, 1]: the whole scenario finished (truncated
       when the step cap ended it).
+
+    Every key is a constant of :mod:`torchrl_maf.keys`. What callers need of the simulator
+    (the observation layout, the random stream, per-aircraft outcomes and metrics, a trajectory
+    recorder) is exposed here; ``env.sim`` stays for the code that still reads it directly.
 
     Args:
         config: an :class:`storm_airspace.AirspaceConfig` or a dict of its fields.
@@ -109,7 +124,7 @@ class StormAirspaceEnv(EnvBase):
             action_mask=Bounded(0.0, 1.0, (E, N, B), dtype=torch.float32, device=dev),
             active=flag((E, N, 1)),
             cost=Bounded(0.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
-            outcome=Categorical(6, shape=(E, N, 1), dtype=torch.int64, device=dev),
+            outcome=Categorical(len(Outcome), shape=(E, N, 1), dtype=torch.int64, device=dev),
             done=flag((E, N, 1)),
             terminated=flag((E, N, 1)),
             truncated=flag((E, N, 1)),
@@ -118,15 +133,15 @@ class StormAirspaceEnv(EnvBase):
         )
         self.observation_spec = Composite(
             {
-                GROUP: agents_obs,
-                "state": Unbounded((E, self.sim.state_dim), dtype=torch.float32, device=dev),
+                keys.GROUP: agents_obs,
+                keys.STATE: Unbounded((E, self.sim.state_dim), dtype=torch.float32, device=dev),
             },
             shape=(E,),
             device=dev,
         )
         self.action_spec = Composite(
             {
-                GROUP: Composite(
+                keys.GROUP: Composite(
                     action=Bounded(-1.0, 1.0, (E, N, 1), dtype=torch.float32, device=dev),
                     shape=(E, N),
                     device=dev,
@@ -137,7 +152,7 @@ class StormAirspaceEnv(EnvBase):
         )
         self.reward_spec = Composite(
             {
-                GROUP: Composite(
+                keys.GROUP: Composite(
                     reward=Unbounded((E, N, 1), dtype=torch.float32, device=dev),
                     shape=(E, N),
                     device=dev,
@@ -179,8 +194,8 @@ class StormAirspaceEnv(EnvBase):
                 full[rows] = v
                 o[k] = full
         oc = sim.outcome.copy()  # never share memory with the simulator's arrays
-        a_done = oc != 0
-        a_trunc = oc == 5
+        a_done = oc != Outcome.FLYING
+        a_trunc = oc == Outcome.TIMEOUT
         if cost is None:
             cost = np.zeros((E, N), np.float32)
         agents = {
@@ -199,11 +214,11 @@ class StormAirspaceEnv(EnvBase):
         trunc = done & (sim.t >= sim.cfg.episode_steps)
         out = TensorDict(
             {
-                GROUP: TensorDict(agents, batch_size=(E, N), device=self.device),
-                "state": self._t(o["state"]),
-                "done": self._t(done[:, None]),
-                "terminated": self._t((done & ~trunc)[:, None]),
-                "truncated": self._t(trunc[:, None]),
+                keys.GROUP: TensorDict(agents, batch_size=(E, N), device=self.device),
+                keys.STATE: self._t(o["state"]),
+                keys.DONE: self._t(done[:, None]),
+                keys.TERMINATED: self._t((done & ~trunc)[:, None]),
+                keys.TRUNCATED: self._t(trunc[:, None]),
             },
             batch_size=(E,),
             device=self.device,
@@ -220,7 +235,7 @@ class StormAirspaceEnv(EnvBase):
         return self._output(envs=mask)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get((GROUP, "action"))
+        action = tensordict.get(keys.ACTION)
         expected = (self.num_envs, self.sim.N, 1)
         if tuple(action.shape) != expected:
             raise ValueError(
@@ -238,3 +253,63 @@ class StormAirspaceEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(seed)
+
+    # ------------------------------------------------------------------ the simulator
+    # What code outside the env reads of the simulator, so that it need not reach into
+    # ``env.sim``. Arrays are copies: the simulator updates its own in place.
+    @property
+    def obs_layout(self) -> dict[str, slice]:
+        """Named slices of ``("agents", "observation")`` (``storm_airspace.obs_layout``)."""
+        return dict(self.sim.layout)
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of ``("agents", "observation")``."""
+        return int(self.sim.obs_dim)
+
+    @property
+    def state_dim(self) -> int:
+        """Length of ``"state"``."""
+        return int(self.sim.state_dim)
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The numpy stream the simulator draws scenarios (on reset) and position noise from.
+
+        Set it to draw the next resets from a stream of your own, e.g. the same scenarios for
+        every method of an evaluation (``env.rng = np.random.default_rng(seed)``).
+        """
+        return self.sim.rng
+
+    @rng.setter
+    def rng(self, rng: np.random.Generator) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng={rng!r}: expected a numpy.random.Generator")
+        self.sim.rng = rng
+
+    def rng_state(self) -> dict:
+        """The state of :attr:`rng` (a picklable dict), for checkpoints."""
+        return self.sim.rng.bit_generator.state
+
+    def set_rng_state(self, state: dict) -> None:
+        """Restore what :meth:`rng_state` returned."""
+        self.sim.rng.bit_generator.state = state
+
+    def outcomes(self) -> np.ndarray:
+        """[E, N] int64 :class:`storm_airspace.Outcome` codes of every aircraft now."""
+        return self.sim.outcome.copy()
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        """Per-aircraft metrics [E, N] of the current episodes (``AirspaceSim.metrics``):
+        ``outcome``, ``flown_nm``, ``straight_nm``, ``heading_changes``, ``first_violation``."""
+        return self.sim.metrics()
+
+    @property
+    def all_done(self) -> bool:
+        """Whether every aircraft of every scenario has an outcome."""
+        return bool(self.sim.done.all())
+
+    def recorder(self, env_index: int = 0) -> TrajectoryRecorder:
+        """A :class:`storm_airspace.render.TrajectoryRecorder` of scenario ``env_index``: call
+        it after every reset and step; its ``recording`` is the episode so far."""
+        return TrajectoryRecorder(self.sim, env_index=env_index)

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 
+from torchrl_maf import keys
+
 __all__ = [
     "ACTION_KEY",
     "MASK_KEY",
@@ -34,10 +36,11 @@ __all__ = [
     "escape_turn",
 ]
 
-ACTION_KEY = ("agents", "action")
-MASK_KEY = ("agents", "action_mask")
-OBSERVATION_KEY = ("agents", "observation")
-RAW_ACTION_KEY = ("agents", "action_raw")
+# the filters' names for the keys of torchrl_maf.keys (public, kept for existing code)
+ACTION_KEY = keys.ACTION
+MASK_KEY = keys.ACTION_MASK
+OBSERVATION_KEY = keys.OBSERVATION
+RAW_ACTION_KEY = keys.ACTION_RAW
 
 #: where (sin h, cos h) sits in the observation: obs_layout(cfg)["heading"] for every config
 #: (position comes first and always has 2 entries).

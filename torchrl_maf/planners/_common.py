@@ -24,6 +24,8 @@ from storm_airspace import AirspaceConfig
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_maf import keys
+
 __all__ = ["TrafficPicture", "decode_state", "PlannerPolicy", "wrap_rad"]
 
 
@@ -113,8 +115,8 @@ class PlannerPolicy(TensorDictModuleBase):
         self,
         *,
         config: AirspaceConfig | None = None,
-        state_key: str | tuple = "state",
-        action_key: tuple = ("agents", "action"),
+        state_key: str | tuple = keys.STATE,
+        action_key: tuple = keys.ACTION,
     ) -> None:
         super().__init__()
         if config is not None and not isinstance(config, AirspaceConfig):

@@ -32,6 +32,8 @@ import numpy as np
 from storm_airspace import AirspaceConfig
 from storm_airspace.geometry import to_ellipse_frame
 
+from torchrl_maf import keys
+
 from ._common import PlannerPolicy, TrafficPicture
 
 __all__ = ["FMTStarPlanner", "FMTPolicy", "StormForecast", "Plan", "fmt_radius"]
@@ -450,8 +452,8 @@ class FMTPolicy(PlannerPolicy):
         lead_steps: int = 2,
         safe_fallback: bool = False,
         seed: int = 0,
-        state_key: str | tuple = "state",
-        action_key: tuple = ("agents", "action"),
+        state_key: str | tuple = keys.STATE,
+        action_key: tuple = keys.ACTION,
     ) -> None:
         if env is not None:
             config = env.config

@@ -6,6 +6,8 @@ import numpy as np
 from storm_airspace import AirspaceConfig
 from storm_airspace.geometry import to_ellipse_frame
 
+from torchrl_maf import keys
+
 from ._common import PlannerPolicy, TrafficPicture
 
 __all__ = ["MVPPolicy", "nearest_ellipse_point"]
@@ -144,8 +146,8 @@ class MVPPolicy(PlannerPolicy):
         separation_margin_nm: float = 1.0,
         storm_margin_nm: float = 5.0,
         boundary_guard_nm: float = 5.0,
-        state_key: str | tuple = "state",
-        action_key: tuple = ("agents", "action"),
+        state_key: str | tuple = keys.STATE,
+        action_key: tuple = keys.ACTION,
     ) -> None:
         super().__init__(config=config, state_key=state_key, action_key=action_key)
         for name, v, lo in (

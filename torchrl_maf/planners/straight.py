@@ -7,6 +7,8 @@ from storm_airspace import AirspaceConfig, obs_layout
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_maf import keys
+
 __all__ = ["StraightLinePolicy"]
 
 
@@ -36,8 +38,8 @@ class StraightLinePolicy(TensorDictModuleBase):
         self,
         *,
         config: AirspaceConfig | None = None,
-        observation_key: tuple = ("agents", "observation"),
-        action_key: tuple = ("agents", "action"),
+        observation_key: tuple = keys.OBSERVATION,
+        action_key: tuple = keys.ACTION,
     ) -> None:
         super().__init__()
         if config is not None and not isinstance(config, AirspaceConfig):

@@ -38,6 +38,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 
+from torchrl_maf import keys
 from torchrl_maf.modules import make_actor
 
 from .checkpoint import save_checkpoint
@@ -53,8 +54,8 @@ __all__ = [
 
 POLICY_DIR = Path(__file__).resolve().parent.parent / "assets" / "policies"
 FORMAT = 1
-_OBS = ("agents", "observation")
-_MASK = ("agents", "action_mask")
+_OBS = keys.OBSERVATION
+_MASK = keys.ACTION_MASK
 #: entries every policy file has (filter_arch and filter_variant are None unless MAF-Net)
 _REQUIRED = ("actor_kwargs", "actor_state", "filter", "filter_state", "env_config")
 #: the AirspaceConfig fields that fix the observation vector's layout
