@@ -3,7 +3,7 @@
     for v in h1 h2 h3 full; do
       torchrl-maf train algorithm=iddpg_maf_$v schedule.iterations=100 run_dir=runs/abl_$v
     done
-    python benchmarks/ablation_eval.py --runs-root runs --out docs/results/ablation
+    python experiments/ablation_eval.py --runs-root runs --out docs/results/ablation
 
 Each run's final ``policy.pt`` (actor plus its MAF-Net variant) flies 100 paper-n8 scenarios
 of the held-out seed 1000; one result JSON per variant, named so ``torchrl-maf report``

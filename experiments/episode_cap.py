@@ -13,14 +13,14 @@ A learned policy's observation carries the time as a fraction of the cap, so wit
 cap it sees an earlier clock than it was trained with; the straight-line and planner rows
 have no such effect.
 
-    python benchmarks/episode_cap.py iddpg_maf_500_stress iddpg_maf_stress straight+maf fmt \\
+    python experiments/episode_cap.py iddpg_maf_500_stress iddpg_maf_stress straight+maf fmt \\
         --caps 150,175,200,250 --seed 2026 --out docs/results/training/episode_cap
 
 ``--set FIELD=VALUE`` changes other AirspaceConfig fields for every method, e.g. the
 scenario family's ``time_budget`` (entries early enough to leave each aircraft that many
 times its straight flight time before the cap):
 
-    python benchmarks/episode_cap.py iddpg_maf_500_stress straight+maf fmt --caps 150 \\
+    python experiments/episode_cap.py iddpg_maf_500_stress straight+maf fmt --caps 150 \\
         --set time_budget=1.5 --seed 2026
 """
 

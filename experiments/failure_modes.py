@@ -6,8 +6,8 @@ it: was any bin of the mask safe, was a safe bin reachable within one step's tur
 filter change the raw action, how far from the boundary did it end. This is the diagnosis
 behind the mask and filter changes in docs/results/training.md.
 
-    python benchmarks/failure_modes.py iddpg_maf --runs 100 --seed 2026
-    python benchmarks/failure_modes.py runs/x/policy.pt --set mask_boundary=false --no-escape
+    python experiments/failure_modes.py iddpg_maf --runs 100 --seed 2026
+    python experiments/failure_modes.py runs/x/policy.pt --set mask_boundary=false --no-escape
 """
 
 from __future__ import annotations

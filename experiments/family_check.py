@@ -6,7 +6,7 @@ with each ``storm_test`` (``ellipse``: closer than the buffer to the cell's elli
 ``circle``: paper Eq. 4, closer than major radius + buffer to its centroid). Policies fly the
 preset's config (their observation layout is the preset's: only scenario fields differ).
 
-    python benchmarks/family_check.py straight straight+maf mvp iddpg_maf \\
+    python experiments/family_check.py straight straight+maf mvp iddpg_maf \\
         --preset paper-n8 --tests ellipse,circle --runs 300 --seed 2026 \\
         --out docs/results/paper_family/storm_test.json
 """

@@ -8,7 +8,7 @@ and the share with at least one desired bin in the mask. Where a desired bin exi
 straight-to-exit is already what the filter steers to; the learner's own choices matter in
 the rest.
 
-    python benchmarks/filter_share.py iddpg_maf straight+maf --preset paper-n8 --runs 100
+    python experiments/filter_share.py iddpg_maf straight+maf --preset paper-n8 --runs 100
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ side by side in one batched env seeded once: the same scenarios and rates as
 end; each aircraft ends in one outcome. It also traces where the losses come from. Prints
 the markdown tables of docs/results/filters.md.
 
-    python benchmarks/filters_closed_loop.py                  # 100 runs, seed 0, all filters
-    python benchmarks/filters_closed_loop.py --runs 20 --filters identity,maf
+    python experiments/filters_closed_loop.py                  # 100 runs, seed 0, all filters
+    python experiments/filters_closed_loop.py --runs 20 --filters identity,maf
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ States come from the simulator with a seed that pre-training never uses (it uses
 and ``seed + 10000`` of the recipe, 0 and 10000 by default); one uniform random raw action
 per state.
 
-    python benchmarks/filters_heldout.py                     # 50000 states, seed 777
-    python benchmarks/filters_heldout.py --checkpoint run/mafnet.pt --states 20000
+    python experiments/filters_heldout.py                     # 50000 states, seed 777
+    python experiments/filters_heldout.py --checkpoint run/mafnet.pt --states 20000
 """
 
 from __future__ import annotations

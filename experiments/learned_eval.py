@@ -4,7 +4,7 @@ Each policy (a shipped name or a policy.pt path, optionally ``label=path``) flie
 training env config (``policy.env_config``) on ``--runs`` scenarios of ``--seed``; seed 2026
 is used neither by training (seed 0) nor by its periodic evaluation (seed 1000).
 
-    python benchmarks/learned_eval.py iddpg_maf iddpg ddpg --out docs/results/training/eval_seed2026.json
+    python experiments/learned_eval.py iddpg_maf iddpg ddpg --out docs/results/training/eval_seed2026.json
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ number beside ours in every cell (``torchrl-maf report`` renders the page). Lear
 are the shipped policies (``torchrl_maf.list_pretrained()``); planners and straight flight are
 built for each setting; ``straight+maf`` is straight-to-exit behind the MAF-Net filter.
 
-    python benchmarks/paper_tables.py --runs 300 --seed 2026 --out docs/results/paper
+    python experiments/paper_tables.py --runs 300 --seed 2026 --out docs/results/paper
     torchrl-maf report docs/results/paper --out docs/results/paper.md \\
         --title "The paper's tables, regenerated (paper family)" --intro-file docs/results/paper_intro.md
 

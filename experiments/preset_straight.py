@@ -6,7 +6,7 @@ of reached / aircraft LOS / storm LOS / left / timeout; the table gives their sh
 The issue requires paper-n8 flown straight to lose separation in at least a third of its
 aircraft-runs, so that a later method's improvement over straight flight means something.
 
-    python benchmarks/preset_straight.py --runs 100 --seed 0 --out docs/results/presets.md
+    python experiments/preset_straight.py --runs 100 --seed 0 --out docs/results/presets.md
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     tab = table(results)
     print(tab)
     if args.out:
-        cmd = "python benchmarks/preset_straight.py " + " ".join(
+        cmd = "python experiments/preset_straight.py " + " ".join(
             argv if argv is not None else sys.argv[1:]
         )
         n8 = next((r for r in results if r["preset"] == "paper-n8"), None)

@@ -22,7 +22,7 @@ SOURCES = {
     "storm_airspace": ROOT / "envs" / "storm_airspace",
     "torchrl_maf_recipes": ROOT / "recipes",
     "tests": ROOT / "tests",
-    "benchmarks": ROOT / "benchmarks",
+    "experiments": ROOT / "experiments",
 }
 OWN = {"torchrl_maf", "storm_airspace", "torchrl_maf_recipes", "tests", "conftest", "_common"}
 

@@ -238,7 +238,7 @@ def test_parallel_env_matches_serial_env():
 
 
 def test_floor_env_mirrors_the_layout_and_returns_zeros():
-    from torchrl_maf.envs.bench import FloorEnv
+    from torchrl_maf.bench.env import FloorEnv
 
     env = _env()
     floor = FloorEnv(ref=env)
@@ -254,7 +254,7 @@ def test_floor_env_mirrors_the_layout_and_returns_zeros():
 def test_bench_env_command_writes_its_table_and_json(tmp_path, capsys):
     import json
 
-    from torchrl_maf.envs.bench import main
+    from torchrl_maf.bench.env import main
 
     out = tmp_path / "bench.json"
     argv = ["--num-envs", "2", "--n-aircraft", "3", "--steps", "2", "--repeats", "1"]

@@ -1,7 +1,12 @@
-"""``torchrl-maf bench <name>``: benchmark scripts, one module each.
+"""``torchrl-maf bench <name>``: the speed benchmarks, one module each in this subpackage.
 
-Results and the exact commands go in docs/benchmarks.md. Quote medians and ratios: this is a
-shared 2-core machine.
+This is the one home of speed measurements (the scripts that produce docs/results, such as the
+paper tables, live in the repository's ``experiments/`` folder instead). Results and the exact
+commands go in docs/benchmarks.md; result files go in docs/results/. Quote medians and ratios:
+this is a shared 2-core machine.
+
+The benchmarks sit at the top layer of the package (beside ``torchrl_maf.cli``): they may use
+any subpackage, and none imports them.
 """
 
 from __future__ import annotations
@@ -11,10 +16,11 @@ import sys
 
 #: benchmark name -> module with ``main(argv) -> int``
 BENCHES: dict[str, str] = {
-    "env": "torchrl_maf.envs.bench",
-    "filter": "torchrl_maf.filters.bench",
-    "train": "torchrl_maf.training.bench",
-    "eval": "torchrl_maf.evaluation.bench",
+    "env": "torchrl_maf.bench.env",
+    "filter": "torchrl_maf.bench.filter",
+    "train": "torchrl_maf.bench.train",
+    "eval": "torchrl_maf.bench.eval",
+    "sim": "torchrl_maf.bench.sim",
 }
 
 

@@ -39,8 +39,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from torchrl_maf._text import ArgumentParser, plain
-
-from .storm_airspace_env import GROUP, StormAirspaceEnv
+from torchrl_maf.envs.storm_airspace_env import GROUP, StormAirspaceEnv
 
 __all__ = ["FloorEnv", "make_env", "bench_point", "main"]
 

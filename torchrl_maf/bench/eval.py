@@ -18,17 +18,19 @@ import statistics
 import sys
 from pathlib import Path
 
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.modules import MultiAgentMLP
+
 from torchrl_maf._text import ArgumentParser, plain
+from torchrl_maf.evaluation.methods import resolve_method
+from torchrl_maf.evaluation.protocol import evaluate
 
 __all__ = ["main", "small_mlp_policy"]
 
 
 def small_mlp_policy(env, *, num_cells: int = 64, depth: int = 2):
     """A shared-parameter MultiAgentMLP actor on the local observation, tanh-squashed."""
-    import torch
-    from tensordict.nn import TensorDictModule
-    from torchrl.modules import MultiAgentMLP
-
     torch.manual_seed(0)
     net = torch.nn.Sequential(
         MultiAgentMLP(
@@ -61,10 +63,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     args = p.parse_args(argv)
-    import torch
-
-    from .methods import resolve_method
-    from .protocol import evaluate
 
     torch.set_num_threads(args.threads)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]

@@ -26,9 +26,8 @@ from tensordict.nn import TensorDictModule
 from torchrl.modules import MultiAgentMLP
 
 from torchrl_maf._text import ArgumentParser, plain
-
-from .geometry import ACTION_KEY, MASK_KEY, OBSERVATION_KEY
-from .registry import FILTERS, make_filter
+from torchrl_maf.filters.geometry import ACTION_KEY, MASK_KEY, OBSERVATION_KEY
+from torchrl_maf.filters.registry import FILTERS, make_filter
 
 
 def run(

@@ -1,18 +1,18 @@
-"""Time the simulator against a reference copy of an older ``storm_airspace`` in one process.
+"""``torchrl-maf bench sim``: the simulator against an older copy of itself, in one process.
 
 The reference is any directory holding a copy of the package (e.g. the first commit's
 ``envs/storm_airspace`` exported with ``git archive``) under another import name; the script
 checks that both produce the same observations, masks, rewards and outcomes on the same
-scenarios (both drawn with today's generator) and actions, then times ``step`` and ``observe`` of each, interleaved.
+scenarios (both drawn with today's generator) and actions, then times ``step`` and
+``observe`` of each, interleaved.
 
     git archive f5def66 envs/storm_airspace | tar -x -C /tmp/ref --strip-components=1
     mv /tmp/ref/storm_airspace /tmp/ref/storm_airspace_ref   # and make its imports relative
-    python benchmarks/sim_before_after.py --ref /tmp/ref --ref-name storm_airspace_ref
+    torchrl-maf bench sim --ref /tmp/ref --ref-name storm_airspace_ref
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import statistics
 import sys
@@ -21,9 +21,11 @@ import time
 import numpy as np
 from storm_airspace import AirspaceSim, generate_scenario, preset_config
 
+from torchrl_maf._text import ArgumentParser, plain
+
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="torchrl-maf bench sim", description=plain(__doc__, first_line=True))
     p.add_argument("--ref", required=True, help="directory that holds the reference package")
     p.add_argument("--ref-name", default="storm_airspace_ref")
     p.add_argument("--num-envs", type=int, default=256)

@@ -13,8 +13,10 @@ Quote medians: on a shared machine single repeats are noisy.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import statistics
 import time
+from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
@@ -26,16 +28,24 @@ from torchrl.objectives import SoftUpdate
 
 from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.envs import StormAirspaceEnv
-
-from .components import make_filter, make_loss, make_networks
+from torchrl_maf.training.components import make_filter, make_loss, make_networks
 
 ACTION = ("agents", "action")
 
 
-def _conf(name: str):
-    from torchrl_maf_recipes.train import CONF
+def _conf_dir() -> str:
+    """The recipes' hydra config folder, found without importing a recipe (the library and its
+    benchmarks sit below the recipes: they read the recipes' yaml files, never their code)."""
+    spec = importlib.util.find_spec("torchrl_maf_recipes")
+    if spec is None or not spec.submodule_search_locations:
+        raise SystemExit(
+            "torchrl-maf bench train: the torchrl_maf_recipes package is not installed"
+        )
+    return str(Path(list(spec.submodule_search_locations)[0]) / "conf")
 
-    return OmegaConf.load(f"{CONF}/{name}.yaml")
+
+def _conf(name: str):
+    return OmegaConf.load(f"{_conf_dir()}/{name}.yaml")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,9 +149,3 @@ def main(argv: list[str] | None = None) -> int:
         " min"
     )
     return 0
-
-
-def _conf_dir() -> str:
-    from torchrl_maf_recipes.train import CONF
-
-    return CONF
