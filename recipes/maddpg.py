@@ -1,20 +1,24 @@
-"""MADDPG from TorchRL's building blocks on StormAirspaceEnv (a library baseline).
+"""MADDPG from TorchRL's DDPGLoss on StormAirspaceEnv (``torchrl-maf train-maddpg``).
 
-Follows TorchRL's sota-implementations/multiagent/maddpg_iddpg.py: a shared deterministic
-actor (MultiAgentMLP on the local observation, tanh), a Q critic per aircraft that reads
-every aircraft's observation and action (``critic=centralised``, MADDPG) or only its own
-(``critic=local``), AdditiveGaussianModule exploration annealed 1 -> 0.03, a replay buffer,
-DDPGLoss with TD(0) targets and soft updates. Unconstrained (no cost critic, no filter):
-the project's IDDPG-MAF recipe is recipes/train.py. Scored at the end with the evaluation
-protocol (``eval.json`` in the run folder).
+A library baseline in the shape of TorchRL's sota-implementations/multiagent/maddpg_iddpg.py:
+env, actor and critic, exploration, collector, replay buffer, DDPGLoss with TD(0) targets and
+soft updates, then the loop. Unconstrained (the reward's LOS penalties are its only safety
+signal; the project's IDDPG-MAF is ``torchrl-maf train``). It shares the main recipe's
+plumbing: the networks are :func:`~torchrl_maf.modules.make_actor` (shared, tanh-bounded) and
+:func:`~torchrl_maf.modules.make_critic` (a Q critic per aircraft on its observation and
+action, the global state and every aircraft's action, ``critic=centralised``, or only its own,
+``critic=local``); the run folder is claimed with ``claim_run_dir``; rows go to
+``progress.csv`` (and ``logs/``, or wandb) through ``RunLogger``, so ``torchrl-maf plot-curves
+RUN_DIR`` draws them; the final score is ``eval.json`` and the policy ``policy.pt``
+(``export_policy``, actor -> identity filter), which ``torchrl-maf evaluate --methods
+policy:RUN_DIR/policy.pt`` scores again. No ``checkpoint.pt``: these baselines do not resume.
 
-    python -m torchrl_maf_recipes.maddpg                      # MADDPG, paper-n8
-    python -m torchrl_maf_recipes.maddpg critic=local env.preset=paper-n4
+    torchrl-maf train-maddpg                                  # MADDPG, paper-n8
+    torchrl-maf train-maddpg critic=local env.preset=paper-n4
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,102 +26,93 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.modules import AdditiveGaussianModule, MultiAgentMLP
+from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
+from torchrl_maf_recipes._hydra import run_hydra
 
-from torchrl_maf.cli import run_hydra
-from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.evaluation import evaluate
-from torchrl_maf.training.checkpoint import new_run_dir
-from torchrl_maf.training.metrics import batch_outcomes
+from torchrl_maf.envs import StormAirspaceEnv, make_config
+from torchrl_maf.filters import make_filter
+from torchrl_maf.modules import make_actor, make_critic
+from torchrl_maf.training import EpisodeTracker, RunLogger, export_policy, final_evaluation
+from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
+from torchrl_maf.training.logging import LOGGER_BACKENDS
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
+STATS = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
 
 
-def make_actor(env: StormAirspaceEnv, cfg: DictConfig) -> TensorDictModule:
-    net = torch.nn.Sequential(
-        MultiAgentMLP(
-            n_agent_inputs=env.sim.obs_dim,
-            n_agent_outputs=1,
-            n_agents=env.n_agents,
-            centralized=False,
-            share_params=True,
-            depth=cfg.network.depth,
-            num_cells=cfg.network.num_cells,
-            activation_class=torch.nn.Tanh,
-        ),
-        torch.nn.Tanh(),
-    )
-    return TensorDictModule(net, in_keys=[(A, "observation")], out_keys=[(A, "action")])
+def env_config(cfg: DictConfig):
+    return make_config(preset=cfg.env.preset, **(OmegaConf.to_container(cfg.env.overrides) or {}))
 
 
-class _Cat(torch.nn.Module):
-    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return torch.cat([obs, action], -1)
-
-
-def make_critic(env: StormAirspaceEnv, cfg: DictConfig) -> TensorDictSequential:
-    centralised = cfg.critic == "centralised"
-    cat = TensorDictModule(
-        _Cat(), in_keys=[(A, "observation"), (A, "action")], out_keys=[(A, "obs_action")]
-    )
-    q = TensorDictModule(
-        MultiAgentMLP(
-            n_agent_inputs=env.sim.obs_dim + 1,
-            n_agent_outputs=1,
-            n_agents=env.n_agents,
-            centralized=centralised,
-            share_params=True,
-            depth=cfg.network.depth,
-            num_cells=cfg.network.num_cells,
-            activation_class=torch.nn.Tanh,
-        ),
-        in_keys=[(A, "obs_action")],
-        out_keys=[(A, "state_action_value")],
-    )
-    return TensorDictSequential(cat, q)
+def check_config(cfg: DictConfig) -> None:
+    """Fail before any work on a value that would break the run later."""
+    if cfg.critic not in ("centralised", "local"):
+        raise ValueError(f"critic={cfg.critic!r} is invalid: expected 'centralised' or 'local'")
+    if cfg.logger.backend not in LOGGER_BACKENDS:
+        raise ValueError(f"logger.backend={cfg.logger.backend!r}: allowed {list(LOGGER_BACKENDS)}")
+    for key in ("iterations", "env.n_envs", "eval.runs"):
+        v = OmegaConf.select(cfg, key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
+    env_config(cfg)  # unknown or bad AirspaceConfig fields
 
 
 def run(cfg: DictConfig) -> dict:
-    if cfg.critic not in ("centralised", "local"):
-        raise ValueError(f"critic={cfg.critic!r} is invalid: expected 'centralised' or 'local'")
+    check_config(cfg)
+    name = "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
+    with claim_run_dir(cfg.run_dir or None, base=Path("runs") / name) as run_dir:
+        return _train(cfg, name, run_dir)
+
+
+def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    run_dir = (
-        Path(cfg.run_dir) if cfg.run_dir else new_run_dir(Path("runs") / f"maddpg_{cfg.critic}")
+    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
+    print(f"run folder: {run_dir}")
+
+    # ---- env, networks (the main recipe's builders), exploration
+    ecfg = env_config(cfg)
+    env = StormAirspaceEnv(ecfg, num_envs=cfg.env.n_envs, seed=cfg.seed)
+    actor_kwargs = dict(
+        obs_dim=env.observation_spec[A, "observation"].shape[-1],
+        n_agents=env.n_agents,
+        share_params=True,
+        num_cells=cfg.network.num_cells,
+        depth=cfg.network.depth,
     )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
-    env = StormAirspaceEnv(
-        preset=cfg.env.preset, num_envs=cfg.env.n_envs, seed=cfg.seed, **overrides
+    actor = make_actor(**actor_kwargs)
+    critic = make_critic(
+        **actor_kwargs,
+        state_dim=env.observation_spec["state"].shape[-1],
+        centralised=cfg.critic == "centralised",
     )
-    actor = make_actor(env, cfg)
-    critic = make_critic(env, cfg)
+    filt = make_filter("identity", config=ecfg)  # unconstrained: the exported policy has none
     d = cfg.ddpg
     noise = AdditiveGaussianModule(
-        spec=env.full_action_spec[A, "action"],
+        spec=env.full_action_spec_unbatched[A, "action"],
         sigma_init=d.noise_init,
         sigma_end=d.noise_end,
         annealing_num_steps=d.noise_steps,
         action_key=(A, "action"),
     )
-    explore = TensorDictSequential(actor, noise)
     collector = Collector(
         env,
-        explore,
+        TensorDictSequential(actor, noise),
         frames_per_batch=d.frames_per_batch,
         total_frames=d.frames_per_batch * cfg.iterations,
+        auto_register_policy_transforms=False,
     )
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(d.buffer_size), batch_size=d.batch_size
     )
+
+    # ---- loss: per-aircraft reward and flags (each aircraft's own flight ends when it finishes)
     loss = DDPGLoss(actor_network=actor, value_network=critic, delay_value=True, loss_function="l2")
-    # per-aircraft reward and flags: each aircraft's own episode ends when it finishes
     loss.set_keys(
         state_action_value=(A, "state_action_value"),
         reward=(A, "reward"),
@@ -128,13 +123,17 @@ def run(cfg: DictConfig) -> dict:
     target = SoftUpdate(loss, tau=d.tau)
     opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=d.lr_actor)
     opt_critic = torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=d.lr_critic)
-    log = []
-    t0 = time.time()
-    for it, batch in enumerate(collector):
+    logger = RunLogger(run_dir, exp_name=name, **OmegaConf.to_container(cfg.logger))
+    tracker = EpisodeTracker(cfg.env.n_envs)
+
+    # ---- the loop
+    t0, counters = time.time(), {"frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
+    for it, batch in enumerate(collector, start=1):
+        stats = tracker.update(batch)
         buffer.extend(batch.reshape(-1))
-        for _ in range(d.updates_per_batch):
-            sample = buffer.sample()
-            out = loss(sample)
+        losses = []
+        for _ in range(d.updates_per_batch if len(buffer) >= d.batch_size else 0):
+            out = loss(buffer.sample())
             # the actor loss reads detached critic parameters: one backward serves both
             opt_critic.zero_grad()
             opt_actor.zero_grad()
@@ -142,38 +141,51 @@ def run(cfg: DictConfig) -> dict:
             opt_critic.step()
             opt_actor.step()
             target.step()
+            losses.append(out.select("loss_actor", "loss_value").detach())
         noise.step(batch.numel())
         collector.update_policy_weights_()
+        counters["frames"] += batch.numel()
+        counters["episodes"] += stats["episodes_done"]
+        counters["updates"] += len(losses)
+        counters["wall_s"] = round(time.time() - t0, 2)
         row = {
             "iteration": it,
-            "frames": (it + 1) * d.frames_per_batch,
-            **batch_outcomes(batch),
-            "wall_s": time.time() - t0,
+            **counters,
+            **{k: stats[k] for k in STATS},
+            "sigma": float(noise.sigma),
         }
-        log.append(row)
+        if losses:
+            row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
+        logger.log(row, step=it)
         print(
-            f"it {it:4d}  reward {row['reward']:+.3f}  reached {row['reached']:.2f}  "
+            f"it {it:4d}  R {row['episode_reward']:+.2f}  reached {row['reached']:.2f}  "
             f"LOS {row['los']:.2f}  ({row['wall_s']:.0f} s)",
             flush=True,
         )
     collector.shutdown()
-    name = "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
-    res = evaluate(
-        actor,
-        preset=cfg.env.preset,
-        config=overrides or None,
+
+    # ---- final evaluation (eval.json) and the policy file
+    policy = TensorDictSequential(actor, filt)
+    final, res = final_evaluation(
+        policy,
+        config=ecfg,
         n_runs=cfg.eval.runs,
         seed=cfg.eval.seed,
         method=f"policy:{name}",
+        out_dir=run_dir,
     )
-    res.save(run_dir / "eval.json")
-    torch.save(
-        {"actor": actor.state_dict(), "config": OmegaConf.to_container(cfg)}, run_dir / "policy.pt"
+    export_policy(
+        run_dir / "policy.pt",
+        actor=actor,
+        actor_kwargs=actor_kwargs,
+        filter_name="identity",
+        filt=filt,
+        env_config=ecfg.to_dict(),
+        info={"algorithm": name, "eval": final, "eval_runs": cfg.eval.runs, **counters},
     )
-    (run_dir / "progress.json").write_text(json.dumps(log, indent=1))
     print(res.summary())
     print(f"run folder: {run_dir}")
-    return {"eval": res, "log": log, "run_dir": str(run_dir)}
+    return {"eval": res, "run_dir": str(run_dir)}
 
 
 @hydra.main(config_path=CONF, config_name="maddpg", version_base=None)
@@ -193,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         config_dir=CONF,
         config_name="maddpg",
         open_keys=("env.overrides",),  # AirspaceConfig fields, validated when the config is built
+        check=check_config,
     )
 
 

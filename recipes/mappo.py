@@ -1,13 +1,26 @@
-"""MAPPO and IPPO from TorchRL's building blocks on StormAirspaceEnv (a library baseline).
+"""MAPPO and IPPO from TorchRL's ClipPPOLoss on StormAirspaceEnv (``torchrl-maf train-mappo``).
 
-Read top to bottom like TorchRL's sota-implementations/multiagent/mappo_ippo.py: env, policy
-(shared-parameter MultiAgentMLP, TanhNormal on [-1, 1]), critic (centralised on the global
-``"state"`` for MAPPO, local for IPPO), collector, ClipPPOLoss with GAE, the loop, and the
-final score with the project's evaluation protocol (``eval.json`` in the run folder).
-Unconstrained: the only safety signal is the reward's LOS penalties (paper Eq. 12).
+A library baseline in the shape of TorchRL's sota-implementations/multiagent/mappo_ippo.py:
+env, policy, critic, collector, ClipPPOLoss with GAE, the loop. Unconstrained (the reward's
+LOS penalties are its only safety signal). It shares the main recipe's plumbing: the run
+folder (``claim_run_dir``), ``progress.csv`` and ``logs/`` (or wandb) through ``RunLogger``, so
+``torchrl-maf plot-curves RUN_DIR`` draws them, the final score ``eval.json`` and a policy file
+``policy.pt`` (``export_policy``), which ``torchrl-maf evaluate --methods
+policy:RUN_DIR/policy.pt`` scores again. No ``checkpoint.pt``: these baselines do not resume.
 
-    python -m torchrl_maf_recipes.mappo                       # MAPPO, paper-n8, ~30 iterations
-    python -m torchrl_maf_recipes.mappo variant=ippo env.preset=paper-n4 iterations=100
+Networks, and why two are the recipe's own:
+
+* The policy's deterministic part is :func:`~torchrl_maf.modules.make_actor`, the main
+  recipe's shared actor ``tanh(mlp(obs))``. PPO needs a distribution, so its ``mlp`` (before
+  the tanh) is the loc of a TanhNormal on [-1, 1] whose deterministic action is exactly
+  ``tanh(loc)``, and a learned state-independent scale is added. The exported file holds that
+  actor: it flies the policy's deterministic action and loads with the usual loader.
+* The critic is a state value V, not :func:`~torchrl_maf.modules.make_critic`'s Q(s, a). For
+  MAPPO it reads the global ``"state"`` plus a one-hot of the aircraft (one shared MLP that
+  can still tell the aircraft apart: rewards are per aircraft), for IPPO the local observation.
+
+    torchrl-maf train-mappo                                  # MAPPO, paper-n8, ~30 iterations
+    torchrl-maf train-mappo variant=ippo env.preset=paper-n4 iterations=100
 """
 
 from __future__ import annotations
@@ -19,87 +32,27 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl_maf_recipes._hydra import run_hydra
 
-from torchrl_maf.cli import run_hydra
-from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.evaluation import evaluate
-from torchrl_maf.training.checkpoint import new_run_dir
-from torchrl_maf.training.metrics import batch_outcomes
+from torchrl_maf.envs import StormAirspaceEnv, make_config
+from torchrl_maf.filters import make_filter
+from torchrl_maf.modules import make_actor
+from torchrl_maf.training import EpisodeTracker, RunLogger, export_policy, final_evaluation
+from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
+from torchrl_maf.training.logging import LOGGER_BACKENDS
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
+STATS = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
 
 
-def make_env(cfg: DictConfig, num_envs: int, seed: int) -> StormAirspaceEnv:
-    overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
-    return StormAirspaceEnv(preset=cfg.env.preset, num_envs=num_envs, seed=seed, **overrides)
-
-
-def make_policy(env: StormAirspaceEnv, cfg: DictConfig) -> ProbabilisticActor:
-    net = torch.nn.Sequential(
-        MultiAgentMLP(
-            n_agent_inputs=env.sim.obs_dim,
-            n_agent_outputs=2,
-            n_agents=env.n_agents,
-            centralized=False,
-            share_params=True,
-            depth=cfg.network.depth,
-            num_cells=cfg.network.num_cells,
-            activation_class=torch.nn.Tanh,
-        ),
-        NormalParamExtractor(),
-    )
-    module = TensorDictModule(
-        net, in_keys=[(A, "observation")], out_keys=[(A, "loc"), (A, "scale")]
-    )
-    return ProbabilisticActor(
-        module,
-        in_keys=[(A, "loc"), (A, "scale")],
-        out_keys=[(A, "action")],
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0},
-        return_log_prob=True,
-        spec=env.full_action_spec[A, "action"],
-    )
-
-
-def make_critic(env: StormAirspaceEnv, cfg: DictConfig, centralised: bool) -> TensorDictModule:
-    if centralised:
-        # MAPPO: every aircraft's value from the global state (shared, so one MLP of the state)
-        net = torch.nn.Sequential(
-            _StateToAgents(env.n_agents),
-            MultiAgentMLP(
-                n_agent_inputs=env.sim.state_dim + env.n_agents,
-                n_agent_outputs=1,
-                n_agents=env.n_agents,
-                centralized=False,
-                share_params=True,
-                depth=cfg.network.depth,
-                num_cells=cfg.network.num_cells,
-                activation_class=torch.nn.Tanh,
-            ),
-        )
-        return TensorDictModule(net, in_keys=["state"], out_keys=[(A, "state_value")])
-    net = MultiAgentMLP(
-        n_agent_inputs=env.sim.obs_dim,
-        n_agent_outputs=1,
-        n_agents=env.n_agents,
-        centralized=False,
-        share_params=True,
-        depth=cfg.network.depth,
-        num_cells=cfg.network.num_cells,
-        activation_class=torch.nn.Tanh,
-    )
-    return TensorDictModule(net, in_keys=[(A, "observation")], out_keys=[(A, "state_value")])
-
-
-class _StateToAgents(torch.nn.Module):
+class StateToAgents(torch.nn.Module):
     """[..., state] -> [..., n_agents, state + n_agents]: the global state plus a one-hot of
     the aircraft, so a shared critic can tell the aircraft apart."""
 
@@ -110,27 +63,102 @@ class _StateToAgents(torch.nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         s = state.unsqueeze(-2).expand(*state.shape[:-1], self.n, state.shape[-1])
-        eye = self.eye.expand(*state.shape[:-1], self.n, self.n)
-        return torch.cat([s, eye], -1)
+        return torch.cat([s, self.eye.expand(*state.shape[:-1], self.n, self.n)], -1)
+
+
+def make_policy(actor: TensorDictModule, spec) -> ProbabilisticActor:
+    """PPO's stochastic policy around a :func:`~torchrl_maf.modules.make_actor` actor: its mlp
+    (shared weights, before the tanh) is the loc of a TanhNormal on [-1, 1], whose
+    deterministic action ``tanh(loc)`` is the actor's own output; the scale is learned and
+    state-independent."""
+    loc_scale = torch.nn.Sequential(
+        actor.module[0], AddStateIndependentNormalScale(1, scale_mapping="biased_softplus_1.0")
+    )
+    return ProbabilisticActor(
+        TensorDictModule(
+            loc_scale, in_keys=[(A, "observation")], out_keys=[(A, "loc"), (A, "scale")]
+        ),
+        in_keys=[(A, "loc"), (A, "scale")],
+        out_keys=[(A, "action")],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0},
+        return_log_prob=True,
+        spec=spec,
+    )
+
+
+def make_value(env: StormAirspaceEnv, cfg: DictConfig) -> TensorDictModule:
+    """MAPPO: V of each aircraft from the global state (and its one-hot); IPPO: from its own
+    observation. One shared MLP either way."""
+    mappo = cfg.variant == "mappo"
+    key = "state" if mappo else (A, "observation")
+    n_in = env.observation_spec[key].shape[-1] + (env.n_agents if mappo else 0)
+    mlp = MultiAgentMLP(
+        n_agent_inputs=n_in,
+        n_agent_outputs=1,
+        n_agents=env.n_agents,
+        centralized=False,
+        share_params=True,
+        depth=cfg.network.depth,
+        num_cells=cfg.network.num_cells,
+        activation_class=torch.nn.Tanh,
+    )
+    net = torch.nn.Sequential(StateToAgents(env.n_agents), mlp) if mappo else mlp
+    return TensorDictModule(net, in_keys=[key], out_keys=[(A, "state_value")])
+
+
+def env_config(cfg: DictConfig):
+    return make_config(preset=cfg.env.preset, **(OmegaConf.to_container(cfg.env.overrides) or {}))
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Fail before any work on a value that would break the run later."""
+    if cfg.variant not in ("mappo", "ippo"):
+        raise ValueError(f"variant={cfg.variant!r} is invalid: expected 'mappo' or 'ippo'")
+    if cfg.logger.backend not in LOGGER_BACKENDS:
+        raise ValueError(f"logger.backend={cfg.logger.backend!r}: allowed {list(LOGGER_BACKENDS)}")
+    for key in ("iterations", "env.n_envs", "eval.runs", "ppo.epochs", "ppo.minibatch_size"):
+        v = OmegaConf.select(cfg, key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
+    env_config(cfg)  # unknown or bad AirspaceConfig fields
 
 
 def run(cfg: DictConfig) -> dict:
-    if cfg.variant not in ("mappo", "ippo"):
-        raise ValueError(f"variant={cfg.variant!r} is invalid: expected 'mappo' or 'ippo'")
+    check_config(cfg)
+    with claim_run_dir(cfg.run_dir or None, base=Path("runs") / cfg.variant) as run_dir:
+        return _train(cfg, str(cfg.variant), run_dir)
+
+
+def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else new_run_dir(Path("runs") / str(cfg.variant))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    env = make_env(cfg, cfg.env.n_envs, cfg.seed)
-    policy = make_policy(env, cfg)
-    critic = make_critic(env, cfg, centralised=cfg.variant == "mappo")
+    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
+    print(f"run folder: {run_dir}")
+
+    # ---- env, policy (make_actor's network as the TanhNormal's loc), critic
+    ecfg = env_config(cfg)
+    env = StormAirspaceEnv(ecfg, num_envs=cfg.env.n_envs, seed=cfg.seed)
+    actor_kwargs = dict(
+        obs_dim=env.observation_spec[A, "observation"].shape[-1],
+        n_agents=env.n_agents,
+        share_params=True,
+        num_cells=cfg.network.num_cells,
+        depth=cfg.network.depth,
+    )
+    actor = make_actor(**actor_kwargs)  # tanh(mlp(obs)): the exported, deterministic policy
+    policy = make_policy(actor, env.full_action_spec_unbatched[A, "action"])
+    critic = make_value(env, cfg)
+    filt = make_filter("identity", config=ecfg)  # unconstrained: the exported policy has none
+
+    # ---- collector, buffer, loss (per-aircraft reward and done flags)
     p = cfg.ppo
     collector = Collector(
         env,
         policy,
         frames_per_batch=p.frames_per_batch,
         total_frames=p.frames_per_batch * cfg.iterations,
+        auto_register_policy_transforms=False,
     )
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(p.frames_per_batch),
@@ -144,7 +172,6 @@ def run(cfg: DictConfig) -> dict:
         entropy_coeff=p.entropy_coef,
         normalize_advantage=False,
     )
-    # per-aircraft reward and done flags: the aircraft's own episode ends when it finishes
     loss.set_keys(
         reward=(A, "reward"),
         action=(A, "action"),
@@ -155,55 +182,65 @@ def run(cfg: DictConfig) -> dict:
     )
     loss.make_value_estimator(ValueEstimators.GAE, gamma=p.gamma, lmbda=p.lmbda)
     optim = torch.optim.Adam(loss.parameters(), lr=p.lr)
-    log = []
-    t0 = time.time()
-    for it, batch in enumerate(collector):
+    logger = RunLogger(run_dir, exp_name=name, **OmegaConf.to_container(cfg.logger))
+    tracker = EpisodeTracker(cfg.env.n_envs)
+
+    # ---- the loop
+    t0, counters = time.time(), {"frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
+    for it, batch in enumerate(collector, start=1):
+        stats = tracker.update(batch)
         with torch.no_grad():
             loss.value_estimator(
                 batch,
                 params=loss.critic_network_params,
                 target_params=loss.target_critic_network_params,
             )
-        flat = batch.reshape(-1)
-        buffer.extend(flat)
-        for _ in range(p.epochs * (flat.numel() // p.minibatch_size)):
+        buffer.extend(batch.reshape(-1))
+        losses = []
+        for _ in range(p.epochs * max(1, batch.numel() // p.minibatch_size)):
             out = loss(buffer.sample())
             total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
             optim.zero_grad()
             total.backward()
             torch.nn.utils.clip_grad_norm_(loss.parameters(), p.max_grad_norm)
             optim.step()
+            losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
         collector.update_policy_weights_()
-        row = {
-            "iteration": it,
-            "frames": (it + 1) * p.frames_per_batch,
-            **batch_outcomes(batch),
-            "wall_s": time.time() - t0,
-        }
-        log.append(row)
+        counters["frames"] += batch.numel()
+        counters["episodes"] += stats["episodes_done"]
+        counters["updates"] += len(losses)
+        counters["wall_s"] = round(time.time() - t0, 2)
+        row = {"iteration": it, **counters, **{k: stats[k] for k in STATS}}
+        row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
+        logger.log(row, step=it)
         print(
-            f"it {it:4d}  reward {row['reward']:+.3f}  reached {row['reached']:.2f}  "
+            f"it {it:4d}  R {row['episode_reward']:+.2f}  reached {row['reached']:.2f}  "
             f"LOS {row['los']:.2f}  ({row['wall_s']:.0f} s)",
             flush=True,
         )
     collector.shutdown()
-    res = evaluate(
-        policy,
-        preset=cfg.env.preset,
-        config=OmegaConf.to_container(cfg.env.overrides, resolve=True) or None,
+
+    # ---- final evaluation of the deterministic policy (eval.json) and the policy file
+    final, res = final_evaluation(
+        TensorDictSequential(actor, filt),
+        config=ecfg,
         n_runs=cfg.eval.runs,
         seed=cfg.eval.seed,
-        method=f"policy:{cfg.variant}",
+        method=f"policy:{name}",
+        out_dir=run_dir,
     )
-    res.save(run_dir / "eval.json")
-    torch.save(
-        {"policy": policy.state_dict(), "config": OmegaConf.to_container(cfg)},
+    export_policy(
         run_dir / "policy.pt",
+        actor=actor,
+        actor_kwargs=actor_kwargs,
+        filter_name="identity",
+        filt=filt,
+        env_config=ecfg.to_dict(),
+        info={"algorithm": name, "eval": final, "eval_runs": cfg.eval.runs, **counters},
     )
-    (run_dir / "progress.json").write_text(__import__("json").dumps(log, indent=1))
     print(res.summary())
     print(f"run folder: {run_dir}")
-    return {"eval": res, "log": log, "run_dir": str(run_dir)}
+    return {"eval": res, "run_dir": str(run_dir)}
 
 
 @hydra.main(config_path=CONF, config_name="mappo", version_base=None)
@@ -223,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         config_dir=CONF,
         config_name="mappo",
         open_keys=("env.overrides",),  # AirspaceConfig fields, validated when the config is built
+        check=check_config,
     )
 
 

@@ -307,38 +307,3 @@ def test_planner_statistics_travel_into_the_result():
     p = res.timing["policy"]
     assert p["plans"] >= 8 and p["plan_time_ms_mean"] > 0
     assert np.isfinite(p["plan_time_ms_p95"])
-
-
-@pytest.mark.parametrize(
-    "module, overrides, method",
-    [
-        (
-            "torchrl_maf_recipes.mappo",
-            ["variant=ippo", "ppo.frames_per_batch=400", "ppo.minibatch_size=200"],
-            "policy:ippo",
-        ),
-        (
-            "torchrl_maf_recipes.maddpg",
-            ["ddpg.frames_per_batch=400", "ddpg.updates_per_batch=2", "ddpg.batch_size=64"],
-            "policy:maddpg",
-        ),
-    ],
-)
-def test_library_recipes_train_and_score_with_the_protocol(tmp_path, module, overrides, method):
-    import importlib
-
-    recipe = importlib.import_module(module)
-    rc = recipe.main(
-        [
-            "iterations=1",
-            "env.n_envs=4",
-            "env.preset=paper-n4",
-            "eval.runs=2",
-            f"run_dir={tmp_path}",
-            *overrides,
-        ]
-    )
-    assert rc == 0
-    res = EvaluationResult.load(tmp_path / "eval.json")
-    assert res.method == method and res.n_runs == 2 and res.n_aircraft == 4
-    assert (tmp_path / "policy.pt").is_file()

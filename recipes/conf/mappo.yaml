@@ -32,7 +32,13 @@ eval:
   runs: 100               # final evaluation: the paper's 100 runs
   seed: 1000
 
-run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>
+logger:
+  backend: csv            # csv | wandb | none (progress.csv is always written)
+  project: torchrl-maf
+  wandb_mode: offline
+
+run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>[-N]; a folder that
+                          # already holds a run is refused
 
 hydra:
   run:
