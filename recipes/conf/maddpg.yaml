@@ -1,8 +1,10 @@
-# recipes/maddpg.py: TorchRL's own MADDPG (centralised critic) / IDDPG-style independent
-# critics with DDPGLoss on StormAirspaceEnv, as a library baseline scored with the project's
-# evaluation protocol. Override on the command line, e.g.
-#   python -m torchrl_maf_recipes.maddpg critic=local env.preset=paper-n4 iterations=200
-critic: centralised       # centralised (MADDPG: every aircraft's obs and action) | local
+# torchrl-maf train-maddpg (recipes/maddpg.py): TorchRL's DDPGLoss with the main recipe's
+# actor and critics (MADDPG: centralised critic; critic=local: independent critics), a library
+# baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, eval.json and policy.pt (evaluate
+# it again with torchrl-maf evaluate --methods policy:RUN_DIR/policy.pt). Override, e.g.
+#   torchrl-maf train-maddpg critic=local env.preset=paper-n4 iterations=200
+critic: centralised       # centralised (own obs and action, global state, every aircraft's
+                          # action) | local (own obs and action)
 
 env:
   preset: paper-n8

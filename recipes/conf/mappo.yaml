@@ -1,7 +1,8 @@
-# recipes/mappo.py: TorchRL's own MAPPO / IPPO (ClipPPOLoss) on StormAirspaceEnv, as a
-# library baseline scored with the project's evaluation protocol. Override on the command
-# line, e.g.
-#   python -m torchrl_maf_recipes.mappo variant=ippo env.preset=paper-n4 iterations=200
+# torchrl-maf train-mappo (recipes/mappo.py): TorchRL's ClipPPOLoss (MAPPO / IPPO), a library
+# baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, eval.json and policy.pt (its
+# deterministic actor: evaluate it again with torchrl-maf evaluate --methods
+# policy:RUN_DIR/policy.pt). Override, e.g.
+#   torchrl-maf train-mappo variant=ippo env.preset=paper-n4 iterations=200
 variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
 
 env:
