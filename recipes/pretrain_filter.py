@@ -20,8 +20,8 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 from storm_airspace import AirspaceConfig
+from torchrl_maf_recipes._hydra import run_hydra
 
-from torchrl_maf.cli import run_hydra
 from torchrl_maf.filters import MAFNet, save_checkpoint
 from torchrl_maf.filters.data import DEFAULT_SETTINGS, StateSetting, sample_states
 from torchrl_maf.filters.pretrain import pretrain

@@ -28,9 +28,9 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate
+from torchrl_maf_recipes._hydra import run_hydra
 from tqdm import tqdm
 
-from torchrl_maf.cli import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.training import (
     EpisodeTracker,

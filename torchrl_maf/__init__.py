@@ -1,6 +1,14 @@
-"""torchrl-maf: safe multi-agent RL with the MAF-Net action filter, built on TorchRL."""
+"""torchrl-maf: safe multi-agent RL with the MAF-Net action filter, built on TorchRL.
 
-__version__ = "0.1.0"
+The package root is the bottom of the package's layers (docs/architecture.md, "Layers"): every
+subpackage imports it first, so it imports nothing of ours at module level. The two functions
+below are the one sanctioned exception, a documented front door to the shipped policies that
+imports ``torchrl_maf.training`` when called (tests/test_layering.py lists it by name).
+"""
+
+from torchrl_maf._version import __version__
+
+__all__ = ["__version__", "list_pretrained", "load_pretrained_policy"]
 
 
 def load_pretrained_policy(name: str, **kwargs):

@@ -1,7 +1,8 @@
 """``torchrl-maf bench train``: training throughput of the CPU default schedule.
 
-Measures, with the same parts the recipe wires (StormAirspaceEnv, Collector with actor, noise
-and filter, LazyTensorStorage buffer, DDPGLagrangianLoss with Adam and SoftUpdate):
+Measures, with the parts the recipe wires (the recipe's config composed for ``algorithm=NAME
+schedule=cpu``, the filter and algorithm of ``torchrl_maf.algorithms.make_algorithm``, a
+Collector and a LazyTensorStorage buffer):
 
 * collection: env frames per second (one frame = one scenario step, all aircraft);
 * updates: gradient steps per second at the schedule's batch size;
@@ -19,18 +20,15 @@ import time
 from pathlib import Path
 
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import SoftUpdate
 
 from torchrl_maf._text import ArgumentParser, plain
+from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.training.components import make_filter, make_loss, make_networks
-
-ACTION = ("agents", "action")
+from torchrl_maf.filters import make_filter
 
 
 def _conf_dir() -> str:
@@ -44,8 +42,11 @@ def _conf_dir() -> str:
     return str(Path(list(spec.submodule_search_locations)[0]) / "conf")
 
 
-def _conf(name: str):
-    return OmegaConf.load(f"{_conf_dir()}/{name}.yaml")
+def _train_config(algorithm: str):
+    """``torchrl-maf train algorithm=ALGORITHM schedule=cpu``'s composed config."""
+    store_configs()
+    with initialize_config_dir(config_dir=_conf_dir(), version_base=None):
+        return compose("train", overrides=[f"algorithm={algorithm}", "schedule=cpu"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,49 +67,36 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--repeats={args.repeats} and --updates={args.updates} must be >= 1")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    sched = _conf("schedule/cpu")
     try:
-        alg = OmegaConf.to_container(_conf(f"algorithm/{args.algorithm}"))
-    except FileNotFoundError:
-        p.error(f"--algorithm={args.algorithm!r}: no such algorithm config")
-    base = OmegaConf.load(f"{_conf_dir()}/train.yaml")
+        cfg = _train_config(args.algorithm)
+    except Exception as err:  # noqa: BLE001 - hydra's composition errors, as one line
+        p.error(f"--algorithm={args.algorithm!r}: {str(err).splitlines()[0]}")
+    sched = cfg.schedule
     n_envs = args.n_envs or sched.n_envs
     batch = args.batch_size or sched.batch_size
     env = StormAirspaceEnv(preset=args.preset, num_envs=n_envs, seed=0)
     steps = env.config.episode_steps
-    obs_dim = env.observation_spec["agents", "observation"].shape[-1]
-    state_dim = env.observation_spec["state"].shape[-1]
-    nets = make_networks(
-        alg,
-        obs_dim=obs_dim,
-        state_dim=state_dim,
-        n_agents=env.n_agents,
-        num_cells=base.network.num_cells,
-        depth=base.network.depth,
+    frames = n_envs * steps
+    f_opts = {k: v for k, v in cfg.filter.items() if k != "name"}
+    filt = make_filter(cfg.filter.name, config=env.config, **f_opts)
+    algo = make_algorithm(
+        OmegaConf.to_container(cfg.algorithm, resolve=True),
+        env=env,
+        filter=filt,
+        schedule=ScheduleConfig.from_schedule(sched, total_frames=frames * sched.iterations),
+        network=cfg.network,
+        cost_limit=float(cfg.cost_limit),
     )
-    filt = make_filter(alg["filter"], config=env.config)
-    noise = AdditiveGaussianModule(
-        spec=env.full_action_spec_unbatched[ACTION],
-        sigma_init=1.0,
-        sigma_end=0.03,
-        annealing_num_steps=10**6,
-        action_key=ACTION,
-    )
-    explore = TensorDictSequential(nets["actor"], noise, filt)
     collector = Collector(
         env,
-        explore,
-        frames_per_batch=n_envs * steps,
+        algo.exploration_policy,
+        frames_per_batch=frames,
         total_frames=-1,
         reset_at_each_iter=True,
         auto_register_policy_transforms=False,
     )
-    loss = make_loss(alg, nets, filt, gamma=0.95, cost_limit=0.01)
-    updater = SoftUpdate(loss, tau=0.01)
-    params = [p_ for p_ in loss.parameters() if p_.requires_grad]
-    opt = torch.optim.Adam(params, lr=1e-4)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=batch)
-    keep = list(loss.in_keys)
+    keep = list(algo.loss.in_keys)
 
     fps, ups = [], []
     it = iter(collector)
@@ -121,21 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         buffer.extend(flat.select(*keep, strict=False))
         t2 = time.perf_counter()
         for _ in range(args.updates):
-            out = loss(buffer.sample())
-            total = out["loss_actor"] + out["loss_value"]
-            if loss.use_cost:
-                total = total + out["loss_cost_value"]
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            opt.step()
-            updater.step()
+            algo.update(buffer.sample())
         t3 = time.perf_counter()
         if r:
             fps.append(data.numel() / (t1 - t0))
             ups.append(args.updates / (t3 - t2))
     collector.shutdown()
     f, u = statistics.median(fps), statistics.median(ups)
-    frames = n_envs * steps
     t_iter = frames / f + sched.updates_per_batch / u
     print(
         f"bench train: {args.algorithm} on {args.preset}, {n_envs} scenarios x {steps} steps "

@@ -33,6 +33,7 @@ from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs.utils import step_mdp
 
 import torchrl_maf
+from torchrl_maf._io import write_text_atomic
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.envs.storm_airspace_env import make_config
 
@@ -190,11 +191,8 @@ class EvaluationResult:
         return d
 
     def save(self, path: str | Path) -> Path:
-        """Write the result as JSON (parents created); returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
-        return path
+        """Write the result as JSON atomically (parents created); returns the path."""
+        return write_text_atomic(path, json.dumps(self.to_dict(), indent=1) + "\n")
 
     @classmethod
     def from_dict(cls, d: Any, *, where: str = "result") -> EvaluationResult:

@@ -22,7 +22,6 @@ The network (docs/filters.md has the full design and the reasons):
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,9 @@ from typing import Any
 import torch
 from storm_airspace import AirspaceConfig
 from torch import nn
+
+from torchrl_maf._io import write_atomic
+from torchrl_maf._version import __version__
 
 from .base import ActionFilter, FilterCore
 from .geometry import BinWindow, bin_window, window_size
@@ -327,10 +329,8 @@ class MAFNet(ActionFilter):
 def save_checkpoint(
     net: MAFNet, path: str | os.PathLike, *, extra: Mapping[str, Any] | None = None
 ) -> Path:
-    """Write ``net`` atomically (temporary file, then ``os.replace``) with its config, mask
+    """Write ``net`` atomically (:func:`torchrl_maf._io.write_atomic`) with its config, mask
     layout, architecture and format version."""
-    from torchrl_maf import __version__
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cfg = net.airspace_config
@@ -344,16 +344,7 @@ def save_checkpoint(
         "state_dict": {k: v.detach().cpu().clone() for k, v in net.module.state_dict().items()},
         "extra": dict(extra or {}),
     }
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(ck, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a checkpoint is meant to be shared
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+    return write_atomic(path, lambda f: torch.save(ck, f))
 
 
 def load_checkpoint(path: str | os.PathLike | None = None) -> dict:

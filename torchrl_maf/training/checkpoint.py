@@ -1,7 +1,8 @@
 """Training checkpoints and the run folders they live in: atomic writes, safe loading.
 
-Writes go to a temporary file in the same folder (``.NAME.XXXXXXXX.tmp``), are fsynced, then
-renamed over the target with ``os.replace``, which is atomic on POSIX and Windows when both
+Writes go through :mod:`torchrl_maf._io` (``write_text_atomic`` is re-exported from it): a
+temporary file in the same folder (``.NAME.XXXXXXXX.tmp``), fsynced, then renamed over the
+target with ``os.replace``, which is atomic on POSIX and Windows when both
 are on the same file system: a run killed mid-save leaves the previous file intact, and the
 next start of that run folder removes the temporary file (:func:`remove_stale_tmp`).
 
@@ -19,14 +20,15 @@ import itertools
 import os
 import random
 import re
-import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from datetime import datetime
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import torch
+
+from torchrl_maf._io import TMP_NAME, write_atomic, write_text_atomic
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -79,8 +81,8 @@ RESUME_OVERRIDABLE = (
 RUN_FILES = ("progress.csv", "checkpoint.pt", "policy.pt")
 #: files of a run folder written through :func:`save_checkpoint` / :func:`write_text_atomic`
 ATOMIC_FILES = ("checkpoint.pt", "policy.pt", "progress.csv", "config.yaml")
-# tempfile.mkstemp(prefix=".NAME.", suffix=".tmp"): 8 characters of this alphabet between them
-_TMP = re.compile(r"\.(?P<target>.+)\.[a-z0-9_]{8}\.tmp")
+# the temporary files of torchrl_maf._io's atomic writes
+_TMP = TMP_NAME
 _SAFE_LEAVES = (torch.Tensor, torch.nn.Parameter, str, int, float, bool, type(None))
 _KNOWN_FORMATS = {  # what a foreign file is, for the error message
     1: "a policy file (torchrl_maf.training.load_policy reads it)",
@@ -88,33 +90,9 @@ _KNOWN_FORMATS = {  # what a foreign file is, for the error message
 }
 
 
-def _atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)  # mkstemp makes 0600 files; keep the usual permissions
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
     """Save ``state`` (anything ``torch.save`` takes) atomically to ``path``."""
-    return _atomic_write(Path(path), lambda f: torch.save(state, f))
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically (a kill leaves the old file or the new one)."""
-    return _atomic_write(Path(path), lambda f: f.write(text.encode()))
+    return write_atomic(path, lambda f: torch.save(state, f))
 
 
 def _unsafe_entry(obj: Any, where: str = "") -> tuple[str, str] | None:
