@@ -212,20 +212,19 @@ def test_straight_to_exit_turns_toward_the_exit():
 
 
 def test_summarize_partitions_outcomes():
-    m = {
-        "outcome": np.array([[1, 1, 2, 3], [1, 4, 5, 2]]),
-        "flown_nm": np.array([[100.0, 120, 5, 5], [95, 5, 5, 5]]),
-        "straight_nm": np.full((2, 4), 100.0),
-        "heading_changes": np.array([[0, 2, 0, 0], [4, 0, 0, 0]]),
-        "remaining_nm": np.array([[0.0, 0, 0, 0], [5, 0, 0, 0]]),
-    }
-    s = demo.summarize(m)
-    rates = {k: v["rate"] for k, v in s["rates"].items()}
-    assert rates == {"reached": 3 / 8, "aircraft_los": 2 / 8, "storm_los": 1 / 8,
-                     "left_airspace": 1 / 8, "timeout": 1 / 8}  # fmt: skip
-    assert sum(rates.values()) == pytest.approx(1.0)
-    np.testing.assert_allclose(s["distance_ratio"]["mean"], (1.0 + 1.2 + 1.0) / 3)
-    assert s["distance_ratio"]["n"] == 3
+    from torchrl_maf.evaluation import evaluate
+    from torchrl_maf.planners import StraightLinePolicy
+
+    res = evaluate(lambda env: StraightLinePolicy(config=env.config), preset="paper-n4",
+                   n_runs=3, seed=2)  # fmt: skip
+    s = demo.summarize(res)
+    assert set(s["rates"]) == {"reached", "aircraft_los", "storm_los", "left_airspace", "timeout"}
+    assert {k: v["count"] for k, v in s["rates"].items()} == res.counts
+    assert sum(v["rate"] for v in s["rates"].values()) == pytest.approx(1.0)
+    # the protocol's distance ratio and Wilson interval, not copies of their own
+    assert s["distance_ratio"] == res.distance_ratio and s["still_flying"] == 0
+    assert s["rates"]["reached"]["ci95"] == [res.rates["reached"]["ci_low"],
+                                             res.rates["reached"]["ci_high"]]  # fmt: skip
     lo, hi = demo.wilson_interval(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-3)
 

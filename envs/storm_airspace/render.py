@@ -141,6 +141,103 @@ class Recording:
         """[T, N, 2] aircraft positions of every frame (NM)."""
         return np.stack(self.pos)
 
+    def to_dict(self) -> dict:
+        """The recording as plain lists (JSON-ready), the format evaluation results store in
+        ``extra["trajectories"]``: positions are NaN while an aircraft is not flying, and
+        positions and storm centres are rounded to 0.01 NM."""
+        pos = self.positions()
+        pos = np.where(np.stack(self.active)[..., None], pos, np.nan)
+        return {
+            "t": list(self.t),
+            "pos": np.round(pos, 2).tolist(),
+            "storm_center": np.round(np.stack(self.storm_center), 2).tolist(),
+            "hdg": np.round(np.stack(self.hdg), 4).tolist(),
+            "storm_a": self.storm_a.tolist(),
+            "storm_b": self.storm_b.tolist(),
+            "storm_angle_rad": self.storm_angle.tolist(),
+            "storm_velocity": self.storm_velocity.tolist(),
+            "entry": self.entry.tolist(),
+            "exit": self.exit.tolist(),
+            "entry_step": self.entry_step.tolist(),
+            "outcome": self.final_outcome.tolist(),
+            "events": [[e.step, e.aircraft, e.kind, *e.pos] for e in self.events],
+            "size_nm": list(self.size_nm),
+            "separation_nm": self.separation_nm,
+            "storm_buffer_nm": self.storm_buffer_nm,
+            "exit_radius_nm": self.exit_radius_nm,
+            "dt_s": self.dt_s,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, *, size_nm=None, exit_radius_nm: float = 0.0, dt_s: float = 60.0):
+        """Rebuild a recording from :meth:`to_dict`'s format, for drawing.
+
+        Files written before the format held ``t``, ``entry_step``, ``events`` and the config
+        distances load too: those are rebuilt from the positions (an aircraft flies while its
+        position is finite; its outcome is set in the frame after its last flying one) and
+        from the keyword arguments.
+        """
+        pos = np.array(d["pos"], dtype=float)  # None (JSON for NaN) -> nan
+        T, N = pos.shape[:2]
+        flying = np.isfinite(pos[..., 0])
+        final = np.asarray(d.get("outcome", [int(Outcome.REACHED)] * N), np.int64)
+        last = np.where(flying.any(0), T - 1 - np.argmax(flying[::-1], 0), -1)
+        frames = np.arange(T)[:, None]
+        outcome = np.where((frames > last) & (last >= 0), final, int(Outcome.FLYING))
+        sc = np.array(d["storm_center"], dtype=float).reshape(T, -1, 2)
+        t = list(d.get("t", range(T)))
+        if "storm_velocity" in d:
+            vel = np.array(d["storm_velocity"], dtype=float).reshape(-1, 2)
+        else:
+            vel = (sc[-1] - sc[0]) / max(t[-1] - t[0], 1)
+        if "entry_step" in d:
+            entry_step = np.asarray(d["entry_step"], np.int64)
+        else:
+            entry_step = np.asarray([t[int(np.argmax(flying[:, i]))] for i in range(N)])
+        if "events" in d:
+            events = [LOSEvent(int(s), int(i), int(k), (x, y)) for s, i, k, x, y in d["events"]]
+        else:
+            # the LOS aircraft, at their last flying position (older files kept no events)
+            events = [
+                LOSEvent(t[min(last[i] + 1, T - 1)], i, int(final[i]), tuple(pos[last[i], i]))
+                for i in range(N)
+                if Outcome(int(final[i])).is_los and last[i] >= 0
+            ]
+        entry = np.array(d["entry"], dtype=float)
+        if size_nm is None:
+            size_nm = d.get("size_nm") or np.nanmax(np.concatenate([entry, pos.reshape(-1, 2)]), 0)
+        # hold each aircraft at its entry before it flies and at its last position after
+        held = pos.copy()
+        for i in range(N):
+            ok = np.flatnonzero(flying[:, i])
+            if ok.size:
+                held[: ok[0], i] = entry[i]
+                held[ok[-1] + 1 :, i] = pos[ok[-1], i]
+            else:
+                held[:, i] = entry[i]
+        hdg = np.array(d["hdg"], dtype=float) if "hdg" in d else np.zeros((T, N))
+        return cls(
+            size_nm=tuple(float(v) for v in size_nm),
+            entry=entry,
+            exit=np.array(d["exit"], dtype=float),
+            entry_step=entry_step,
+            storm_a=np.array(d["storm_a"], dtype=float),
+            storm_b=np.array(d["storm_b"], dtype=float),
+            storm_angle=np.array(d["storm_angle_rad"], dtype=float),
+            storm_velocity=vel,
+            separation_nm=float(d.get("separation_nm", 5.0)),
+            storm_buffer_nm=float(d.get("storm_buffer_nm", 5.0)),
+            exit_radius_nm=float(d.get("exit_radius_nm", exit_radius_nm)),
+            dt_s=float(d.get("dt_s", dt_s)),
+            t=t,
+            pos=list(held),
+            hdg=list(hdg),
+            active=list(flying),
+            outcome=list(outcome),
+            storm_center=list(sc),
+            events=sorted(events, key=lambda e: e.step),
+        )
+
     def outcome_counts(self) -> dict[str, int]:
         """Number of aircraft per outcome name at the last frame."""
         counts = np.bincount(self.final_outcome, minlength=len(OUTCOMES))

@@ -5,7 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from storm_airspace import FINAL_OUTCOMES, Outcome
+from storm_airspace.render import Recording
+from storm_airspace.render import plot_trajectories as plot_trajectories_of
 
+from .labels import PAPER_PRESETS, family, method_label, sweeps
+from .labels import method_order as _order
 from .protocol import EvaluationResult
 
 __all__ = ["draw_figures", "plot_bars_by_n", "plot_sigma_sweep", "plot_trajectories"]
@@ -45,7 +50,6 @@ def bar_value(percent: float) -> str:
 
 def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
     """One panel per number of aircraft; per method the three rates with 95 % intervals."""
-    from .report import _order, method_label
 
     plt = _plt()
     ns = sorted({r.n_aircraft for r in results})
@@ -129,83 +133,24 @@ def plot_sigma_sweep(rows: list[EvaluationResult], path: Path, title: str) -> Pa
     return path
 
 
-def _draw_run(ax, tr: dict, label: str) -> None:
-    from matplotlib.patches import Ellipse
-
-    pos = np.array(tr["pos"], dtype=float)  # [T, N, 2], NaN when not flying
-    sc = np.array(tr["storm_center"], dtype=float)  # [T, S, 2]
-    a, b = np.array(tr["storm_a"]), np.array(tr["storm_b"])
-    ang = np.degrees(np.array(tr["storm_angle_rad"]))
-    buf = tr.get("storm_buffer_nm", 5.0)
-    T = pos.shape[0]
-    # storms: faint outlines through time, the last one solid, an arrow for the motion
-    times = sorted(set(np.linspace(0, T - 1, 6).astype(int).tolist()))
-    for k in range(sc.shape[1]):
-        for j, t in enumerate(times):
-            alpha = 0.12 + 0.5 * j / max(len(times) - 1, 1)
-            # matplotlib's angle is counter-clockwise from +x; a compass bearing of the major
-            # axis is clockwise from north: angle = 90 - bearing
-            ax.add_patch(
-                Ellipse(
-                    sc[t, k],
-                    2 * a[k],
-                    2 * b[k],
-                    angle=90 - ang[k],
-                    color="#7f7f7f",
-                    alpha=alpha * 0.6,
-                    lw=0,
-                )
-            )
-        t = times[-1]
-        ax.add_patch(
-            Ellipse(
-                sc[t, k],
-                2 * (a[k] + buf),
-                2 * (b[k] + buf),
-                angle=90 - ang[k],
-                fill=False,
-                ls="--",
-                lw=0.6,
-                color="#555555",
-            )
-        )
-        ax.annotate(
-            "",
-            xy=sc[-1, k],
-            xytext=sc[0, k],
-            arrowprops={"arrowstyle": "->", "color": "#444444", "lw": 0.8},
-        )
-    colours = __import__("matplotlib").colormaps["tab10"]
-    outcome = tr.get("outcome", [1] * pos.shape[1])
-    entry, exit_ = np.array(tr["entry"]), np.array(tr["exit"])
-    for i in range(pos.shape[1]):
-        c = colours(i % 10)
-        ax.plot(pos[:, i, 0], pos[:, i, 1], "-", color=c, lw=1.3)
-        ax.plot(*entry[i], marker="^", color=c, ms=6)
-        ax.plot(*exit_[i], marker="*", color=c, ms=9)
-        ok = np.flatnonzero(np.isfinite(pos[:, i, 0]))
-        if ok.size and outcome[i] in (2, 3, 4, 5):
-            end = pos[ok[-1], i]
-            ax.plot(
-                *end,
-                marker="X",
-                color="k" if outcome[i] == 2 else "#9467bd",
-                ms=8,
-                mec="white",
-                mew=0.6,
-            )
-    names = {1: "reached", 2: "aircraft LOS", 3: "storm LOS", 4: "left", 5: "timeout"}
-    counts = {names[o]: int(np.sum(np.array(outcome) == o)) for o in names}
-    summary = ", ".join(f"{v} {k}" for k, v in counts.items() if v)
-    ax.set_title(f"{label}\n{summary}", fontsize=9)
+def _draw_run(ax, tr: dict, label: str, config: dict) -> None:
+    """One recorded run, drawn by the simulator's trajectory plotter (the demo's figure)."""
+    rec = Recording.from_dict(
+        tr,
+        size_nm=config.get("size_nm"),
+        exit_radius_nm=float(config.get("exit_radius_nm", 0.0)),
+        dt_s=float(config.get("dt_s", 60.0)),
+    )
+    counts = rec.outcome_counts()
+    summary = ", ".join(f"{counts[o.key]} {o.label}" for o in FINAL_OUTCOMES if counts[o.key])
+    plot_trajectories_of(rec, ax, title=f"{label}\n{summary}", legend=False)
+    ax.title.set_fontsize(9)
 
 
 def plot_trajectories(
     results: list[EvaluationResult], path: Path, title: str, run: str = "0"
 ) -> Path | None:
     """One panel per method: the tracks of one recorded run, storms over time."""
-    from .report import _order, method_label
-
     plt = _plt()
     rows = [
         r
@@ -220,21 +165,11 @@ def plot_trajectories(
     for ax in axes.flat[len(rows) :]:
         ax.axis("off")
     for ax, r in zip(axes.flat, rows, strict=False):
-        w, h = r.config["size_nm"]
-        _draw_run(ax, r.extra["trajectories"][run], method_label(r.method))
-        pad = 0.03 * max(w, h)  # entries and exits sit on the boundary
-        ax.set_xlim(-pad, w + pad)
-        ax.set_ylim(-pad, h + pad)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x east (NM)", fontsize=8)
-        ax.set_ylabel("y north (NM)", fontsize=8)
+        _draw_run(ax, r.extra["trajectories"][run], method_label(r.method), r.config)
         ax.tick_params(labelsize=7)
-        ax.add_patch(
-            __import__("matplotlib").patches.Rectangle((0, 0), w, h, fill=False, lw=0.8, color="k")
-        )
     fig.suptitle(
-        title + "  (▲ entry, ★ exit, ✕ end of a failed flight; storms fade from "
-        "start to end, dashed: buffer at the end)",
+        title + "  (▲ entry, ★ exit, ✕ aircraft LOS, ◆ storm LOS, ■ left, ○ timeout; "
+        "storms fade from start to end, dashed: buffer at the end)",
         fontsize=9,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.96))
@@ -246,7 +181,6 @@ def plot_trajectories(
 def _pick_run(rows: list[EvaluationResult]) -> str | None:
     """Of the runs every method recorded, the one where the first method (in table order)
     has the most failed flights: a scenario where avoidance matters. Ties: the lowest."""
-    from .report import _order
 
     rows = sorted(rows, key=lambda r: _order(r.method))
     runs = set.intersection(*(set(r.extra.get("trajectories", {})) for r in rows))
@@ -255,7 +189,7 @@ def _pick_run(rows: list[EvaluationResult]) -> str | None:
 
     def failures(run: str) -> tuple:
         outcome = rows[0].extra["trajectories"][run]["outcome"]
-        return (sum(o != 1 for o in outcome), -int(run))
+        return (sum(o != Outcome.REACHED for o in outcome), -int(run))
 
     return max(runs, key=failures)
 
@@ -264,11 +198,10 @@ def draw_figures(
     results: list[EvaluationResult], out: Path, trajectory_preset: str | None = None
 ) -> list[tuple[str, Path]]:
     """Every figure the results allow; returns ``(caption, path)`` pairs."""
-    from .report import _PAPER_PRESETS, _sweeps, family, method_label
 
     out.mkdir(parents=True, exist_ok=True)
     figs = []
-    t2 = [r for r in results if r.preset in _PAPER_PRESETS and r.sigma == 0]
+    t2 = [r for r in results if r.preset in PAPER_PRESETS and r.sigma == 0]
     families = sorted({family(r) for r in t2})
     for fam in families:  # one figure per scenario family: their numbers do not compare
         name = "bars_by_n.png" if len(families) == 1 else f"bars_by_n__{fam}.png"
@@ -279,7 +212,7 @@ def draw_figures(
                 plot_bars_by_n([r for r in t2 if family(r) == fam], out / name),
             )
         )
-    for (method, setting), rows in _sweeps(results).items():
+    for (method, setting), rows in sweeps(results).items():
         name = f"sigma_sweep__{method.replace(':', '-')}__{setting}.png"
         title = f"{method_label(method)} on {setting}: position noise sweep"
         figs.append((title, plot_sigma_sweep(rows, out / name, title)))
@@ -290,7 +223,7 @@ def draw_figures(
         # the setting flown by the most methods (ties: the most aircraft)
         def score(p):
             n_methods = len({r.method for r in results if r.preset == p and r.sigma == 0})
-            return n_methods, _PAPER_PRESETS.get(p, 0)
+            return n_methods, PAPER_PRESETS.get(p, 0)
 
         trajectory_preset = max(presets, key=score)
     if trajectory_preset is not None:

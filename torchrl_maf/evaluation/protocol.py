@@ -27,12 +27,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig, as_scenario
+from storm_airspace import FINAL_OUTCOMES, AirspaceConfig, Outcome, as_scenario
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs.utils import step_mdp
 
 import torchrl_maf
+from torchrl_maf import keys
 from torchrl_maf._io import write_text_atomic
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.envs.storm_airspace_env import make_config
@@ -42,19 +43,17 @@ __all__ = [
     "EvaluationResult",
     "wilson_interval",
     "episode_outcomes",
+    "distance_ratios",
+    "fly",
+    "Flight",
     "OUTCOME_KEYS",
     "EPISODE_KEYS",
     "FORMAT",
 ]
 
-#: outcome key -> simulator outcome code; the keys partition the aircraft-runs
-OUTCOME_KEYS: dict[str, int] = {
-    "reached": 1,
-    "aircraft_los": 2,
-    "storm_los": 3,
-    "left_airspace": 4,
-    "timeout": 5,
-}
+#: outcome key -> simulator outcome code (``storm_airspace.Outcome``, every one but FLYING);
+#: the keys partition the aircraft-runs and are the keys result files store
+OUTCOME_KEYS: dict[str, int] = {o.key: int(o) for o in FINAL_OUTCOMES}
 #: per-episode outcome key -> what a run must show; the paper never says whether its rates
 #: count aircraft or episodes, so results carry both
 EPISODE_KEYS: dict[str, str] = {
@@ -126,6 +125,8 @@ class EvaluationResult:
             radius, i.e. what a straight flight needs) over the reached aircraft,
             ``{"mean", "sd", "n"}``.
         heading_changes: heading changes of at least 1 deg per aircraft, ``{"mean", "sd"}``.
+        reward: the return of a run (the per-step reward averaged over its aircraft, summed
+            over the steps), ``{"mean", "sd"}`` over the runs; empty in older files.
         steps: steps until every scenario was done.
         timing: decision time per aircraft and step (``decision_ms_mean``,
             ``decision_ms_p95``), wall time, and the policy's own statistics (e.g. FMT*'s
@@ -150,6 +151,7 @@ class EvaluationResult:
     steps: int = 0
     episode_counts: dict = field(default_factory=dict)
     episode_rates: dict = field(default_factory=dict)
+    reward: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -182,6 +184,7 @@ class EvaluationResult:
             "episode_rates": _jsonable(self.episode_rates),
             "distance_ratio": _jsonable(self.distance_ratio),
             "heading_changes": _jsonable(self.heading_changes),
+            "reward": _jsonable(self.reward),
             "timing": _jsonable(self.timing),
             "version": self.version,
             "extra": _jsonable(self.extra),
@@ -263,6 +266,7 @@ class EvaluationResult:
             episode_rates=dict(d.get("episode_rates") or {}),
             distance_ratio=dict(d["distance_ratio"]),
             heading_changes=dict(d["heading_changes"]),
+            reward=dict(d.get("reward") or {}),
             timing=dict(d["timing"]),
             version=str(d["version"]),
             extra=dict(d.get("extra") or {}),
@@ -449,6 +453,7 @@ def evaluate(
     method: str | None = None,
     record_runs: tuple[int, ...] = (0,),
     device: str | torch.device = "cpu",
+    env: StormAirspaceEnv | None = None,
 ) -> EvaluationResult:
     """Score a policy over ``n_runs`` scenarios with the paper's per-aircraft protocol.
 
@@ -469,6 +474,10 @@ def evaluate(
         record_runs: runs whose trajectories are stored in ``result.extra["trajectories"]``
             (for the report's trajectory plots); ``()`` for none.
         device: torch device of the env's tensors.
+        env: fly the scenarios of this env instead, as its own random stream draws them on
+            its next reset (its ``num_envs`` runs; ``n_runs``, ``seed``, ``sigma``,
+            ``max_batch`` and ``device`` are not used, ``scenario``, ``preset`` and
+            ``config`` must be None). Training's periodic evaluation uses it.
 
     Returns:
         The :class:`EvaluationResult`.
@@ -493,16 +502,26 @@ def evaluate(
             f"evaluate policy={policy!r} is invalid: expected a TensorDictModule, "
             "a callable on a TensorDict, or a factory policy(env)"
         )
-    sc = as_scenario(scenario)
-    overrides = {} if sigma is None else {"sigma": float(sigma)}
-    cfg = make_config(config, preset=preset, **overrides)
-    if sc is not None:
-        cfg = sc.config(cfg)
+    if env is not None:
+        if not isinstance(env, StormAirspaceEnv):
+            raise ValueError(f"evaluate env={env!r} is invalid: expected a StormAirspaceEnv")
+        given = {"scenario": scenario, "preset": preset, "config": config}
+        clash = [k for k, v in given.items() if v is not None]
+        if clash:
+            raise ValueError(f"evaluate: env= flies the env's own scenarios; drop {clash}")
+        sc, cfg, n_runs = None, env.config, env.num_envs
+    else:
+        sc = as_scenario(scenario)
+        overrides = {} if sigma is None else {"sigma": float(sigma)}
+        cfg = make_config(config, preset=preset, **overrides)
+        if sc is not None:
+            cfg = sc.config(cfg)
     record = sorted({int(r) for r in record_runs if 0 <= int(r) < n_runs})
     factory = _is_factory(policy)
-    chunk = n_runs if max_batch is None else min(max_batch, n_runs)
+    chunk = n_runs if max_batch is None or env is not None else min(max_batch, n_runs)
     scen_rng = np.random.default_rng(int(seed))
     metrics: list[dict] = []
+    returns: list[torch.Tensor] = []
     decision_ms: list[float] = []
     trajectories: dict[str, dict] = {}
     steps_max = 0
@@ -510,43 +529,34 @@ def evaluate(
     tic = time.perf_counter()
     for start in range(0, n_runs, chunk):
         b = min(chunk, n_runs - start)
-        env = StormAirspaceEnv(cfg, num_envs=b, scenario=sc, device=device)
-        # scenarios from the one stream of this seed, noise from a stream of this chunk
-        env.sim.rng = scen_rng
-        td = env.reset()
-        env.sim.rng = np.random.default_rng([int(seed), start])
-        pol = policy(env) if factory else policy
+        if env is None:
+            e = StormAirspaceEnv(cfg, num_envs=b, scenario=sc, device=device)
+            # scenarios from the one stream of this seed, noise from a stream of this chunk
+            e.rng = scen_rng
+            td = e.reset()
+            e.rng = np.random.default_rng([int(seed), start])
+        else:
+            e = env
+            td = e.reset()
+        pol = policy(e) if factory else policy
         if hasattr(pol, "reset_stats"):
             pol.reset_stats()
-        rec = [r - start for r in record if start <= r < start + b]
-        traj = {r: [] for r in rec}
-        with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-            steps = 0
-            while True:
-                for r in rec:
-                    traj[r].append(_snapshot(env, r))
-                if bool(td["done"].all()):
-                    break
-                n_dec = int(td["agents", "active"].sum())
-                t0 = time.perf_counter()
-                out = pol(td)
-                dt = time.perf_counter() - t0
-                if isinstance(out, TensorDictBase):
-                    td = out
-                if n_dec:
-                    decision_ms.append(1e3 * dt / n_dec)
-                td = step_mdp(env.step(td))
-                steps += 1
-                if steps > cfg.episode_steps + 1:  # pragma: no cover - the sim caps episodes
-                    raise RuntimeError("evaluation did not terminate within the step cap")
-        steps_max = max(steps_max, steps)
-        metrics.append(env.sim.metrics())
-        for r in rec:
-            trajectories[str(start + r)] = _trajectory(env, r, traj[r])
+        recorders = {r: e.recorder(r - start) for r in record if start <= r < start + b}
+        flight = fly(pol, e, td, recorders=list(recorders.values()), decision_ms=decision_ms)
+        steps_max = max(steps_max, flight.steps)
+        returns.append(flight.returns)
+        metrics.append(e.metrics())
+        for r, recorder in recorders.items():
+            trajectories[str(r)] = recorder.recording.to_dict()
         if hasattr(pol, "evaluation_stats"):
             stats = _merge_stats(stats, pol.evaluation_stats())
     wall = time.perf_counter() - tic
     m = {k: np.concatenate([x[k] for x in metrics]) for k in metrics[0]}
+    ret = torch.cat(returns)
+    m["reward"] = {
+        "mean": float(ret.mean()),
+        "sd": float(ret.std()) if ret.numel() > 1 else 0.0,
+    }
     return _result(
         m,
         cfg=cfg,
@@ -603,32 +613,86 @@ def _merge_stats(old: dict | None, new: dict) -> dict:
     return out
 
 
-def _snapshot(env: StormAirspaceEnv, r: int) -> dict:
-    sim = env.sim
-    return {
-        "pos": sim.pos[r].copy(),
-        "active": sim.active[r].copy(),
-        "storm_center": sim.storm_center[r].copy(),
-    }
+@dataclass
+class Flight:
+    """What :func:`fly` saw: steps taken and the return of each run ([E], float32: the
+    per-step reward averaged over the run's aircraft, summed over the steps)."""
+
+    steps: int
+    returns: torch.Tensor
 
 
-def _trajectory(env: StormAirspaceEnv, r: int, snaps: list[dict]) -> dict:
-    sim = env.sim
-    pos = np.stack([s["pos"] for s in snaps])  # [T, N, 2]
-    active = np.stack([s["active"] for s in snaps])
-    pos = np.where(active[..., None], pos, np.nan)
-    return {
-        "pos": np.round(pos, 2).tolist(),
-        "storm_center": np.round(np.stack([s["storm_center"] for s in snaps]), 2).tolist(),
-        "storm_a": sim.s_a[r].tolist(),
-        "storm_b": sim.s_b[r].tolist(),
-        "storm_angle_rad": sim.s_ang[r].tolist(),
-        "entry": sim.entry[r].tolist(),
-        "exit": sim.exit[r].tolist(),
-        "outcome": sim.outcome[r].tolist(),
-        "separation_nm": sim.cfg.separation_nm,
-        "storm_buffer_nm": sim.cfg.storm_buffer_nm,
-    }
+def fly(
+    policy: Any,
+    env: StormAirspaceEnv,
+    td: TensorDictBase | None = None,
+    *,
+    max_steps: int | None = None,
+    recorders: list | tuple = (),
+    decision_ms: list[float] | None = None,
+) -> Flight:
+    """The one rollout loop: step every scenario of ``env`` with ``policy`` until every
+    aircraft has an outcome (or ``max_steps``), deterministically and without gradients.
+
+    No reset in between, so a finished scenario waits for the others (TorchRL's
+    ``env.rollout`` would reset it). ``td`` is the reset TensorDict (``env.reset()`` if
+    None); each recorder (``env.recorder(i)``) is called after the reset and every step;
+    ``decision_ms`` collects the policy's time per deciding aircraft of each step.
+
+    Example:
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> from torchrl_maf.planners import StraightLinePolicy
+        >>> env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
+        >>> flight = fly(StraightLinePolicy(config=env.config), env)
+        >>> env.all_done, flight.returns.shape
+        (True, torch.Size([2]))
+    """
+    if td is None:
+        td = env.reset()
+    cap = env.config.episode_steps + 1 if max_steps is None else max_steps
+    ret = torch.zeros(env.num_envs)
+    steps = 0
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        while True:
+            for rec in recorders:
+                rec()
+            if bool(td[keys.DONE].all()) or steps >= cap:
+                break
+            n_dec = int(td[keys.ACTIVE].sum())
+            t0 = time.perf_counter()
+            out = policy(td)
+            dt = time.perf_counter() - t0
+            if isinstance(out, TensorDictBase):
+                td = out
+            if n_dec and decision_ms is not None:
+                decision_ms.append(1e3 * dt / n_dec)
+            td = env.step(td)
+            ret += td.get(("next", *keys.REWARD)).squeeze(-1).mean(-1).cpu()
+            td = step_mdp(td)
+            steps += 1
+    if max_steps is None and not env.all_done:  # pragma: no cover - the sim caps episodes
+        raise RuntimeError("evaluation did not terminate within the step cap")
+    return Flight(steps=steps, returns=ret)
+
+
+def distance_ratios(metrics: Mapping[str, np.ndarray], config: AirspaceConfig) -> np.ndarray:
+    """Flown / needed distance of every aircraft that reached its exit (the paper's distance
+    ratio; 1 is a straight flight), from per-aircraft ``metrics`` (``env.metrics()``).
+
+    The simulator takes an aircraft out within ``exit_radius_nm`` of its exit, so the
+    distance a straight flight needs is the straight entry-to-exit distance minus that
+    radius. The published tables use this definition.
+
+    Example:
+        >>> from storm_airspace import AirspaceConfig
+        >>> m = {"outcome": np.array([[1, 2]]), "flown_nm": np.array([[95.0, 10.0]]),
+        ...      "straight_nm": np.array([[100.0, 100.0]])}
+        >>> distance_ratios(m, AirspaceConfig(exit_radius_nm=5.0)).tolist()
+        [1.0]
+    """
+    reached = np.asarray(metrics["outcome"]).reshape(-1) == Outcome.REACHED
+    need = np.maximum(np.asarray(metrics["straight_nm"]).reshape(-1) - config.exit_radius_nm, 1e-9)
+    return (np.asarray(metrics["flown_nm"]).reshape(-1) / need)[reached]
 
 
 def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
@@ -641,10 +705,10 @@ def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
     o = np.asarray(outcome)
     if o.ndim != 2:
         raise ValueError(f"outcome of shape {o.shape} is invalid: expected [runs, aircraft]")
-    ac = (o == OUTCOME_KEYS["aircraft_los"]).any(-1)
-    st = (o == OUTCOME_KEYS["storm_los"]).any(-1)
+    ac = (o == Outcome.AIRCRAFT_LOS).any(-1)
+    st = (o == Outcome.STORM_LOS).any(-1)
     return {
-        "all_reached": int((o == OUTCOME_KEYS["reached"]).all(-1).sum()),
+        "all_reached": int((o == Outcome.REACHED).all(-1).sum()),
         "any_aircraft_los": int(ac.sum()),
         "any_storm_los": int(st.sum()),
         "any_los": int((ac | st).sum()),
@@ -655,7 +719,7 @@ def _result(
     m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall, stats, trajectories
 ) -> EvaluationResult:
     outcome = m["outcome"].reshape(-1)
-    if (outcome == 0).any():  # pragma: no cover - the step cap ends every aircraft
+    if (outcome == Outcome.FLYING).any():  # pragma: no cover - the step cap ends every aircraft
         raise RuntimeError("some aircraft have no outcome at the end of the evaluation")
     n = int(outcome.size)
     counts = {k: int((outcome == code).sum()) for k, code in OUTCOME_KEYS.items()}
@@ -671,11 +735,7 @@ def _result(
     for k, c in episode_counts.items():
         lo, hi = wilson_interval(c, n_runs)
         episode_rates[k] = {"rate": c / n_runs, "ci_low": lo, "ci_high": hi}
-    reached = outcome == OUTCOME_KEYS["reached"]
-    # the simulator takes an aircraft out within exit_radius_nm of its exit, so the distance
-    # a straight flight needs is the straight distance minus that radius (ratio 1 = straight)
-    need = np.maximum(m["straight_nm"].reshape(-1) - cfg.exit_radius_nm, 1e-9)
-    ratio = (m["flown_nm"].reshape(-1) / need)[reached]
+    ratio = distance_ratios(m, cfg)
     hc = m["heading_changes"].reshape(-1).astype(np.float64)
     timing = {
         "decision_ms_mean": float(decision_ms.mean()) if decision_ms.size else 0.0,
@@ -706,6 +766,7 @@ def _result(
             "n": int(ratio.size),
         },
         heading_changes={"mean": float(hc.mean()), "sd": float(hc.std(ddof=1)) if n > 1 else 0.0},
+        reward=m.get("reward", {}),
         timing=timing,
         version=torchrl_maf.__version__,
         extra={"trajectories": trajectories} if trajectories else {},

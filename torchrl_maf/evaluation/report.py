@@ -13,55 +13,21 @@ default): grouped bars per N, each sigma sweep, and the trajectories of one run 
 from __future__ import annotations
 
 import sys
-from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from storm_airspace import config_family
-
 from torchrl_maf._text import ArgumentParser, plain
 
+from .labels import PAPER_PRESETS as _PAPER_PRESETS
+from .labels import family, method_key, method_label
+from .labels import method_order as _order
+from .labels import sweeps as _sweeps
 from .paper import ABLATION, PAPER_METHOD, TABLE2, TABLE3, TABLE4
+from .plots import draw_figures
 from .protocol import EvaluationResult
 
 __all__ = ["main", "load_results", "render_report", "method_key", "method_label"]
 
-_LABELS = {
-    "straight": "Straight line",
-    "straight+maf": "Straight + MAF-Net",
-    "mvp": "MVP",
-    "fmt": "FMT*",
-    "ddpg": "DDPG",
-    "iddpg": "IDDPG",
-    "iddpg_maf": "IDDPG-MAF",
-    "maf_h1": "IDDPG-MAF_H1",
-    "maf_h2": "IDDPG-MAF_H2",
-    "maf_h3": "IDDPG-MAF_H3",
-    "maf_full": "IDDPG-MAF_Full",
-    "maddpg": "MADDPG (TorchRL)",
-    "iddpg_torchrl": "DDPG, local critics (TorchRL)",
-    "mappo": "MAPPO (TorchRL)",
-    "ippo": "IPPO (TorchRL)",
-}
-_ORDER = [
-    "straight",
-    "straight+maf",
-    "mvp",
-    "fmt",
-    "maddpg",
-    "iddpg_torchrl",
-    "mappo",
-    "ippo",
-    "ddpg",
-    "iddpg",
-    "iddpg_maf",
-    "maf_h1",
-    "maf_h2",
-    "maf_h3",
-    "maf_full",
-]
-#: Table 2 settings: preset -> number of aircraft, in both scenario families
-_PAPER_PRESETS = {f"{fam}-n{n}": n for fam in ("paper", "stress") for n in (4, 6, 8)}
 #: how each scenario family is introduced above its tables
 _FAMILY_NOTE = {
     "paper": "paper family (storms independent of routes, routes 0.3-0.5 of the side, "
@@ -73,40 +39,10 @@ _FAMILY_NOTE = {
 }
 
 
-def family(res: EvaluationResult) -> str:
-    """The scenario family a result flew (``paper``, ``stress`` or ``custom``), read from
-    its stored config: older files call stress-family presets ``paper-*``."""
-    try:
-        return config_family(res.config)
-    except (TypeError, ValueError):
-        return "custom"
-
-
 def _base_preset(res: EvaluationResult) -> str | None:
     """``stress-scale-300`` and ``scale-300`` -> ``scale-300``: the paper's setting name."""
     p = res.preset
     return p[len("stress-") :] if p and p.startswith("stress-") else p
-
-
-def method_key(method: str) -> str:
-    """Normalised key of a method name: ``"policy:IDDPG-MAF"`` -> ``"iddpg_maf"``."""
-    m = method.split(":", 1)[1] if method.startswith("policy:") else method
-    m = m.strip().lower().replace("-", "_").replace(" ", "_")
-    for prefix in ("iddpg_maf_", "iddpg_"):
-        tail = m[len(prefix) :]
-        if m.startswith(prefix) and tail in ("h1", "h2", "h3", "full"):
-            return f"maf_{tail}"
-    return m
-
-
-def method_label(method: str) -> str:
-    """Display name of a method (its key's label, or the name itself)."""
-    return _LABELS.get(method_key(method), method)
-
-
-def _order(method: str) -> tuple:
-    k = method_key(method)
-    return (_ORDER.index(k) if k in _ORDER else len(_ORDER), method)
 
 
 def load_results(paths: Iterable[str | Path]) -> list[EvaluationResult]:
@@ -238,17 +174,6 @@ def _table3(results) -> list[str]:
             )
         out.append("")
     return out
-
-
-def _sweeps(results) -> dict[tuple[str, str], list[EvaluationResult]]:
-    groups = defaultdict(list)
-    for r in results:
-        groups[(r.method, r.preset or "scenario")].append(r)
-    return {
-        k: sorted(v, key=lambda r: r.sigma)
-        for k, v in groups.items()
-        if len({r.sigma for r in v}) > 1
-    }
 
 
 def _table4(results) -> list[str]:
@@ -385,8 +310,6 @@ def render_report(
     for part in (_table2, _table3, _table4, _ablation):
         lines += part(results)
     if figures_dir is not None:
-        from .plots import draw_figures
-
         figs = draw_figures(results, Path(figures_dir), trajectory_preset=trajectory_preset)
         if figs:
             base = Path(relative_to) if relative_to is not None else None

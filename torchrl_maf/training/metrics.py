@@ -10,14 +10,14 @@ import math
 
 import numpy as np
 import torch
-from storm_airspace import LEFT, TIMEOUT
+from storm_airspace import Outcome
 from tensordict import TensorDictBase
-from torchrl.envs.utils import step_mdp
+
+from torchrl_maf import keys
+from torchrl_maf.evaluation import evaluate
+from torchrl_maf.evaluation.protocol import fly
 
 __all__ = ["EpisodeTracker", "rollout_rates"]
-
-GROUP = "agents"
-REACHED, AIRCRAFT_LOS, STORM_LOS = 1, 2, 3
 
 
 def _rates(outcomes: np.ndarray) -> dict[str, float]:
@@ -29,10 +29,10 @@ def _rates(outcomes: np.ndarray) -> dict[str, float]:
             "storm_los": math.nan,
             "los": math.nan,
         }
-    ac = float((outcomes == AIRCRAFT_LOS).mean())
-    st = float((outcomes == STORM_LOS).mean())
+    ac = float((outcomes == Outcome.AIRCRAFT_LOS).mean())
+    st = float((outcomes == Outcome.STORM_LOS).mean())
     return {
-        "reached": float((outcomes == REACHED).mean()),
+        "reached": float((outcomes == Outcome.REACHED).mean()),
         "aircraft_los": ac,
         "storm_los": st,
         "los": ac + st,
@@ -61,16 +61,16 @@ class EpisodeTracker:
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         nxt = batch.get("next")
-        reward = nxt.get((GROUP, "reward")).squeeze(-1)  # [E, T, N]
+        reward = nxt.get(keys.REWARD).squeeze(-1)  # [E, T, N]
         n_agents = reward.shape[-1]
-        a_done0 = batch.get((GROUP, "done")).squeeze(-1)
-        a_done1 = nxt.get((GROUP, "done")).squeeze(-1)
+        a_done0 = batch.get(keys.AGENT_DONE).squeeze(-1)
+        a_done1 = nxt.get(keys.AGENT_DONE).squeeze(-1)
         finished = a_done1 & ~a_done0
-        outcomes = nxt.get((GROUP, "outcome")).squeeze(-1)[finished].numpy()
-        active = batch.get((GROUP, "active")).squeeze(-1)
-        cost = nxt.get((GROUP, "cost")).squeeze(-1)
+        outcomes = nxt.get(keys.OUTCOME).squeeze(-1)[finished].numpy()
+        active = batch.get(keys.ACTIVE).squeeze(-1)
+        cost = nxt.get(keys.COST).squeeze(-1)
         step_r = reward.sum(-1) / n_agents  # [E, T]
-        done = nxt.get("done").squeeze(-1)  # [E, T]
+        done = nxt.get(keys.DONE).squeeze(-1)  # [E, T]
         returns = []
         for t in range(step_r.shape[1]):
             self.ret += step_r[:, t]
@@ -93,21 +93,34 @@ def rollout_rates(policy, env, *, max_steps: int | None = None) -> dict[str, flo
     """Fly every scenario of ``env`` once with ``policy`` and return the outcome rates.
 
     ``env`` is a :class:`~torchrl_maf.envs.StormAirspaceEnv`; it is reset first (its seed
-    decides the scenarios) and stepped until every aircraft has an outcome.
+    decides the scenarios) and stepped until every aircraft has an outcome: the evaluation
+    protocol (:func:`torchrl_maf.evaluation.evaluate` with ``env=``) on the env's own
+    scenarios. ``max_steps`` stops earlier (aircraft still flying then count in the
+    denominator of the rates, as no outcome).
     """
-    td = env.reset()
-    steps = max_steps or env.config.episode_steps
-    ret = torch.zeros(env.num_envs)
-    for _ in range(steps):
-        td = policy(td)
-        td = env.step(td)
-        ret += td.get(("next", GROUP, "reward")).squeeze(-1).mean(-1)
-        td = step_mdp(td)
-        if bool(env.sim.done.all()):
-            break
-    out = _rates(env.sim.outcome.reshape(-1))
-    out["episode_reward"] = float(ret.mean())
+    if max_steps is not None and max_steps < env.config.episode_steps:
+        # a cut-short flight has aircraft without an outcome: not the protocol's partition
+        flight = fly(policy, env, max_steps=max_steps)
+        out = _rates(env.outcomes().reshape(-1))
+        out["episode_reward"] = float(flight.returns.mean())
+        return out
+    res = evaluate(policy, env=env, record_runs=(), method="rollout_rates")
+    n = res.n_aircraft_runs
+    out = _rates_from_counts(res.counts, n)
+    out["episode_reward"] = res.reward["mean"]
     return out
+
+
+def _rates_from_counts(counts: dict[str, int], n: int) -> dict[str, float]:
+    # the floats of _rates exactly: a count over n, and LOS as the sum of the two rates
+    ac = counts[Outcome.AIRCRAFT_LOS.key] / n
+    st = counts[Outcome.STORM_LOS.key] / n
+    return {
+        "reached": counts[Outcome.REACHED.key] / n,
+        "aircraft_los": ac,
+        "storm_los": st,
+        "los": ac + st,
+    }
 
 
 def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out_dir=None):
@@ -118,8 +131,6 @@ def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out
     """
     import json
     from pathlib import Path
-
-    from torchrl_maf.evaluation import evaluate
 
     res = evaluate(policy, config=config, n_runs=n_runs, seed=seed, method=method, record_runs=())
     r = res.rates
@@ -142,7 +153,7 @@ def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     (the recipe's ``leave_penalty``, default the LOS weight 10) closes that exit. Applied to
     the replayed data only; logged rewards stay the environment's.
     """
-    return _penalise_outcome(batch, LEFT, penalty, terminal=False)
+    return _penalise_outcome(batch, Outcome.LEFT_AIRSPACE, penalty, terminal=False)
 
 
 def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
@@ -157,7 +168,7 @@ def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
     ``timeout_penalty`` (0: off, the environment's convention) sets it. Applied to the
     replayed data only; logged rewards and the environment's flags stay as they are.
     """
-    return _penalise_outcome(batch, TIMEOUT, penalty, terminal=True)
+    return _penalise_outcome(batch, Outcome.TIMEOUT, penalty, terminal=True)
 
 
 def _penalise_outcome(batch, outcome: int, penalty: float, *, terminal: bool):
@@ -166,12 +177,12 @@ def _penalise_outcome(batch, outcome: int, penalty: float, *, terminal: bool):
     if penalty == 0:
         return batch
     nxt = batch.get("next")
-    hit = (nxt.get((GROUP, "outcome")) == outcome) & ~batch.get((GROUP, "done"))
-    reward = nxt.get((GROUP, "reward"))
-    nxt.set((GROUP, "reward"), reward - penalty * hit.to(reward.dtype))
+    hit = (nxt.get(keys.OUTCOME) == outcome) & ~batch.get(keys.AGENT_DONE)
+    reward = nxt.get(keys.REWARD)
+    nxt.set(keys.REWARD, reward - penalty * hit.to(reward.dtype))
     if terminal:
-        term = nxt.get((GROUP, "terminated"))
-        nxt.set((GROUP, "terminated"), term | hit.reshape(term.shape))
+        term = nxt.get(keys.AGENT_TERMINATED)
+        nxt.set(keys.AGENT_TERMINATED, term | hit.reshape(term.shape))
     return batch
 
 
@@ -182,12 +193,13 @@ def batch_outcomes(batch: TensorDictBase) -> dict[str, float]:
     are NaN when none did. Used by the library-baseline recipes' progress lines.
     """
     nxt = batch["next"]
-    fin = nxt["agents", "done"] & ~batch["agents", "done"]
-    oc = nxt["agents", "outcome"][fin]
+    fin = nxt[keys.AGENT_DONE] & ~batch[keys.AGENT_DONE]
+    oc = nxt[keys.OUTCOME][fin]
     nan = float("nan")
+    los = (oc == Outcome.AIRCRAFT_LOS) | (oc == Outcome.STORM_LOS)
     return {
-        "reward": float(nxt["agents", "reward"].mean()),
+        "reward": float(nxt[keys.REWARD].mean()),
         "finished": int(fin.sum()),
-        "reached": float((oc == 1).float().mean()) if oc.numel() else nan,
-        "los": float(((oc == 2) | (oc == 3)).float().mean()) if oc.numel() else nan,
+        "reached": float((oc == Outcome.REACHED).float().mean()) if oc.numel() else nan,
+        "los": float(los.float().mean()) if oc.numel() else nan,
     }
