@@ -340,3 +340,14 @@ def test_known_import_cycles_are_gone():
 
 def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c", "a"}, "c": set()}) == [frozenset({"a", "b"})]
+
+
+def test_every_subpackage_is_packaged():
+    # pyproject.toml lists packages by name: a new subpackage left out imports from a checkout
+    # but is missing from a wheel
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    on_disk = {m for m in MODULES if _is_package(m)}
+    assert not on_disk - listed, f"add to [tool.setuptools] packages: {sorted(on_disk - listed)}"

@@ -34,7 +34,7 @@ def small_mlp_policy(env, *, num_cells: int = 64, depth: int = 2):
     torch.manual_seed(0)
     net = torch.nn.Sequential(
         MultiAgentMLP(
-            n_agent_inputs=env.sim.obs_dim,
+            n_agent_inputs=env.obs_dim,
             n_agent_outputs=1,
             n_agents=env.n_agents,
             centralized=False,
