@@ -18,7 +18,6 @@ network:
 
 train_escape: false       # the filter's escape turn while learning (evaluation always flies it)
 leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box
-timeout_penalty: 0.0      # >0: the step cap ends the learner's flight (no bootstrap) with this cost
 cost_limit: 0.01          # paper epsilon, on the per-aircraft LOS rate of finished aircraft
 seed: 0
 torch_threads: 1          # 2-core CPU shared with the simulator: one thread each is fastest

@@ -15,6 +15,7 @@ from storm_airspace import AirspaceConfig, obs_layout
 from tensordict.nn import TensorDictModule
 from tensordict.utils import unravel_key
 from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 from .geometry import (
     ACTION_KEY,
@@ -40,6 +41,10 @@ class FilterCore(nn.Module):
     """
 
     escape: bool = True
+    #: whether the escape turn also applies while exploring (``ExplorationType.RANDOM``:
+    #: TorchRL's collectors, the training updates); off, it applies in deterministic
+    #: rollouts (evaluation) only
+    explore_escape: bool = True
 
     def __init__(self, *, config: AirspaceConfig) -> None:
         super().__init__()
@@ -76,7 +81,7 @@ class FilterCore(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         self.check(action, mask, observation)
         out = self.filter(action, mask, observation)
-        if self.escape:
+        if self.escape and (self.explore_escape or exploration_type() != ExplorationType.RANDOM):
             out = escape_turn(out, self.heading(observation), mask, self.max_turn_deg)
         return action, out
 
@@ -138,6 +143,25 @@ class ActionFilter(TensorDictModule):
         if not isinstance(value, bool):
             raise ValueError(f"escape={value!r} is invalid: expected True or False")
         self.module.escape = value
+
+    @property
+    def explore_escape(self) -> bool:
+        """Whether the escape turn (with ``escape`` on) also applies while exploring
+        (``ExplorationType.RANDOM``); off, only deterministic rollouts fly it.
+
+        Example:
+            >>> f = ProjectionFilter()
+            >>> f.explore_escape = False  # the recipe's train_escape=false
+            >>> f.escape, f.explore_escape
+            (True, False)
+        """
+        return bool(self.module.explore_escape)
+
+    @explore_escape.setter
+    def explore_escape(self, value: bool) -> None:
+        if not isinstance(value, bool):
+            raise ValueError(f"explore_escape={value!r} is invalid: expected True or False")
+        self.module.explore_escape = value
 
     def set_keys(
         self, *, action=None, action_mask=None, observation=None, action_raw=None

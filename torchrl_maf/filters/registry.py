@@ -13,8 +13,10 @@ __all__ = ["FILTERS", "make_filter", "register_filter"]
 
 
 def _maf(variant: str) -> Callable[..., ActionFilter]:
-    def factory(*, config: AirspaceConfig, path=None, **kwargs) -> ActionFilter:
-        return MAFNet.from_pretrained(path, variant=variant, config=config, **kwargs)
+    def factory(
+        *, config: AirspaceConfig, path: str | None = None, escape: bool = True, **kwargs
+    ) -> ActionFilter:
+        return MAFNet.from_pretrained(path, variant=variant, config=config, escape=escape, **kwargs)
 
     factory.__doc__ = f"The pre-trained MAF-Net, variant {variant!r} (frozen)."
     return factory
@@ -25,7 +27,6 @@ FILTERS: dict[str, Callable[..., ActionFilter]] = {
     "identity": IdentityFilter,
     "projection": ProjectionFilter,
     "maf": _maf("full"),
-    "maf_full": _maf("full"),
     "maf_h1": _maf("h1"),
     "maf_h2": _maf("h2"),
     "maf_h3": _maf("h3"),
@@ -56,7 +57,8 @@ def make_filter(name: str, *, config: AirspaceConfig | None = None, **kwargs) ->
 
     Args:
         name: one of ``FILTERS``: "identity", "projection", "maf" (the pre-trained MAF-Net,
-            full), "maf_full", "maf_h1", "maf_h2", "maf_h3", or a registered name.
+            all three heads), "maf_h1", "maf_h2", "maf_h3" (one head each: the ablation),
+            or a registered name.
         config: the airspace config (mask layout, observation layout).
         **kwargs: passed to the factory (e.g. ``margin_deg`` of "projection", ``path`` and
             ``device`` of the MAF-Net ones, ``in_keys`` / ``out_keys`` of all).
@@ -69,4 +71,9 @@ def make_filter(name: str, *, config: AirspaceConfig | None = None, **kwargs) ->
     """
     if name not in FILTERS:
         raise ValueError(f"unknown filter {name!r}; allowed: {sorted(FILTERS)}")
-    return FILTERS[name](config=config or AirspaceConfig(), **kwargs)
+    try:
+        return FILTERS[name](config=config or AirspaceConfig(), **kwargs)
+    except FileNotFoundError as err:  # MAF-Net without its pre-trained checkpoint
+        raise ValueError(f"filter={name!r}: {err}") from None
+    except TypeError as err:  # an option the factory does not take
+        raise ValueError(f"filter={name!r}: {err}") from None

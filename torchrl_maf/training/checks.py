@@ -11,7 +11,8 @@ import numbers
 from collections.abc import Mapping
 from typing import Any
 
-from .components import check_algorithm, make_lagrange
+from torchrl_maf.algorithms import algorithm_config, filter_options
+
 from .logging import LOGGER_BACKENDS
 
 __all__ = ["check_train_config"]
@@ -46,12 +47,15 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             f"schedule.buffer_size={s['buffer_size']!r}"
         )
 
-    alg = cfg["algorithm"]
-    check_algorithm(alg)
+    algorithm_config(cfg["algorithm"])  # the algorithm family's own checks
     _num(cfg, "", "cost_limit", lo=0, hi=1, hi_open=True, what="0 <= value < 1 (a LOS rate)")
-    if alg["cost_critic"]:
-        # builds the multiplier once, so a bad lagrange.* value fails now, not at the loss
-        make_lagrange(alg.get("lagrange") or {}, cost_limit=float(cfg["cost_limit"]))
+    filt = dict(cfg.get("filter") or {})
+    known = filter_options(filt.get("name"))  # a ValueError names the registered filters
+    unknown = sorted(set(filt) - {"name"} - set(known))
+    if unknown:
+        raise ValueError(
+            f"filter {filt['name']!r} has no option(s) {unknown}; its options: {sorted(known)}"
+        )
 
     net = cfg.get("network", {})
     _int(net, "network", "num_cells", lo=1)
@@ -63,7 +67,6 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     for key in ("train_escape", "progress_bar", "figures"):
         _bool(cfg, "", key)
     _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
-    _num(cfg, "", "timeout_penalty", lo=0, what="a number >= 0")
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
 

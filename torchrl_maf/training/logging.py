@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import logging
 import math
 from pathlib import Path
 from typing import Any
 
 from .checkpoint import write_text_atomic
 
-__all__ = ["RunLogger", "LOGGER_BACKENDS", "read_progress"]
+__all__ = ["RunLogger", "LOGGER_BACKENDS", "read_progress", "quiet_storage_init"]
 
 LOGGER_BACKENDS = ("csv", "wandb", "none")
 
@@ -159,3 +161,25 @@ def read_progress(run_dir: str | Path) -> list[dict[str, float]]:
         for r in csv.DictReader(f):
             rows.append({k: float(v) if v not in ("", None) else math.nan for k, v in r.items()})
     return rows
+
+
+class _DropStorageInit(logging.Filter):
+    """TorchRL logs ``Initialized LazyTensorStorage`` (INFO) on the first buffer write, which
+    breaks the progress bar: drop that line only, every other record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (
+            record.levelno == logging.INFO
+            and record.getMessage().startswith("Initialized LazyTensorStorage")
+        )
+
+
+@contextlib.contextmanager
+def quiet_storage_init():
+    """Within the block TorchRL's ``Initialized LazyTensorStorage`` line is not logged."""
+    log, drop = logging.getLogger("torchrl"), _DropStorageInit()
+    log.addFilter(drop)
+    try:
+        yield
+    finally:
+        log.removeFilter(drop)

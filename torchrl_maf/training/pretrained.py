@@ -42,7 +42,7 @@ from torchrl_maf import keys
 from torchrl_maf.modules import make_actor
 
 from .checkpoint import save_checkpoint
-from .components import make_filter
+from torchrl_maf.filters import make_filter
 
 __all__ = [
     "export_policy",
@@ -100,7 +100,7 @@ def export_policy(
         actor: the actor module (its state dict is saved).
         actor_kwargs: :func:`~torchrl_maf.modules.make_actor` arguments that rebuild it
             (``obs_dim``, ``n_agents``, ``share_params``, ``num_cells``, ``depth``).
-        filter_name: the filter's name (:data:`~torchrl_maf.training.FILTERS`).
+        filter_name: the filter's name (:data:`~torchrl_maf.filters.FILTERS`).
         filt: the filter module (its state, and MAF-Net's architecture and variant).
         env_config: the AirspaceConfig dict it was trained on.
         info: free-form plain values (algorithm, evaluation summary, ...).

@@ -1,10 +1,17 @@
-# IDDPG-MAF, the paper's method: MAF-Net filter plus the cost critic.
+# IDDPG-MAF, the paper's method: the cost critic behind the MAF-Net filter.
+# Typed by the ddpg family's schema (torchrl_maf.algorithms.DDPGLagrangianConfig): a key or
+# type it does not know fails when the config is composed. The filter is its own group:
+# this algorithm's default is maf; swap it with filter=NAME (e.g. filter=maf_h1).
+defaults:
+  - ddpg_schema
+  - /filter@_global_.filter: maf
+  - _self_
+
 name: iddpg_maf
+family: ddpg
 share_params: true          # one actor/critic for all aircraft
 centralised_critic: true    # critics see the global state and all actions (CTDE)
 cost_critic: true           # cost critic + Lagrange multiplier in the actor loss
-filter: maf                # identity | projection | maf | maf_h1 | maf_h2 | maf_h3 | maf_full
-filter_path: null         # MAF-Net checkpoint (null: the shipped one)
 lagrange:
   type: dual              # dual (projected dual ascent) | pid (Stooke et al. 2020)
   lr: 0.5                 # dual: step per collected batch, on the LOS-rate error

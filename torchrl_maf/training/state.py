@@ -1,0 +1,99 @@
+"""Everything a training run must save to resume: one object with ``state_dict``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from .checkpoint import rng_state, set_rng_state
+
+__all__ = ["TrainingState"]
+
+#: the run counters every checkpoint carries
+COUNTERS = ("iteration", "frames", "episodes", "updates", "wall_s")
+
+
+class TrainingState:
+    """The algorithm (networks, optimisers, noise), the replay buffer, the counters and the
+    random streams of a run, saved and restored together.
+
+    Args:
+        algorithm: the :class:`~torchrl_maf.algorithms.Algorithm` being trained.
+        buffer: the replay buffer.
+        env: the training env (its scenario stream is part of the state).
+
+    Example:
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> class Alg:  # any object with state_dict / load_state_dict
+        ...     def state_dict(self): return {"w": 1}
+        ...     def load_state_dict(self, s): self.w = s["w"]
+        >>> env = StormAirspaceEnv(num_envs=1, n_aircraft=2, seed=0)
+        >>> state = TrainingState(algorithm=Alg(), env=env,
+        ...     buffer=TensorDictReplayBuffer(storage=LazyTensorStorage(10)))
+        >>> state.counters["iteration"] += 3
+        >>> s = state.state_dict(with_buffer=False)
+        >>> TrainingState(algorithm=Alg(), env=env, buffer=None).load_state_dict(s)
+        >>> s["counters"]["iteration"], s["buffer"]
+        (3, None)
+    """
+
+    def __init__(self, *, algorithm, buffer, env) -> None:
+        self.algorithm, self.buffer, self.env = algorithm, buffer, env
+        self.counters: dict[str, float] = {k: 0 for k in COUNTERS}
+        self.counters["wall_s"] = 0.0
+
+    def state_dict(self, *, with_buffer: bool) -> dict[str, Any]:
+        """The checkpoint's content (the recipe adds its config)."""
+        return {
+            **self.algorithm.state_dict(),
+            "counters": dict(self.counters),
+            "rng": rng_state(self.env.sim),
+            "buffer": self.buffer.state_dict() if with_buffer else None,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` (a buffer only if one was saved)."""
+        self.algorithm.load_state_dict(state)
+        if state.get("buffer") is not None:
+            self.buffer.load_state_dict(state["buffer"])
+        set_rng_state(state["rng"], self.env.sim)
+        self.counters.update({k: state["counters"][k] for k in COUNTERS})
+
+
+def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
+    """The stored config, the checkpoint and the run folder of ``cfg.resume`` (a checkpoint
+    or its run folder): the run continues in its own folder with its own config; only the
+    keys of :data:`~torchrl_maf.training.checkpoint.RESUME_OVERRIDABLE` may differ.
+
+    Args:
+        cfg: the composed config with ``resume`` set.
+        run_dir: the run folder the caller asked for (must be the checkpoint's, or None).
+        set_keys: the keys this invocation set (None: every key of ``cfg`` counts as set).
+        check: validates the merged config (raises ValueError).
+    """
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from .checkpoint import load_checkpoint, resume_config
+
+    path = Path(cfg.resume)
+    folder, path = (path, path / "checkpoint.pt") if path.is_dir() else (path.parent, path)
+    ckpt = load_checkpoint(path)  # a one-line ValueError for anything but a training checkpoint
+    merged = resume_config(
+        ckpt["config"],
+        OmegaConf.to_container(cfg, resolve=True),
+        changed=set_keys,
+        source=str(path),
+    )
+    merged["resume"] = str(path)  # the file itself, for the messages and config.yaml
+    cfg = OmegaConf.create(merged)
+    check(cfg)
+    wanted = run_dir if run_dir is not None else cfg.run_dir
+    if wanted and Path(wanted).resolve() != folder.resolve():
+        raise ValueError(
+            f"resume={str(path)!r} continues in its own run folder {str(folder)!r}, not "
+            f"run_dir={str(wanted)!r}: leave run_dir unset"
+        )
+    return cfg, ckpt, folder
