@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from torchrl_maf.evaluation import evaluate
-from torchrl_maf.training.pretrained import load_policy
+from torchrl_maf.policies import load_policy
 
 
 def main() -> None:

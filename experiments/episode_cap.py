@@ -37,7 +37,7 @@ from storm_airspace import AirspaceConfig, preset_config
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.methods import available_methods, resolve_method
-from torchrl_maf.training.pretrained import load_policy
+from torchrl_maf.policies import load_policy
 
 OUTCOMES = ("reached", "aircraft_los", "storm_los", "left_airspace", "timeout")
 

@@ -23,7 +23,7 @@ import torchrl_maf
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import bin_window
 from torchrl_maf.filters.geometry import heading_deg
-from torchrl_maf.training.pretrained import load_policy
+from torchrl_maf.policies import load_policy
 
 NAMES = {1: "reached", 2: "aircraft_los", 3: "storm_los", 4: "left", 5: "timeout"}
 

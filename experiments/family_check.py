@@ -23,7 +23,7 @@ from storm_airspace import STORM_TESTS, preset_config
 
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.methods import resolve_method
-from torchrl_maf.training.pretrained import POLICY_DIR, list_pretrained, load_policy
+from torchrl_maf.policies import POLICY_DIR, list_pretrained, load_policy
 
 
 def _method(name: str, cfg):

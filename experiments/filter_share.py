@@ -21,7 +21,7 @@ from _common import behind_filter
 from storm_airspace import preset_config
 
 from torchrl_maf.envs import StormAirspaceEnv
-from torchrl_maf.training.pretrained import POLICY_DIR, load_policy
+from torchrl_maf.policies import POLICY_DIR, load_policy
 
 
 def share(make_policy, cfg, *, runs: int, seed: int, tol: float) -> dict:

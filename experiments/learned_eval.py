@@ -17,7 +17,7 @@ from _common import outcome_cells
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
-from torchrl_maf.training.pretrained import load_policy
+from torchrl_maf.policies import load_policy
 
 
 def main() -> None:

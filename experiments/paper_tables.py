@@ -27,7 +27,7 @@ from storm_airspace import preset_config
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.cli import result_filename
 from torchrl_maf.evaluation.methods import resolve_method
-from torchrl_maf.training.pretrained import POLICY_DIR, list_pretrained, load_policy
+from torchrl_maf.policies import POLICY_DIR, list_pretrained, load_policy
 
 PARTS = ("table2", "table3", "table4", "ablation")
 SIGMAS = tuple(round(0.1 * k, 1) for k in range(11))

@@ -43,7 +43,8 @@ from torchrl_maf_recipes._hydra import run_hydra
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor
-from torchrl_maf.training import EpisodeTracker, RunLogger, export_policy, final_evaluation
+from torchrl_maf.policies import export_policy
+from torchrl_maf.training import EpisodeTracker, RunLogger, final_evaluation
 from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
 from torchrl_maf.training.logging import LOGGER_BACKENDS
 

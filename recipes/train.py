@@ -30,10 +30,19 @@ from tqdm import tqdm
 from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.filters import make_filter
-from torchrl_maf.training import EpisodeTracker, RunLogger, check_train_config, export_policy
-from torchrl_maf.training import final_evaluation, rollout_rates
-from torchrl_maf.training.checkpoint import claim_run_dir, save_training_checkpoint
-from torchrl_maf.training.checkpoint import write_text_atomic
+from torchrl_maf.policies import export_policy
+from torchrl_maf.training import (
+    EpisodeTracker,
+    RunLogger,
+    check_train_config,
+    final_evaluation,
+    rollout_rates,
+)
+from torchrl_maf.training.checkpoint import (
+    claim_run_dir,
+    save_training_checkpoint,
+    write_text_atomic,
+)
 from torchrl_maf.training.logging import quiet_storage_init
 from torchrl_maf.training.rewards import LEARNING_REWARD, LeavePenalty
 from torchrl_maf.training.state import TrainingState, resume_run
@@ -116,7 +125,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     )
     state = TrainingState(algorithm=algo, buffer=buffer, env=env)
     if ckpt is not None:
-        state.load_state_dict(ckpt)
+        state.load_state_dict(ckpt, source=f"resume={str(cfg.resume)!r}")
         print(f"resuming {run_dir} at iteration {state.counters['iteration']} of {s.iterations}")
     else:
         print(f"run folder: {run_dir}")

@@ -8,8 +8,9 @@ import pytest
 from omegaconf import OmegaConf
 from torchrl_maf_recipes import maddpg, mappo, pretrain_filter, train
 
+from torchrl_maf.algorithms import make_lagrange
 from torchrl_maf.objectives import LagrangeMultiplier, PIDLagrangeMultiplier
-from torchrl_maf.training import check_train_config, make_lagrange
+from torchrl_maf.training import check_train_config
 
 CONF = OmegaConf.load(f"{train.CONF}/algorithm/iddpg_maf.yaml")
 
@@ -70,13 +71,16 @@ def test_other_recipes_reject_unknown_keys_and_bad_values(main, argv, word, caps
 
 
 def test_check_train_config_accepts_every_shipped_combination():
-    for alg in ("ddpg", "iddpg", "iddpg_lag", "iddpg_maf", "iddpg_maf_h1"):
-        for sched in ("cpu", "paper", "tiny"):
-            cfg = OmegaConf.load(f"{train.CONF}/train.yaml")
-            cfg.algorithm = OmegaConf.load(f"{train.CONF}/algorithm/{alg}.yaml")
-            cfg.schedule = OmegaConf.load(f"{train.CONF}/schedule/{sched}.yaml")
-            del cfg["defaults"], cfg["hydra"]
-            check_train_config(cfg)
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_maf.filters import FILTERS
+
+    with initialize_config_dir(config_dir=train.CONF, version_base=None):
+        for alg in ("ddpg", "iddpg", "iddpg_lag", "iddpg_maf"):
+            for sched in ("cpu", "paper", "tiny"):
+                for filt in FILTERS:
+                    over = [f"algorithm={alg}", f"schedule={sched}", f"filter={filt}"]
+                    check_train_config(compose("train", overrides=over))
 
 
 def test_lagrange_block_builds_either_kind():

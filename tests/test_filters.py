@@ -109,8 +109,7 @@ def test_identity_is_identity():
 
 # ---------------------------------------------------------------------------- registry
 def test_registry_names_and_unknown_name():
-    for name in ("identity", "projection", "maf", "maf_full", "maf_h1", "maf_h2", "maf_h3"):
-        assert name in FILTERS
+    assert sorted(FILTERS) == ["identity", "maf", "maf_h1", "maf_h2", "maf_h3", "projection"]
     assert make_filter("maf_h2").variant == "h2" and make_filter("maf").variant == "full"
     assert make_filter("projection").differentiable is False
     assert make_filter("maf").differentiable is True

@@ -11,9 +11,8 @@ Two kinds of check:
   package never names ``torchrl_maf_recipes``, no recipe imports the CLI, and there is no
   import cycle between subpackages nor between the modules of one subpackage.
 
-Known violations that another change of issue 12 is removing are listed in
-:data:`KNOWN_UPWARD` / :data:`KNOWN_CYCLES`: the main checks pass over them (and catch any new
-one), and one xfail test per list says whether they are gone yet.
+Known violations being removed by a later change would be listed in :data:`KNOWN_UPWARD` /
+:data:`KNOWN_CYCLES` (none are left).
 """
 
 from __future__ import annotations
@@ -45,6 +44,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("env", ("torchrl_maf.envs",)),
     ("parts", ("torchrl_maf.filters", "torchrl_maf.modules", "torchrl_maf.objectives")),
     ("planners", ("torchrl_maf.planners",)),
+    # the policy file format: training writes it, evaluation reads it
+    ("policies", ("torchrl_maf.policies",)),
     # evaluation owns the rollouts; training's periodic and final evaluations call it
     ("evaluation", ("torchrl_maf.evaluation",)),
     ("training", ("torchrl_maf.training", "torchrl_maf.algorithms")),
@@ -59,18 +60,11 @@ TORCH_MODULES = ("torch", "tensordict", "torchrl")
 
 #: the one sanctioned upward import: the package root's documented front door to the shipped
 #: policies (``torchrl_maf.load_pretrained_policy`` / ``list_pretrained``), imported when called
-ALLOWED_UPWARD = {("torchrl_maf", "torchrl_maf.training.pretrained")}
-EVAL_REFACTOR = "issue 12: being removed by the evaluation refactor"
-#: (importing module, imported module) pointing upward, being removed elsewhere: evaluation
-#: loads shipped and exported policies with training's loader (policy export/load is to move
-#: to one module below evaluation)
-KNOWN_UPWARD = {
-    ("torchrl_maf.evaluation.methods", "torchrl_maf.training.pretrained"): EVAL_REFACTOR
-}
-#: import cycles being removed elsewhere: sets of subpackages, or of modules of one subpackage
-KNOWN_CYCLES = {
-    frozenset({"torchrl_maf.training", "torchrl_maf.evaluation"}): EVAL_REFACTOR,
-}
+ALLOWED_UPWARD = {("torchrl_maf", "torchrl_maf.policies")}
+#: known violations being removed elsewhere: none left (issue 12 removed the last ones:
+#: evaluation's policy loader moved below it, to torchrl_maf.policies)
+KNOWN_UPWARD: dict[tuple[str, str], str] = {}
+KNOWN_CYCLES: dict[frozenset, str] = {}
 
 
 def rank(module: str) -> int | None:
@@ -239,15 +233,9 @@ def test_no_import_points_to_a_higher_layer():
     )
 
 
-@pytest.mark.xfail(reason=EVAL_REFACTOR, strict=False)
-def test_known_upward_imports_are_gone():
-    left = sorted(set(KNOWN_UPWARD) & set(_upward()))
-    assert not left, f"still there: {left}"
-
-
 def test_the_scan_sees_function_level_imports():
     # the root's front door imports training inside a function: the scan must see it
-    assert ("torchrl_maf", "torchrl_maf.training.pretrained") in _upward()
+    assert ("torchrl_maf", "torchrl_maf.policies") in _upward()
     assert any(f for _, _, f in imports("torchrl_maf"))
 
 
@@ -330,12 +318,6 @@ def _all_cycles() -> list[frozenset[str]]:
 def test_no_import_cycles():
     new = [sorted(c) for c in _all_cycles() if c not in KNOWN_CYCLES]
     assert not new, f"import cycles (function-level imports included): {new}"
-
-
-@pytest.mark.xfail(reason=EVAL_REFACTOR, strict=False)
-def test_known_import_cycles_are_gone():
-    left = [sorted(c) for c in _all_cycles() if c in KNOWN_CYCLES]
-    assert not left, f"still there: {left}"
 
 
 def test_the_cycle_finder_finds_a_cycle():

@@ -16,7 +16,8 @@ from torchrl_maf_recipes import maddpg, mappo
 from torchrl_maf.cli import main as cli
 from torchrl_maf.evaluation import EvaluationResult
 from torchrl_maf.modules import make_actor
-from torchrl_maf.training import load_policy, read_progress
+from torchrl_maf.policies import load_policy
+from torchrl_maf.training import read_progress
 
 TINY = ["iterations=2", "env.n_envs=2", "env.preset=paper-n4", "eval.runs=3"]
 MADDPG = ["ddpg.frames_per_batch=200", "ddpg.updates_per_batch=2", "ddpg.batch_size=8"]

@@ -8,9 +8,9 @@ from tensordict.nn import TensorDictSequential
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.filters import IdentityFilter
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.objectives import DDPGLagrangianLoss, LagrangeMultiplier, PIDLagrangeMultiplier
-from torchrl_maf.training import IdentityFilter
 
 N_AGENTS = 4
 COST_KEY = ("agents", "state_action_cost_value")

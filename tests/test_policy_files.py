@@ -16,18 +16,17 @@ from torchrl.modules import MultiAgentMLP
 import torchrl_maf
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import evaluate
-from torchrl_maf.filters import DEFAULT_CHECKPOINT
+from torchrl_maf.filters import DEFAULT_CHECKPOINT, make_filter
 from torchrl_maf.modules import make_actor
 from torchrl_maf.modules.actor_critic import AnyAgentCountMLP
-from torchrl_maf.training import pretrained
-from torchrl_maf.training.checkpoint import rng_state, save_checkpoint
-from torchrl_maf.training.components import make_filter
-from torchrl_maf.training.pretrained import (
+from torchrl_maf.policies import (
     POLICY_DIR,
     export_policy,
     list_pretrained,
     load_policy,
 )
+from torchrl_maf.policies import files as pretrained
+from torchrl_maf.training.checkpoint import rng_state, save_checkpoint
 
 ACTION = ("agents", "action")
 SHARED = "iddpg_maf"  # a shipped shared-parameter policy with the MAF-Net filter

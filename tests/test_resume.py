@@ -26,7 +26,7 @@ import pytest
 import torch
 from conftest import TINY_TRAIN
 from hydra import compose, initialize_config_dir
-from torchrl_maf_recipes.train import CONF, _DropStorageInit, main, run
+from torchrl_maf_recipes.train import CONF, main, run
 
 from torchrl_maf.training import load_checkpoint, read_progress
 from torchrl_maf.training.checkpoint import (
@@ -38,6 +38,7 @@ from torchrl_maf.training.checkpoint import (
     save_checkpoint,
     save_training_checkpoint,
 )
+from torchrl_maf.training.logging import _DropStorageInit
 
 TINY = [*TINY_TRAIN, "algorithm=iddpg_lag"]
 ASSETS = Path(__file__).resolve().parent.parent / "torchrl_maf" / "assets"

@@ -8,13 +8,12 @@ import pytest
 import torch
 from conftest import TINY_TRAIN
 from hydra import compose, initialize_config_dir
-from torchrl_maf_recipes.train import CONF, check_config, main, run
+from torchrl_maf_recipes.train import CONF, main, run
 
+from torchrl_maf.policies import list_pretrained, load_policy
+from torchrl_maf.training import check_train_config as check_config
 from torchrl_maf.training import (
-    ALGORITHMS,
-    list_pretrained,
     load_checkpoint,
-    load_policy,
     read_progress,
     rollout_rates,
     save_checkpoint,
@@ -39,24 +38,32 @@ def maf_ckpt(tmp_path_factory):
     return str(path)
 
 
+#: every shipped algorithm yaml, and the ablation as a filter choice of iddpg_maf
+ALGORITHMS = ["ddpg", "iddpg", "iddpg_lag", "iddpg_maf", "iddpg_maf filter=maf_h1"]
+
+
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_every_algorithm_trains_end_to_end(algorithm, maf_ckpt, tmp_path):
-    extra = [f"algorithm.filter_path={maf_ckpt}"] if "maf" in algorithm else []
-    res = run(_cfg(f"algorithm={algorithm}", *extra), run_dir=tmp_path)
+    name, *choice = algorithm.split()
+    extra = [*choice, f"filter.path={maf_ckpt}"] if "maf" in algorithm else []
+    res = run(_cfg(f"algorithm={name}", *extra), run_dir=tmp_path)
     assert res["counters"]["iteration"] == 2 and res["counters"]["updates"] > 0
     rows = read_progress(tmp_path)
     assert len(rows) == 2 and all(math.isfinite(r["loss_value"]) for r in rows[1:])
-    has_cost = algorithm not in ("ddpg", "iddpg")
+    has_cost = name not in ("ddpg", "iddpg")
     assert ("loss_cost_value" in rows[-1]) == has_cost
     ev = res["eval"]
     assert 0.0 <= ev["reached"] + ev["aircraft_los"] + ev["storm_los"] <= 1.0
     policy = load_policy(tmp_path / "policy.pt")
-    assert policy.filter_name == _cfg(f"algorithm={algorithm}").algorithm.filter
+    assert policy.filter_name == _cfg(f"algorithm={name}", *choice).filter.name
+    assert policy.filter_name == {"iddpg_maf": "maf", "iddpg_maf filter=maf_h1": "maf_h1"}.get(
+        algorithm, "identity"
+    )
     assert (tmp_path / "checkpoint.pt").is_file()
 
 
 def test_filter_is_a_config_choice(tmp_path):
-    res = run(_cfg("algorithm=iddpg", "algorithm.filter=projection"), run_dir=tmp_path)
+    res = run(_cfg("algorithm=iddpg", "filter=projection"), run_dir=tmp_path)
     assert load_policy(tmp_path / "policy.pt").filter_name == "projection"
     assert res["counters"]["updates"] > 0
 
@@ -105,7 +112,9 @@ def test_checkpoint_write_is_atomic(tmp_path):
     [
         ("schedule.n_envs=0", "schedule.n_envs"),
         ("schedule.lr_actor=-1", "schedule.lr_actor"),
-        ("algorithm.filter=bogus", "algorithm.filter"),
+        ("filter.name=bogus", "filter='bogus'"),
+        ("+filter.margin=3", "has no option"),
+        ("algorithm.family=nope", "algorithm.family"),
         ("algorithm.lagrange.type=magic", "lagrange.type"),
         ("cost_limit=2", "cost_limit"),
         ("logger.backend=tensorboard", "logger.backend"),
@@ -118,52 +127,38 @@ def test_bad_config_values_fail_up_front(override, match):
 
 
 def test_train_escape_off_while_learning_on_for_evaluation(maf_ckpt, tmp_path, monkeypatch):
-    """train_escape=false: collection and updates see the filter without its escape turn,
-    the evaluations fly it with it, and the filter is left as built."""
-    import torchrl_maf_recipes.train as recipe
+    """train_escape=false: collection and the updates (ExplorationType.RANDOM) fly the filter
+    without its escape turn, the evaluations (deterministic) with it."""
+    from torchrl.envs.utils import ExplorationType, exploration_type
 
-    from torchrl_maf.training import escape_as
+    from torchrl_maf.filters.base import FilterCore
 
-    built, learning, evaluating = [], [], []
-    real_make, real_rates, real_pen = (
-        recipe.make_filter,
-        recipe.rollout_rates,
-        recipe.penalise_leaving,
-    )
+    calls, real = [], FilterCore.forward
 
-    def make(*a, **k):
-        built.append(real_make(*a, **k))
-        return built[-1]
+    def forward(self, action, mask, observation):
+        escaped = self.escape and (
+            self.explore_escape or exploration_type() != ExplorationType.RANDOM
+        )
+        calls.append((exploration_type(), escaped))
+        return real(self, action, mask, observation)
 
-    def rates(policy, env):
-        evaluating.append(policy[-1].escape)
-        return real_rates(policy, env)
-
-    def pen(data, penalty):  # called once per collected batch, before the updates
-        learning.append(built[0].escape)
-        return real_pen(data, penalty)
-
-    monkeypatch.setattr(recipe, "make_filter", make)
-    monkeypatch.setattr(recipe, "rollout_rates", rates)
-    monkeypatch.setattr(recipe, "penalise_leaving", pen)
+    monkeypatch.setattr(FilterCore, "forward", forward)
     res = run(
-        _cfg(
-            "algorithm=iddpg_maf",
-            f"algorithm.filter_path={maf_ckpt}",
-            "train_escape=false",
-            "eval.every=1",
-            "schedule.iterations=3",
-        ),
+        _cfg("algorithm=iddpg_maf", f"filter.path={maf_ckpt}", "train_escape=false",
+             "eval.every=1", "schedule.iterations=3"),
         run_dir=tmp_path,
+    )  # fmt: skip
+    assert res["counters"]["iteration"] == 3 and res["counters"]["updates"] > 0
+    learning = [e for t, e in calls if t == ExplorationType.RANDOM]
+    evaluating = [e for t, e in calls if t == ExplorationType.DETERMINISTIC]
+    assert learning and not any(learning)  # collection and updates without the escape turn
+    assert evaluating and all(evaluating)  # periodic and final evaluations with it
+    calls.clear()
+    run(
+        _cfg("algorithm=iddpg_maf", f"filter.path={maf_ckpt}", "train_escape=true"),
+        run_dir=tmp_path / "on",
     )
-    assert res["counters"]["iteration"] == 3
-    assert learning == [False, False, False]  # collection and updates without the escape turn
-    assert evaluating and all(evaluating)  # periodic evaluations with it
-    assert built[0].escape is True  # left as built for the final evaluation and export
-    filt = real_make("maf", path=maf_ckpt)
-    with escape_as(filt, False):
-        assert filt.escape is False
-    assert filt.escape is True
+    assert all(e for _, e in calls)  # train_escape=true: the escape turn everywhere
 
 
 def test_cli_reports_bad_overrides_without_training(capsys, tmp_path):
@@ -292,10 +287,10 @@ def test_plot_curves_overlays_runs(tmp_path):
         plot_curves([tmp_path / "a", tmp_path / "b"])
 
 
-def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
+def test_leaving_the_airspace_is_penalised_in_the_learning_reward_only():
     from tensordict import TensorDict
 
-    from torchrl_maf.training import penalise_leaving
+    from torchrl_maf.training import LEARNING_REWARD, LeavePenalty
 
     flag = torch.tensor([[[False], [True], [False]]])
     td = TensorDict(
@@ -311,42 +306,15 @@ def test_leaving_the_airspace_is_penalised_in_the_replayed_reward():
         },
         [1],
     )
-    penalise_leaving(td, 10.0)
+    LeavePenalty(penalty=10.0)(td)
     # only the aircraft that left in this step; one that left earlier or reached is untouched
-    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
+    assert td.get(("next", *LEARNING_REWARD)).flatten().tolist() == [-9.0, 1.0, 1.0]
+    assert td["next", "agents", "reward"].flatten().tolist() == [1.0, 1.0, 1.0]  # Eq. 12 kept
     with pytest.raises(ValueError, match="leave_penalty"):
         check_config(_cfg("leave_penalty=-1"))
 
 
-def test_a_timeout_is_a_penalised_terminal_step_for_the_learner_only_when_asked():
-    from tensordict import TensorDict
-
-    from torchrl_maf.training import penalise_timeout
-
-    def batch():
-        return TensorDict(
-            {
-                ("agents", "done"): torch.tensor([[[False], [True], [False]]]),
-                "next": TensorDict(
-                    {
-                        ("agents", "outcome"): torch.tensor([[[5], [5], [1]]]),
-                        ("agents", "reward"): torch.ones(1, 3, 1),
-                        ("agents", "terminated"): torch.tensor([[[False], [False], [True]]]),
-                    },
-                    [1],
-                ),
-            },
-            [1],
-        )
-
-    td = penalise_timeout(batch(), 10.0)
-    # the aircraft that timed out in this step: penalised and no longer bootstrapped;
-    # one that had finished before, and one that reached, keep their reward and flags
-    assert td["next", "agents", "reward"].flatten().tolist() == [-9.0, 1.0, 1.0]
-    assert td["next", "agents", "terminated"].flatten().tolist() == [True, False, True]
-    off = penalise_timeout(batch(), 0.0)
-    assert off["next", "agents", "reward"].flatten().tolist() == [1.0, 1.0, 1.0]
-    assert off["next", "agents", "terminated"].flatten().tolist() == [False, False, True]
-    for bad in ("timeout_penalty=-1", "timeout_penalty=true"):
-        with pytest.raises(ValueError, match="timeout_penalty"):
-            check_config(_cfg(bad))
+def test_pruned_timeout_penalty_is_an_unknown_key(capsys, tmp_path):
+    """timeout_penalty gave nothing when measured (docs/results/training.md) and was removed."""
+    assert main([*TINY, "timeout_penalty=1", f"run_dir={tmp_path}"]) == 2
+    assert "timeout_penalty" in capsys.readouterr().err

@@ -13,15 +13,15 @@ __all__ = ["__version__", "list_pretrained", "load_pretrained_policy"]
 
 def load_pretrained_policy(name: str, **kwargs):
     """A shipped trained policy (actor plus its filter); see
-    :func:`torchrl_maf.training.load_pretrained_policy`. Imported lazily: ``import torchrl_maf``
+    :func:`torchrl_maf.policies.load_pretrained_policy`. Imported lazily: ``import torchrl_maf``
     stays light."""
-    from torchrl_maf.training.pretrained import load_pretrained_policy as _load
+    from torchrl_maf.policies import load_pretrained_policy as _load
 
     return _load(name, **kwargs)
 
 
 def list_pretrained() -> list[str]:
-    """Names of the shipped policies; see :func:`torchrl_maf.training.list_pretrained`."""
-    from torchrl_maf.training.pretrained import list_pretrained as _list
+    """Names of the shipped policies; see :func:`torchrl_maf.policies.list_pretrained`."""
+    from torchrl_maf.policies import list_pretrained as _list
 
     return _list()

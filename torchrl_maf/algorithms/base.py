@@ -124,6 +124,7 @@ class Algorithm(abc.ABC):
 
         ``stats`` holds the batch's measured rates (``los``: the per-aircraft LOS rate of the
         aircraft that finished, the cost measure J_c; ``aircraft_done``: how many did)."""
+        return None  # an algorithm without either has nothing to do
 
     @abc.abstractmethod
     def state_dict(self) -> dict[str, Any]:

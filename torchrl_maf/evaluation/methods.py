@@ -2,9 +2,9 @@
 
 A method is a factory ``factory(env) -> policy``; the protocol calls it with the env the
 policy will drive, so planners can take the env's config. ``"policy:NAME"`` is a learned policy
-shipped with the package (:func:`torchrl_maf.training.list_pretrained`), ``"policy:PATH"`` a
+shipped with the package (:func:`torchrl_maf.policies.list_pretrained`), ``"policy:PATH"`` a
 policy file written by a recipe (``runs/.../policy.pt``); both load through
-:func:`torchrl_maf.training.load_policy`, which never runs code from the file.
+:func:`torchrl_maf.policies.load_policy`, which never runs code from the file.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
     """``policy:NAME`` (a shipped policy) or ``policy:PATH`` (a policy file a recipe wrote)."""
     from pathlib import Path
 
-    from torchrl_maf.training.pretrained import list_pretrained, load_policy
+    from torchrl_maf.policies import list_pretrained, load_policy
 
     names = list_pretrained()
     path = Path(policy_name)
@@ -96,7 +96,7 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
             f"method 'policy:{policy_name}': not a shipped policy nor a policy file ({hint})"
         )
     if policy_name in names:
-        from torchrl_maf.training.pretrained import POLICY_DIR
+        from torchrl_maf.policies import POLICY_DIR
 
         path = POLICY_DIR / f"{policy_name}.pt"
     load_policy(path)  # read it once now: a broken file fails before any run

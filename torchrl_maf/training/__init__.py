@@ -10,7 +10,6 @@ from .metrics import (
 )
 from .rewards import LEARNING_REWARD, LeavePenalty
 from .state import TrainingState
-from .pretrained import export_policy, list_pretrained, load_policy, load_pretrained_policy
 
 __all__ = [
     "LEARNING_REWARD",
@@ -19,12 +18,8 @@ __all__ = [
     "EpisodeTracker",
     "RunLogger",
     "check_train_config",
-    "export_policy",
     "final_evaluation",
-    "list_pretrained",
     "load_checkpoint",
-    "load_policy",
-    "load_pretrained_policy",
     "read_progress",
     "rng_state",
     "rollout_rates",

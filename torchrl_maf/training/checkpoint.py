@@ -85,7 +85,7 @@ ATOMIC_FILES = ("checkpoint.pt", "policy.pt", "progress.csv", "config.yaml")
 _TMP = TMP_NAME
 _SAFE_LEAVES = (torch.Tensor, torch.nn.Parameter, str, int, float, bool, type(None))
 _KNOWN_FORMATS = {  # what a foreign file is, for the error message
-    1: "a policy file (torchrl_maf.training.load_policy reads it)",
+    1: "a policy file (torchrl_maf.policies.load_policy reads it)",
     "torchrl_maf.mafnet": "a MAF-Net filter checkpoint",
 }
 
@@ -299,6 +299,7 @@ def resume_config(
     *,
     changed: list[str] | None = None,
     source: str = "the checkpoint",
+    groups: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The config a resumed run continues with: its stored one, bar :data:`RESUME_OVERRIDABLE`.
 
@@ -310,6 +311,9 @@ def resume_config(
             with the stored config unless it is overridable; every other key comes from the
             stored config. None: every key of ``current`` counts as set (``run(cfg)``).
         source: the checkpoint, for the message.
+        groups: hydra config groups (``algorithm``, ``filter``) whose stored node is taken
+            whole: this invocation's default choice may be another member of the group, whose
+            keys the stored run has no place for.
 
     Returns:
         ``stored``, with :data:`INVOCATION_KEYS` and the overridable keys that were set taken
@@ -324,6 +328,8 @@ def resume_config(
     for key in sorted(set(old) | set(new)):
         if _under(key, RESUME_OVERRIDABLE) or (changed is not None and not _under(key, changed)):
             continue
+        if changed is None and _under(key, groups) and key not in old:
+            continue  # another member's key: the group's own leaves are compared
         a, b = old.get(key, _MISSING), new.get(key, _MISSING)
         if a is _MISSING and b == {} and isinstance(_get(stored, key), dict):
             continue  # an empty group (env.overrides: {}) next to the stored one's entries
@@ -352,6 +358,8 @@ def resume_config(
 
     out = copy.deepcopy(stored)
     for key, value in new.items():
+        if _under(key, groups) and _get(stored, key.split(".")[0]) is not _MISSING:
+            continue  # the stored group member, as it was
         if take(key) or _get(stored, key) is _MISSING:
             # set now, or new to the recipe since the run started (its default now); a key
             # below a stored leaf is skipped rather than replacing the leaf

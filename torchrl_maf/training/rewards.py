@@ -7,9 +7,8 @@ the loss reads it through ``loss.set_keys(reward=LEARNING_REWARD)``.
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
-
 from storm_airspace import LEFT
+from tensordict import TensorDictBase
 
 __all__ = ["LEARNING_REWARD", "LeavePenalty"]
 

@@ -52,13 +52,24 @@ class TrainingState:
             "buffer": self.buffer.state_dict() if with_buffer else None,
         }
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restore :meth:`state_dict` (a buffer only if one was saved)."""
-        self.algorithm.load_state_dict(state)
-        if state.get("buffer") is not None:
-            self.buffer.load_state_dict(state["buffer"])
-        set_rng_state(state["rng"], self.env.sim)
-        self.counters.update({k: state["counters"][k] for k in COUNTERS})
+    def load_state_dict(self, state: Mapping[str, Any], *, source: str = "checkpoint") -> None:
+        """Restore :meth:`state_dict` (a buffer only if one was saved).
+
+        Raises:
+            ValueError: one line naming ``source`` when the saved state does not fit.
+        """
+        try:
+            self.algorithm.load_state_dict(state)
+            if state.get("buffer") is not None:
+                self.buffer.load_state_dict(state["buffer"])
+            set_rng_state(state["rng"], self.env.sim)
+            self.counters.update({k: state["counters"][k] for k in COUNTERS})
+        except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
+            # the configs agree, so only a damaged or hand-made file gets here
+            first = " ".join(str(err).split())[:200] or type(err).__name__
+            raise ValueError(
+                f"{source}: its saved state does not fit the networks its config builds ({first})"
+            ) from None
 
 
 def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
@@ -86,6 +97,7 @@ def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
         OmegaConf.to_container(cfg, resolve=True),
         changed=set_keys,
         source=str(path),
+        groups=("algorithm", "filter"),
     )
     merged["resume"] = str(path)  # the file itself, for the messages and config.yaml
     cfg = OmegaConf.create(merged)

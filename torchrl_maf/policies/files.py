@@ -39,10 +39,9 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 
 from torchrl_maf import keys
-from torchrl_maf.modules import make_actor
-
-from .checkpoint import save_checkpoint
+from torchrl_maf._io import write_atomic
 from torchrl_maf.filters import make_filter
+from torchrl_maf.modules import make_actor
 
 __all__ = [
     "export_policy",
@@ -132,7 +131,7 @@ def export_policy(
             f"export_policy {str(path)!r}: the policy holds a value that is not a tensor or a "
             f"plain Python value, so load_policy could not read it: {_first_line(err)}"
         ) from None
-    return save_checkpoint(path, state)
+    return write_atomic(path, lambda f: torch.save(state, f))
 
 
 def _first_line(err: BaseException, limit: int = 160) -> str:
