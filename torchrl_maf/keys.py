@@ -35,6 +35,7 @@ __all__ = [
     "TRUNCATED",
     "STATE_ACTION_VALUE",
     "STATE_ACTION_COST_VALUE",
+    "LEARNING_REWARD",
 ]
 
 #: the multi-agent group: one entry per aircraft
@@ -64,6 +65,11 @@ COST = agents("cost")
 AGENT_DONE = agents("done")
 AGENT_TERMINATED = agents("terminated")
 AGENT_TRUNCATED = agents("truncated")
+
+# ---- written by training (per aircraft)
+#: [E, N, 1] the reward the critics learn from (in ``"next"``): Eq. 12 minus the leave
+#: penalty (torchrl_maf.training.LeavePenalty, a collector postproc)
+LEARNING_REWARD = agents("learning_reward")
 
 # ---- written by the policy (per aircraft)
 #: [E, N, 1] heading change in [-1, 1] (after the filter, if any)

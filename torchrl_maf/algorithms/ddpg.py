@@ -39,10 +39,9 @@ from .base import Algorithm, AlgorithmConfig, ScheduleConfig, _err
 
 __all__ = ["DDPGLagrangian", "DDPGLagrangianConfig", "LagrangeConfig", "make_lagrange"]
 
-GROUP = "agents"
-OBS = (GROUP, "observation")
-ACTION = (GROUP, "action")
-COST_VALUE = (GROUP, "state_action_cost_value")
+from torchrl_maf.keys import ACTION, STATE, STATE_ACTION_COST_VALUE
+from torchrl_maf.keys import OBSERVATION as OBS
+
 LAGRANGE_TYPES = ("dual", "pid")
 _MULTIPLIERS = {"dual": LagrangeMultiplier, "pid": PIDLagrangeMultiplier}
 
@@ -157,7 +156,7 @@ def make_networks(
         ['actor', 'critic']
     """
     obs_dim = int(observation_spec[OBS].shape[-1])
-    state_dim = int(observation_spec["state"].shape[-1])
+    state_dim = int(observation_spec[STATE].shape[-1])
     common = dict(obs_dim=obs_dim, n_agents=n_agents, num_cells=num_cells, depth=depth)
     critic_kw = dict(
         common,
@@ -175,7 +174,9 @@ def make_networks(
             **common,
         ),
         "critic": make_critic(**critic_kw),
-        "cost_critic": make_critic(out_key=COST_VALUE, **critic_kw) if config.cost_critic else None,
+        "cost_critic": make_critic(out_key=STATE_ACTION_COST_VALUE, **critic_kw)
+        if config.cost_critic
+        else None,
     }
 
 
@@ -226,7 +227,7 @@ class DDPGLagrangian(Algorithm):
         )
         if network.get("exit_prior", False):  # learn a correction to straight-to-exit
             self._net_kw.update(
-                exit_prior_index=env.sim.layout["exit_bearing_rel"].start,
+                exit_prior_index=env.obs_layout["exit_bearing_rel"].start,
                 max_turn_deg=float(env.config.max_turn_deg),
             )
         self.n_agents = int(env.n_agents)

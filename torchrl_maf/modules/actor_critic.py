@@ -31,10 +31,8 @@ __all__ = [
     "LocalCriticInput",
 ]
 
-GROUP = "agents"
-OBS = (GROUP, "observation")
-ACTION = (GROUP, "action")
-ACTIVE = (GROUP, "active")
+from torchrl_maf.keys import ACTION, ACTIVE, STATE, STATE_ACTION_VALUE
+from torchrl_maf.keys import OBSERVATION as OBS
 
 
 def _check_positive(name: str, value: int) -> None:
@@ -225,7 +223,7 @@ def make_critic(
     num_cells: int = 256,
     depth: int = 2,
     device: str | torch.device = "cpu",
-    out_key=(GROUP, "state_action_value"),
+    out_key=STATE_ACTION_VALUE,
 ) -> TensorDictModule:
     """A per-aircraft Q(s, a) critic, centralised (CTDE) or local.
 
@@ -265,7 +263,7 @@ def make_critic(
             )
         _check_positive("state_dim", state_dim)
         n_in = obs_dim + 1 + state_dim + n_agents
-        prep, in_keys = CentralCriticInput(), [OBS, ACTION, ACTIVE, "state"]
+        prep, in_keys = CentralCriticInput(), [OBS, ACTION, ACTIVE, STATE]
     else:
         n_in = obs_dim + 1
         prep, in_keys = LocalCriticInput(), [OBS, ACTION]

@@ -34,6 +34,8 @@ from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value.functional import td0_return_estimate
 
+from torchrl_maf import keys
+
 from .lagrange import LagrangeMultiplier, PIDLagrangeMultiplier
 
 __all__ = ["DDPGLagrangianLoss"]
@@ -103,13 +105,13 @@ class DDPGLagrangianLoss(LossModule):
             active: per-aircraft active flag of the transition's first state (loss mask).
         """
 
-        state_action_value: NestedKey = ("agents", "state_action_value")
-        cost_value: NestedKey = ("agents", "state_action_cost_value")
-        reward: NestedKey = ("agents", "reward")
-        cost: NestedKey = ("agents", "cost")
-        done: NestedKey = ("agents", "done")
-        terminated: NestedKey = ("agents", "terminated")
-        active: NestedKey = ("agents", "active")
+        state_action_value: NestedKey = keys.STATE_ACTION_VALUE
+        cost_value: NestedKey = keys.STATE_ACTION_COST_VALUE
+        reward: NestedKey = keys.REWARD
+        cost: NestedKey = keys.COST
+        done: NestedKey = keys.AGENT_DONE
+        terminated: NestedKey = keys.AGENT_TERMINATED
+        active: NestedKey = keys.ACTIVE
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys

@@ -233,8 +233,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return state
 
 
-def rng_state(env_sim=None) -> dict[str, Any]:
-    """Every random state a run draws from: torch, numpy, python, and the simulator's.
+def rng_state(env=None) -> dict[str, Any]:
+    """Every random state a run draws from: torch, numpy, python, and the env's scenario
+    stream (``env.rng_state()`` of a :class:`~torchrl_maf.envs.StormAirspaceEnv`).
 
     Plain values only (numpy's key array becomes a tensor), so that the checkpoint loads with
     ``weights_only=True``. The simulator's PCG64 state is a dict of a name and python ints.
@@ -251,20 +252,20 @@ def rng_state(env_sim=None) -> dict[str, Any]:
         },
         "python": random.getstate(),
     }
-    if env_sim is not None:
-        state["sim"] = env_sim.rng.bit_generator.state
+    if env is not None:
+        state["sim"] = env.rng_state()
     return state
 
 
-def set_rng_state(state: dict[str, Any], env_sim=None) -> None:
+def set_rng_state(state: dict[str, Any], env=None) -> None:
     """Restore what :func:`rng_state` returned."""
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
     key = np.asarray(n["key"].numpy(), dtype=np.uint32)
     np.random.set_state((n["bit_generator"], key, n["pos"], n["has_gauss"], n["cached_gaussian"]))
     random.setstate(state["python"])
-    if env_sim is not None and "sim" in state:
-        env_sim.rng.bit_generator.state = state["sim"]
+    if env is not None and "sim" in state:
+        env.set_rng_state(state["sim"])
 
 
 def _leaves(node: Any, prefix: str = "") -> dict[str, Any]:

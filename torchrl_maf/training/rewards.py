@@ -7,15 +7,12 @@ the loss reads it through ``loss.set_keys(reward=LEARNING_REWARD)``.
 
 from __future__ import annotations
 
-from storm_airspace import LEFT
+from storm_airspace import Outcome
 from tensordict import TensorDictBase
 
-__all__ = ["LEARNING_REWARD", "LeavePenalty"]
+from torchrl_maf.keys import AGENT_DONE, LEARNING_REWARD, OUTCOME, REWARD
 
-GROUP = "agents"
-REWARD = (GROUP, "reward")
-#: the reward the loss learns from (under ``"next"``, like the env's)
-LEARNING_REWARD = (GROUP, "learning_reward")
+__all__ = ["LEARNING_REWARD", "LeavePenalty"]
 
 
 class LeavePenalty:
@@ -34,7 +31,7 @@ class LeavePenalty:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> nxt = TensorDict({("agents", "reward"): torch.zeros(1, 2, 1),
-        ...                   ("agents", "outcome"): torch.tensor([[[LEFT], [0]]])}, [1])
+        ...                   ("agents", "outcome"): torch.tensor([[[4], [0]]])}, [1])
         >>> td = TensorDict({("agents", "done"): torch.zeros(1, 2, 1, dtype=torch.bool),
         ...                  "next": nxt}, [1])
         >>> LeavePenalty(penalty=10.0)(td)["next", "agents", "learning_reward"].flatten()
@@ -51,7 +48,7 @@ class LeavePenalty:
         nxt = batch.get("next")
         reward = nxt.get(REWARD)
         if self.penalty:
-            left = (nxt.get((GROUP, "outcome")) == LEFT) & ~batch.get((GROUP, "done"))
+            left = (nxt.get(OUTCOME) == Outcome.LEFT_AIRSPACE) & ~batch.get(AGENT_DONE)
             reward = reward - self.penalty * left.to(reward.dtype)
         else:
             reward = reward.clone()

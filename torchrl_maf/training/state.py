@@ -48,7 +48,7 @@ class TrainingState:
         return {
             **self.algorithm.state_dict(),
             "counters": dict(self.counters),
-            "rng": rng_state(self.env.sim),
+            "rng": rng_state(self.env),
             "buffer": self.buffer.state_dict() if with_buffer else None,
         }
 
@@ -62,7 +62,7 @@ class TrainingState:
             self.algorithm.load_state_dict(state)
             if state.get("buffer") is not None:
                 self.buffer.load_state_dict(state["buffer"])
-            set_rng_state(state["rng"], self.env.sim)
+            set_rng_state(state["rng"], self.env)
             self.counters.update({k: state["counters"][k] for k in COUNTERS})
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
             # the configs agree, so only a damaged or hand-made file gets here
