@@ -152,6 +152,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             actor=algo.actor,
             actor_kwargs=algo.actor_kwargs,
             filter_name=str(cfg.filter.name),
+            filter_options={k: v for k, v in f_opts.items() if k != "path"},
             filt=filt,
             env_config=ecfg.to_dict(),
             info={"algorithm": str(cfg.algorithm.name), "eval": evaluation, "eval_runs": runs}

@@ -91,6 +91,7 @@ def export_policy(
     filt,
     env_config: dict,
     info: dict[str, Any] | None = None,
+    filter_options: dict[str, Any] | None = None,
 ) -> Path:
     """Write a policy file (atomically) that :func:`load_policy` reads back.
 
@@ -103,6 +104,8 @@ def export_policy(
         filt: the filter module (its state, and MAF-Net's architecture and variant).
         env_config: the AirspaceConfig dict it was trained on.
         info: free-form plain values (algorithm, evaluation summary, ...).
+        filter_options: the options the filter was built with (the recipe's ``filter.*``
+            other than ``name`` and ``path``), so a rule-based filter is rebuilt the same.
 
     Raises:
         ValueError: something in the file would not be a tensor or a plain value (the loader
@@ -113,6 +116,7 @@ def export_policy(
         "actor_kwargs": _plain(dict(actor_kwargs)),
         "actor_state": {k: v.detach().cpu() for k, v in actor.state_dict().items()},
         "filter": str(filter_name),
+        "filter_options": _plain(dict(filter_options or {})),
         "filter_state": {k: v.detach().cpu() for k, v in filt.state_dict().items()},
         # MAF-Net: its architecture and variant, so the file needs no filter checkpoint
         "filter_arch": _plain(dict(filt.arch)) if hasattr(filt, "arch") else None,
@@ -209,6 +213,11 @@ def _read(path: Path) -> dict:
                 f"policy file {name} is damaged: {key!r} is a {type(state[key]).__name__}, "
                 f"expected a {kind.__name__}"
             )
+    if not isinstance(state.get("filter_options", {}), dict):
+        raise ValueError(
+            f"policy file {name} is damaged: 'filter_options' is a "
+            f"{type(state['filter_options']).__name__}, expected a dict"
+        )
     ak = state["actor_kwargs"]
     for key in ("obs_dim", "n_agents"):
         v = ak.get(key)
@@ -340,6 +349,7 @@ def load_policy(
     # the filter's mask layout: a rule-based filter is exact for any layout, so it is built
     # for the config it will fly in; MAF-Net is trained for one (checked above)
     filter_config = config if config is not None else trained
+    options = dict(state.get("filter_options") or {})  # files before issue 12 have none
     try:
         if state.get("filter_arch") is not None:
             from torchrl_maf.filters import MAFNet
@@ -351,8 +361,10 @@ def load_policy(
             )
             filt.load_state_dict(state["filter_state"])
             filt.freeze()
+            if "escape" in options:
+                filt.escape = bool(options["escape"])
         else:
-            filt = make_filter(state["filter"], config=filter_config)
+            filt = make_filter(state["filter"], config=filter_config, **options)
             if state["filter_state"]:
                 filt.load_state_dict(state["filter_state"])
     except (TypeError, ValueError, RuntimeError, KeyError) as err:
