@@ -1,10 +1,14 @@
 """The library-baseline recipes (``train-maddpg``, ``train-mappo``) share the main recipe's
 plumbing: a run folder with ``progress.csv`` (``plot-curves`` draws it), ``eval.json`` and a
-``policy.pt`` that ``torchrl-maf evaluate --methods policy:PATH`` scores again."""
+``policy.pt`` that ``torchrl-maf evaluate --methods policy:PATH`` scores again, and
+``policy:maddpg`` (the newest run of ``runs/maddpg/``) too."""
 
 from __future__ import annotations
 
 import json
+import re
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,9 +18,11 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_maf_recipes import maddpg, mappo
 
 from torchrl_maf.cli import main as cli
-from torchrl_maf.evaluation import EvaluationResult
+from torchrl_maf.evaluation import EvaluationResult, resolve_method
+from torchrl_maf.evaluation.labels import method_key, method_label
+from torchrl_maf.evaluation.methods import policy_file
 from torchrl_maf.modules import make_actor
-from torchrl_maf.policies import load_policy
+from torchrl_maf.policies import POLICY_DIR, load_policy
 from torchrl_maf.training import read_progress
 
 TINY = ["iterations=2", "env.n_envs=2", "env.preset=paper-n4", "eval.runs=3"]
@@ -67,6 +73,89 @@ def test_trained_baseline_is_logged_exported_and_evaluated_again(
 
     # a shared actor flies any aircraft count
     assert cli([*argv[:-1], "paper-n6", "--runs", "2", "--out", str(out / "n6")]) == 0
+
+
+@pytest.fixture(scope="module")
+def maddpg_run(tmp_path_factory):
+    """One train-maddpg run in its default folder, trained from a fresh working directory."""
+    cwd = tmp_path_factory.mktemp("cwd")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(cwd)
+        assert cli(["train-maddpg", *TINY, *MADDPG]) == 0
+    (run_dir,) = (cwd / "runs" / "maddpg").iterdir()
+    assert re.fullmatch(r"\d{8}-\d{6}(-\d+)?", run_dir.name), run_dir
+    return cwd, run_dir
+
+
+def _evaluate(method, out):
+    argv = ["evaluate", "--methods", method, "--presets", "paper-n4", "--runs", "3"]
+    assert cli([*argv, "--seed", "1000", "--out", str(out)]) == 0
+    (path,) = out.glob("*.json")
+    return json.loads(path.read_text())
+
+
+def test_policy_name_and_run_folder_evaluate_the_run(maddpg_run, monkeypatch, tmp_path):
+    cwd, run_dir = maddpg_run
+    monkeypatch.chdir(cwd)
+    res = EvaluationResult.load(run_dir / "eval.json")
+    assert policy_file("maddpg") == run_dir.relative_to(cwd) / "policy.pt"
+
+    # policy:maddpg: the run's counts, under the name its eval.json has
+    again = _evaluate("policy:maddpg", tmp_path / "name")
+    assert again["method"] == res.method == "policy:maddpg"
+    assert again["counts"] == res.counts and sum(res.counts.values()) == 12
+
+    # policy:<run folder>: the same, labelled with the algorithm and the run's stamp
+    folder = f"policy:runs/maddpg/{run_dir.name}"
+    again = _evaluate(folder, tmp_path / "folder")
+    assert again["method"] == folder and again["counts"] == res.counts
+    assert method_key(folder) == method_key(f"{folder}/policy.pt") == "maddpg"
+    assert method_label(folder) == f"MADDPG (TorchRL), run {run_dir.name}"
+
+
+def test_the_newest_run_is_taken_and_a_shipped_name_wins(maddpg_run, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    policy = maddpg_run[1] / "policy.pt"
+    for alg, stamp in [
+        ("maddpg", "20260101-120000"),
+        ("maddpg", "20260101-120000-2"),
+        ("maddpg", "20260101-120000-10"),  # the 10th run of that second: newer than -2
+        ("maddpg", "20250101-000000"),
+        ("iddpg", "20260101-120000"),
+    ]:
+        (tmp_path / "runs" / alg / stamp).mkdir(parents=True)
+        shutil.copy(policy, tmp_path / "runs" / alg / stamp / "policy.pt")
+    (tmp_path / "runs" / "maddpg" / "20270101-000000").mkdir()  # not finished: no policy.pt
+    (tmp_path / "runs" / "maddpg" / "zz-latest").mkdir()  # not a run folder's name
+    shutil.copy(policy, tmp_path / "runs" / "maddpg" / "zz-latest" / "policy.pt")
+    assert policy_file("maddpg").as_posix() == "runs/maddpg/20260101-120000-10/policy.pt"
+
+    # a shipped name loads the shipped file; the run of that name is picked by its folder
+    assert resolve_method("policy:iddpg").policy_path == POLICY_DIR / "iddpg.pt"
+    run = resolve_method("policy:runs/iddpg/20260101-120000")
+    assert run.policy_path.as_posix() == "runs/iddpg/20260101-120000/policy.pt"
+    assert load_policy(run.policy_path).info["algorithm"] == "maddpg"
+
+
+def test_an_unknown_policy_is_one_line_naming_what_was_searched(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "nosuch" / "20260101-120000").mkdir(parents=True)  # no policy.pt
+    argv = ["evaluate", "--presets", "paper-n4", "--runs", "1", "--out", str(tmp_path / "o")]
+    assert cli([*argv, "--methods", "policy:nosuch"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "policy:nosuch" in err and "iddpg_maf" in err and "ddpg," in err  # shipped names
+    assert f"runs/nosuch/<YYYYmmdd-HHMMSS>[-N]/policy.pt under {Path.cwd()}" in err
+    assert "newest" in err
+    for method, words in [
+        ("policy:runs/nosuch/20260101-120000", "holds no policy.pt"),
+        ("policy:runs/nosuch/20990101-000000", "no such file or folder"),
+        ("policy:gone.pt", "no such file or folder"),
+    ]:
+        assert cli([*argv, "--methods", method]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_run_folder_is_not_overwritten(tmp_path, capsys):

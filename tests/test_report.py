@@ -89,3 +89,22 @@ def test_method_keys_normalise_names():
     assert method_key("policy:IDDPG-MAF") == "iddpg_maf"
     assert method_key("policy:iddpg_maf_h3") == "maf_h3"
     assert method_key("fmt") == "fmt"
+
+
+def test_a_run_folder_is_labelled_by_its_algorithm_and_stamp():
+    from torchrl_maf.evaluation.labels import method_label, method_order
+
+    for m in ("policy:runs/maddpg/20260101-120000", "policy:/x/runs/maddpg/20260101-120000/"):
+        assert method_key(m) == method_key(m.rstrip("/") + "/policy.pt") == "maddpg"
+        assert method_label(m) == "MADDPG (TorchRL), run 20260101-120000"
+        assert method_order(m)[0] == method_order("policy:maddpg")[0]
+    assert (
+        method_label("policy:runs/iddpg_maf/20260101-120000-2")
+        == "IDDPG-MAF, run 20260101-120000-2"
+    )
+    assert method_label("policy:runs/mine/20260101-120000") == "mine, run 20260101-120000"
+    # names, shipped policies and other files keep their labels
+    assert method_label("policy:maddpg") == "MADDPG (TorchRL)"
+    assert method_label("policy:iddpg_maf") == "IDDPG-MAF"
+    assert method_label("policy:iddpg_maf_h3") == "IDDPG-MAF_H3"
+    assert method_label("policy:mine.pt") == "policy:mine.pt"

@@ -74,7 +74,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--methods",
         default="straight,mvp,fmt",
-        help="comma-separated: straight, mvp, fmt, policy:NAME, or registered names",
+        help="comma-separated: straight, mvp, fmt, registered names, or policy:X for a learned "
+        "policy: X a shipped policy's name, a policy file, a run folder holding policy.pt, "
+        "or a bare name for the newest run runs/X/<stamp>/policy.pt of the working "
+        "directory (a shipped name wins; pass the run folder to pick a run)",
     )
     p.add_argument(
         "--presets",

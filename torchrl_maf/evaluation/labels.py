@@ -6,6 +6,7 @@ one module that both :mod:`.report` and :mod:`.plots` import, so neither imports
 
 from __future__ import annotations
 
+import re
 from collections import defaultdict
 
 from storm_airspace import config_family
@@ -61,8 +62,29 @@ def family(res: EvaluationResult) -> str:
         return "custom"
 
 
+#: a run folder's name (``YYYYmmdd-HHMMSS[-N]``, training.checkpoint.new_run_dir)
+_STAMP = re.compile(r"\d{8}-\d{6}(?:-\d+)?")
+
+
+def _run(method: str) -> tuple[str, str] | None:
+    """(algorithm, stamp) of ``policy:.../<algorithm>/<stamp>[/policy.pt]``, else None."""
+    if not method.startswith("policy:"):
+        return None
+    parts = [p for p in method.split(":", 1)[1].replace("\\", "/").split("/") if p]
+    if parts and parts[-1] == "policy.pt":
+        parts = parts[:-1]
+    if len(parts) >= 2 and _STAMP.fullmatch(parts[-1]):
+        return parts[-2], parts[-1]
+    return None
+
+
 def method_key(method: str) -> str:
-    """Normalised key of a method name: ``"policy:IDDPG-MAF"`` -> ``"iddpg_maf"``."""
+    """Normalised key of a method name: ``"policy:IDDPG-MAF"`` -> ``"iddpg_maf"``; a run
+    folder or its policy file (``"policy:runs/maddpg/<stamp>[/policy.pt]"``) -> its
+    algorithm's key (``"maddpg"``), as the run's own ``eval.json`` is named."""
+    run = _run(method)
+    if run is not None:
+        return method_key(run[0])
     m = method.split(":", 1)[1] if method.startswith("policy:") else method
     m = m.strip().lower().replace("-", "_").replace(" ", "_")
     for prefix in ("iddpg_maf_", "iddpg_"):
@@ -73,7 +95,12 @@ def method_key(method: str) -> str:
 
 
 def method_label(method: str) -> str:
-    """Display name of a method (its key's label, or the name itself)."""
+    """Display name of a method (its key's label, or the name itself); a run folder's adds
+    its stamp: ``"policy:runs/maddpg/20260101-120000"`` -> ``"MADDPG (TorchRL), run
+    20260101-120000"``."""
+    run = _run(method)
+    if run is not None:
+        return f"{_LABELS.get(method_key(run[0]), run[0])}, run {run[1]}"
     return _LABELS.get(method_key(method), method)
 
 

@@ -1,18 +1,33 @@
 """The method registry: names the ``torchrl-maf evaluate`` command (and users) can score.
 
 A method is a factory ``factory(env) -> policy``; the protocol calls it with the env the
-policy will drive, so planners can take the env's config. ``"policy:NAME"`` is a learned policy
-shipped with the package (:func:`torchrl_maf.policies.list_pretrained`), ``"policy:PATH"`` a
-policy file written by a recipe (``runs/.../policy.pt``); both load through
+policy will drive, so planners can take the env's config. ``"policy:X"`` is a learned policy,
+resolved in this order (:func:`policy_file`):
+
+1. ``X`` is the name of a policy shipped with the package
+   (:func:`torchrl_maf.policies.list_pretrained`: ``iddpg``, ``ddpg``, ``iddpg_maf``, ...);
+2. ``X`` is a policy file (``runs/maddpg/<stamp>/policy.pt``) or a run folder holding one
+   (``runs/maddpg/<stamp>``);
+3. ``X`` is a bare name: the newest run ``runs/X/<stamp>/policy.pt`` under the current working
+   directory (``policy:maddpg`` after ``torchrl-maf train-maddpg``).
+
+A shipped name always wins: to score a run of the main recipe named like a shipped policy
+(``runs/iddpg/<stamp>``), pass its folder. All load through
 :func:`torchrl_maf.policies.load_policy`, which never runs code from the file.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-__all__ = ["METHODS", "register_method", "resolve_method", "available_methods"]
+__all__ = ["METHODS", "register_method", "resolve_method", "available_methods", "policy_file"]
+
+#: the name of a run folder (:func:`torchrl_maf.training.checkpoint.new_run_dir`):
+#: ``YYYYmmdd-HHMMSS``, then ``-N`` for the N-th run started in the same second
+_STAMP = re.compile(r"(\d{8}-\d{6})(?:-(\d+))?")
 
 
 def _straight(env):
@@ -82,23 +97,65 @@ def resolve_method(name: str) -> Callable[[Any], Any]:
     return METHODS[name]
 
 
-def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
-    """``policy:NAME`` (a shipped policy) or ``policy:PATH`` (a policy file a recipe wrote)."""
-    from pathlib import Path
+def _newest_run(runs: Path) -> Path | None:
+    """The newest ``runs/<stamp>[-N]/policy.pt`` of one algorithm's folder, or None.
 
-    from torchrl_maf.policies import list_pretrained, load_policy
+    Newest by the folder name, which is the run's start time (``YYYYmmdd-HHMMSS``, then the
+    ``-N`` of a run started in the same second, compared as a number); folders named
+    otherwise and runs without a ``policy.pt`` (not finished yet) are skipped.
+    """
+    found = []
+    for d in runs.iterdir() if runs.is_dir() else ():
+        m = _STAMP.fullmatch(d.name)
+        if m and (d / "policy.pt").is_file():
+            found.append(((m.group(1), int(m.group(2) or 1)), d / "policy.pt"))
+    return max(found)[1] if found else None
+
+
+def policy_file(spec: str) -> Path:
+    """The policy file ``"policy:<spec>"`` names (see the module docstring for the order).
+
+    ``spec`` is a shipped policy's name, a policy file, a run folder holding ``policy.pt``,
+    or a bare name ``X`` for the newest run ``runs/X/<stamp>/policy.pt`` under the current
+    working directory (newest by the folder name: the latest start time, then the highest
+    ``-N``). A shipped name wins over ``runs/X/``: pass the run's folder to pick the run.
+    Anything else raises a one-line ValueError naming what was searched.
+    """
+    from torchrl_maf.policies import POLICY_DIR, list_pretrained
 
     names = list_pretrained()
-    path = Path(policy_name)
-    if policy_name not in names and not path.is_file():
-        hint = "no such file" if policy_name.endswith(".pt") else f"shipped: {names}"
+    if spec in names:
+        return POLICY_DIR / f"{spec}.pt"
+    path = Path(spec)
+    if path.is_file():
+        return path
+    if (path / "policy.pt").is_file():
+        return path / "policy.pt"
+    bare = path.name == spec and spec not in (".", "..") and not spec.endswith(".pt")
+    if path.is_dir() and not bare:
+        raise ValueError(f"method 'policy:{spec}': the folder holds no policy.pt")
+    if not bare:
         raise ValueError(
-            f"method 'policy:{policy_name}': not a shipped policy nor a policy file ({hint})"
+            f"method 'policy:{spec}': no such file or folder (expected a policy file or a "
+            "run folder holding policy.pt)"
         )
-    if policy_name in names:
-        from torchrl_maf.policies import POLICY_DIR
+    runs = Path("runs") / spec
+    newest = _newest_run(runs)
+    if newest is not None:
+        return newest
+    raise ValueError(
+        f"method 'policy:{spec}': not a shipped policy ({', '.join(names)}) and no run "
+        f"{runs}/<YYYYmmdd-HHMMSS>[-N]/policy.pt under {Path.cwd()} (the newest is taken); "
+        "or pass a policy file or run folder"
+    )
 
-        path = POLICY_DIR / f"{policy_name}.pt"
+
+def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
+    """The factory of ``policy:<policy_name>``; the file is read once now, so a broken one
+    fails before any run."""
+    from torchrl_maf.policies import load_policy
+
+    path = policy_file(policy_name)
     load_policy(path)  # read it once now: a broken file fails before any run
 
     def factory(env):
@@ -106,4 +163,5 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
         return load_policy(path, config=env.config)
 
     factory.__name__ = f"policy:{policy_name}"
+    factory.policy_path = path  # the file it resolved to (a bare name: the newest run's)
     return factory
