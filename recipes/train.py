@@ -28,36 +28,28 @@ from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
 from tqdm import tqdm
 
 from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
-from torchrl_maf.envs import StormAirspaceEnv, make_config
+from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import make_filter
+from torchrl_maf.keys import ACTIVE
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
+    LEARNING_REWARD,
     EpisodeTracker,
+    LeavePenalty,
     RunLogger,
+    TrainingState,
     check_train_config,
-    final_evaluation,
-    rollout_rates,
-)
-from torchrl_maf.training.checkpoint import (
     claim_run_dir,
-    save_training_checkpoint,
+    env_config,
+    final_evaluation,
+    quiet_storage_init,
+    resume_run,
+    rollout_rates,
     write_text_atomic,
-)
-from torchrl_maf.training.logging import quiet_storage_init
-from torchrl_maf.training.rewards import LEARNING_REWARD, LeavePenalty
-from torchrl_maf.training.state import TrainingState, resume_run
+)  # fmt: skip
 
 CONF = str(Path(__file__).resolve().parent / "conf")
-ACTIVE = ("agents", "active")
-LOGGED = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
 store_configs()  # the registered algorithms and filters, as hydra config groups
-
-
-def env_config(cfg: DictConfig):
-    over = dict(OmegaConf.to_container(cfg.env.overrides, resolve=True) or {})
-    if cfg.env.n_aircraft is not None:
-        over["n_aircraft"] = cfg.env.n_aircraft
-    return make_config(preset=cfg.env.preset, **over)
 
 
 def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> dict:
@@ -131,33 +123,22 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         print(f"run folder: {run_dir}")
     write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     counters = state.counters
-    logger = RunLogger(
-        run_dir,
-        backend=cfg.logger.backend,
-        exp_name=str(cfg.algorithm.name),
-        project=cfg.logger.project,
-        wandb_mode=cfg.logger.wandb_mode,
-        resume_step=counters["iteration"] if ckpt is not None else None,
-    )
+    resume_step = counters["iteration"] if ckpt is not None else None
+    logger = RunLogger(run_dir, exp_name=str(cfg.algorithm.name), resume_step=resume_step,
+                       **cfg.logger)  # fmt: skip
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
     tracker = EpisodeTracker(s.n_envs)
 
     def save(evaluation: dict, runs: int) -> None:  # the checkpoint and the small policy file
-        ck = {**state.state_dict(with_buffer=cfg.checkpoint.save_buffer)}
-        save_training_checkpoint(
-            run_dir / "checkpoint.pt", {**ck, "config": OmegaConf.to_container(cfg, resolve=True)}
-        )
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=cfg.checkpoint.save_buffer)
         export_policy(
-            run_dir / "policy.pt",
-            actor=algo.actor,
-            actor_kwargs=algo.actor_kwargs,
-            filter_name=str(cfg.filter.name),
+            run_dir / "policy.pt", actor=algo.actor, actor_kwargs=algo.actor_kwargs,
+            filter_name=str(cfg.filter.name), filt=filt, env_config=ecfg.to_dict(),
             filter_options={k: v for k, v in f_opts.items() if k != "path"},
-            filt=filt,
-            env_config=ecfg.to_dict(),
             info={"algorithm": str(cfg.algorithm.name), "eval": evaluation, "eval_runs": runs}
             | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
-        )
+        )  # fmt: skip
 
     # ---- the loop
     remaining = s.iterations - counters["iteration"]
@@ -179,20 +160,9 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         t0, losses = time.time(), []
         if len(buffer) >= s.batch_size:
             losses = [algo.update(buffer.sample()) for _ in range(s.updates_per_batch)]
-        t_update = time.time() - t0
-        counters["iteration"] += 1
-        counters["frames"] += data.numel()
-        counters["episodes"] += stats["episodes_done"]
-        counters["updates"] += len(losses)
-        counters["wall_s"] += time.time() - t_iter
+        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
+        row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)
         it = counters["iteration"]
-        row = {k: counters[k] for k in ("iteration", "frames", "episodes", "updates")}
-        row.update(wall_s=round(counters["wall_s"], 2), **{k: stats[k] for k in LOGGED})
-        row.update(algo.log_values)
-        row.update(fps=data.numel() / max(t_collect, 1e-9))
-        row.update(ups=len(losses) / max(t_update, 1e-9) if losses else 0.0)
-        if losses:
-            row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
         if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
             eval_env.set_seed(cfg.eval.seed)
             row.update({f"eval_{k}": v for k, v in rollout_rates(algo.policy, eval_env).items()})

@@ -1,20 +1,32 @@
 """Training infrastructure: checkpoints, logging, the training loop pieces the recipes wire."""
 
-from .checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from .checks import check_train_config
-from .logging import RunLogger, read_progress
+from .checkpoint import (
+    claim_run_dir,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+    write_text_atomic,
+)
+from .checks import check_train_config, env_config
+from .logging import RunLogger, quiet_storage_init, read_progress
 from .metrics import (
     EpisodeTracker,
     final_evaluation,
     rollout_rates,
 )
 from .rewards import LEARNING_REWARD, LeavePenalty
-from .state import TrainingState
+from .state import TrainingState, resume_run
 
 __all__ = [
     "LEARNING_REWARD",
     "LeavePenalty",
     "TrainingState",
+    "claim_run_dir",
+    "env_config",
+    "quiet_storage_init",
+    "resume_run",
+    "write_text_atomic",
     "EpisodeTracker",
     "RunLogger",
     "check_train_config",

@@ -11,11 +11,14 @@ import numbers
 from collections.abc import Mapping
 from typing import Any
 
+from storm_airspace import AirspaceConfig
+
 from torchrl_maf.algorithms import algorithm_config, filter_options
+from torchrl_maf.envs import make_config
 
 from .logging import LOGGER_BACKENDS
 
-__all__ = ["check_train_config"]
+__all__ = ["check_train_config", "env_config"]
 
 
 def check_train_config(cfg: Mapping[str, Any]) -> None:
@@ -104,15 +107,25 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         raise ValueError(
             f"env.overrides={overrides!r} is invalid: expected a mapping of AirspaceConfig fields"
         )
-    from torchrl_maf.envs import make_config  # the simulator's own validation, with its words
-
-    over = dict(overrides)
-    if env.get("n_aircraft") is not None:
-        over["n_aircraft"] = env["n_aircraft"]
     try:
-        make_config(preset=env["preset"], **over)
+        env_config(cfg)  # the simulator's own validation, with its words
     except (TypeError, KeyError) as err:
         raise ValueError(f"env: {err}") from None
+
+
+def env_config(cfg: Mapping[str, Any]) -> AirspaceConfig:
+    """The AirspaceConfig of a training config's ``env`` block (preset, aircraft count,
+    overrides of any other field).
+
+    Example:
+        >>> env_config({"env": {"preset": "paper-n4", "n_aircraft": 3}}).n_aircraft
+        3
+    """
+    env = _plain(cfg)["env"]
+    over = dict(env.get("overrides") or {})
+    if env.get("n_aircraft") is not None:
+        over["n_aircraft"] = env["n_aircraft"]
+    return make_config(preset=env["preset"], **over)
 
 
 def _plain(cfg) -> dict:

@@ -5,12 +5,16 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from .checkpoint import rng_state, set_rng_state
+import torch
+
+from .checkpoint import rng_state, save_training_checkpoint, set_rng_state
 
 __all__ = ["TrainingState"]
 
 #: the run counters every checkpoint carries
 COUNTERS = ("iteration", "frames", "episodes", "updates", "wall_s")
+#: the batch statistics (EpisodeTracker) every log row carries
+LOGGED = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
 
 
 class TrainingState:
@@ -42,6 +46,34 @@ class TrainingState:
         self.algorithm, self.buffer, self.env = algorithm, buffer, env
         self.counters: dict[str, float] = {k: 0 for k in COUNTERS}
         self.counters["wall_s"] = 0.0
+
+    def record(
+        self, *, frames: int, stats: Mapping[str, float], losses: list, seconds: dict
+    ) -> dict[str, float]:
+        """Count one iteration and return its log row: the counters, the batch's ``stats``
+        (:data:`LOGGED`), the algorithm's :attr:`log_values`, the mean of the ``losses``
+        terms, and the speeds from ``seconds`` (``collect``, ``update``, ``iteration``)."""
+        c = self.counters
+        c["iteration"] += 1
+        c["frames"] += frames
+        c["episodes"] += stats["episodes_done"]
+        c["updates"] += len(losses)
+        c["wall_s"] += seconds["iteration"]
+        row = {k: c[k] for k in ("iteration", "frames", "episodes", "updates")}
+        row.update(wall_s=round(c["wall_s"], 2), **{k: stats[k] for k in LOGGED})
+        row.update(self.algorithm.log_values)
+        row.update(fps=frames / max(seconds["collect"], 1e-9))
+        row.update(ups=len(losses) / max(seconds["update"], 1e-9) if losses else 0.0)
+        if losses:
+            row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
+        return row
+
+    def save(self, path, *, config: Mapping[str, Any], with_buffer: bool) -> None:
+        """Write the checkpoint atomically (:func:`save_training_checkpoint`), with the
+        run's ``config`` (a plain dict) so ``resume=`` can check what may change."""
+        save_training_checkpoint(
+            path, {**self.state_dict(with_buffer=with_buffer), "config": dict(config)}
+        )
 
     def state_dict(self, *, with_buffer: bool) -> dict[str, Any]:
         """The checkpoint's content (the recipe adds its config)."""
