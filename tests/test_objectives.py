@@ -95,7 +95,7 @@ def test_lambda_weights_the_cost_critic(batch):
     loss, _ = _loss(batch, lagrange=lag)
     data = batch[:64]
     base = loss(data)
-    lag.lagrangian.fill_(3.0)
+    lag.lambda_.fill_(3.0)
     out = loss(data)
     q_r = base["loss_actor"]  # = -mean Q_r at lambda 0
     expected = (q_r + 3.0 * out["actor_cost_value"]) / 4.0
@@ -107,9 +107,9 @@ def test_lambda_is_not_trained_by_the_actor(batch):
     lag = LagrangeMultiplier(lr=1.0, init=2.0)
     loss, _ = _loss(batch, lagrange=lag)
     loss(batch[:32])["loss_actor"].backward()
-    assert not lag.lagrangian.requires_grad
+    assert not lag.lambda_.requires_grad
     assert all("lagrang" not in n for n, _ in loss.named_parameters())
-    assert "lagrange.lagrangian" in loss.state_dict()
+    assert "lagrange.lambda_" in loss.state_dict()
 
 
 def test_inactive_aircraft_contribute_nothing(batch):
@@ -273,3 +273,15 @@ def test_multiplier_bad_values():
         PIDLagrangeMultiplier(ema_alpha=1.5)
     with pytest.raises(ValueError, match="measured cost"):
         LagrangeMultiplier().update(float("nan"))
+
+
+def test_multiplier_state_from_before_the_rename_loads():
+    """The buffer is lambda_ now; checkpoints written before issue 12 call it lagrangian."""
+    from torchrl_maf.objectives import LagrangeMultiplier, PIDLagrangeMultiplier
+
+    for cls in (LagrangeMultiplier, PIDLagrangeMultiplier):
+        new = cls(cost_limit=0.01)
+        old = {("lagrangian" if k == "lambda_" else k): v for k, v in new.state_dict().items()}
+        old["lagrangian"] = torch.tensor(2.5)
+        new.load_state_dict(old)
+        assert float(new.value) == 2.5

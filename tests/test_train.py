@@ -88,7 +88,7 @@ def test_resumed_run_is_bit_identical_to_the_uninterrupted_run(tmp_path):
     assert ck["format"] == "torchrl-maf-train-checkpoint" and ck["format_version"] == 1
     assert ck["counters"]["iteration"] == 2
     assert any(k.startswith("target_value_network_params") for k in ck["loss"])
-    assert "lagrange.lagrangian" in ck["loss"]
+    assert "lagrange.lambda_" in ck["loss"]
 
 
 def test_checkpoint_write_is_atomic(tmp_path):

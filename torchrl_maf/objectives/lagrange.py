@@ -67,22 +67,23 @@ class LagrangeMultiplier(nn.Module):
         self.cost_limit = _finite("cost_limit", cost_limit)
         self.lr = _finite("lr", lr, strict=True)
         self.max_value = None if max_value is None else _finite("max_value", max_value)
-        self.register_buffer("lagrangian", torch.tensor(_finite("init", init)))
+        self.register_buffer("lambda_", torch.tensor(_finite("init", init)))
+        self._register_load_state_dict_pre_hook(_rename_old_buffer, with_module=True)
 
     @property
     def value(self) -> torch.Tensor:
-        return self.lagrangian.detach()
+        return self.lambda_.detach()
 
     @torch.no_grad()
     def update(self, measured_cost: float | torch.Tensor) -> torch.Tensor:
         """One dual step with the measured cost J_c; returns the new lambda."""
-        new = self.lagrangian + self.lr * (_measured(measured_cost) - self.cost_limit)
+        new = self.lambda_ + self.lr * (_measured(measured_cost) - self.cost_limit)
         new = new.clamp(min=0.0, max=self.max_value)
-        self.lagrangian.copy_(new)
+        self.lambda_.copy_(new)
         return self.value
 
     def extra_repr(self) -> str:
-        return f"cost_limit={self.cost_limit}, lr={self.lr}, lambda={float(self.lagrangian):.4g}"
+        return f"cost_limit={self.cost_limit}, lr={self.lr}, lambda={float(self.lambda_):.4g}"
 
 
 class PIDLagrangeMultiplier(nn.Module):
@@ -129,7 +130,8 @@ class PIDLagrangeMultiplier(nn.Module):
             raise ValueError(f"delay={delay!r} is invalid: expected an integer >= 1")
         self.delay = delay
         self.max_value = None if max_value is None else _finite("max_value", max_value)
-        self.register_buffer("lagrangian", torch.tensor(0.0))
+        self.register_buffer("lambda_", torch.tensor(0.0))
+        self._register_load_state_dict_pre_hook(_rename_old_buffer, with_module=True)
         self.register_buffer("integral", torch.tensor(0.0))
         self.register_buffer("error_ema", torch.tensor(0.0))
         self.register_buffer("cost_ema", torch.tensor(0.0))
@@ -139,7 +141,7 @@ class PIDLagrangeMultiplier(nn.Module):
 
     @property
     def value(self) -> torch.Tensor:
-        return self.lagrangian.detach()
+        return self.lambda_.detach()
 
     @torch.no_grad()
     def update(self, measured_cost: float | torch.Tensor) -> torch.Tensor:
@@ -159,11 +161,18 @@ class PIDLagrangeMultiplier(nn.Module):
         lam = (self.kp * self.error_ema + self.integral + self.kd * deriv).clamp(
             min=0.0, max=self.max_value
         )
-        self.lagrangian.copy_(lam)
+        self.lambda_.copy_(lam)
         return self.value
 
     def extra_repr(self) -> str:
         return (
             f"cost_limit={self.cost_limit}, kp={self.kp}, ki={self.ki}, kd={self.kd}, "
-            f"lambda={float(self.lagrangian):.4g}"
+            f"lambda={float(self.lambda_):.4g}"
         )
+
+
+def _rename_old_buffer(module, state_dict, prefix, *args, **kwargs) -> None:
+    """Checkpoints written before issue 12 call the multiplier's buffer ``lagrangian``."""
+    old = prefix + "lagrangian"
+    if old in state_dict and prefix + "lambda_" not in state_dict:
+        state_dict[prefix + "lambda_"] = state_dict.pop(old)
