@@ -285,3 +285,25 @@ def test_multiplier_state_from_before_the_rename_loads():
         old["lagrangian"] = torch.tensor(2.5)
         new.load_state_dict(old)
         assert float(new.value) == 2.5
+
+
+def test_loss_terms_share_one_return_type_and_out_keys_name_them(batch):
+    td = batch[:32]
+    for cost in (False, True):
+        loss, _ = _loss(batch, cost=cost)
+        value, actor = loss.loss_value(td), loss.loss_actor(td)
+        assert isinstance(value, dict) and isinstance(actor, dict)
+        assert sorted(loss(td).keys()) == sorted(loss.out_keys)
+
+
+def test_set_keys_reaches_the_value_estimators(batch):
+    loss, _ = _loss(batch, cost=True)
+    td = batch[:32].clone()
+    td.set(("next", "agents", "my_reward"), td.get(("next", "agents", "reward")) + 1.0)
+    before = float(loss(td)["target_value"])
+    loss.set_keys(reward=("agents", "my_reward"))
+    assert loss._value_estimator.tensor_keys.reward == ("agents", "my_reward")
+    assert loss._cost_estimator.tensor_keys.reward == ("agents", "cost")  # its own reward
+    assert ("next", "agents", "my_reward") in loss.in_keys
+    after = float(loss(td)["target_value"])
+    assert after == pytest.approx(before + 1.0, abs=1e-5)  # every target one reward higher

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import distance_loss
-from torchrl.objectives.value.functional import td0_return_estimate
+from torchrl.objectives.value import TD0Estimator
 
 from torchrl_maf import keys
 
@@ -159,11 +159,27 @@ class DDPGLagrangianLoss(LossModule):
             self.lagrange = lagrange if lagrange is not None else LagrangeMultiplier()
         else:
             self.lagrange = None
+        # actor then critic: what a TD0Estimator steps on the next state. Kept out of the
+        # module tree (like TorchRL's DDPGLoss.actor_critic): its parameters are the loss's
+        self.__dict__["_actor_value"] = TensorDictSequential(self.actor_network, self.value_network)
+        if self.use_cost:
+            self.__dict__["_actor_cost"] = TensorDictSequential(
+                self.actor_network, self.cost_network
+            )
         self.gamma = 0.99
         self._in_keys = None
+        self._value_estimator = None
+        self._cost_estimator = None
 
     # ------------------------------------------------------------------ keys / estimator
     def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # set_keys reaches the estimators: the reward (or cost) they read and the value key
+        k = self.tensor_keys
+        flags = dict(done=k.done, terminated=k.terminated)
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(value=k.state_action_value, reward=k.reward, **flags)
+        if self._cost_estimator is not None:
+            self._cost_estimator.set_keys(value=k.cost_value, reward=k.cost, **flags)
         self._in_keys = None
 
     @property
@@ -189,7 +205,10 @@ class DDPGLagrangianLoss(LossModule):
         self._in_keys = values
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Only TD(0) is supported (off-policy one-step targets); ``gamma`` is its argument."""
+        """A TorchRL :class:`~torchrl.objectives.value.TD0Estimator` for each critic (the
+        cost critic's reads the cost as its reward); only TD(0) is supported (off-policy
+        one-step targets), ``gamma`` is its argument. Keys set later with ``set_keys`` reach
+        the estimators."""
         value_type = value_type or ValueEstimators.TD0
         if value_type != ValueEstimators.TD0:
             raise ValueError(
@@ -204,6 +223,10 @@ class DDPGLagrangianLoss(LossModule):
             raise ValueError(f"gamma={gamma!r} is invalid: expected 0 <= gamma <= 1")
         self.gamma = gamma
         self.value_type = value_type
+        self._value_estimator = TD0Estimator(gamma=gamma, value_network=self._actor_value)
+        if self.use_cost:
+            self._cost_estimator = TD0Estimator(gamma=gamma, value_network=self._actor_cost)
+        self._forward_value_estimator_keys()
 
     # ------------------------------------------------------------------ loss terms
     @property
@@ -214,24 +237,16 @@ class DDPGLagrangianLoss(LossModule):
         return self.lagrange.value
 
     def _targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
-        k = self.tensor_keys
-        nxt = tensordict.get("next")
+        if self._value_estimator is None:
+            self.make_value_estimator(gamma=self.gamma)
+        actor = self.target_actor_network_params
         with torch.no_grad():
-            keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
-            if self.use_cost:
-                keys |= set(self.cost_network.in_keys)
-            td = nxt.select(*keys, strict=False).copy()
-            with self.target_actor_network_params.to_module(self.actor_network):
-                td = self.actor_network(td)
-            with self.target_value_network_params.to_module(self.value_network):
-                q_r = self.value_network(td).get(k.state_action_value)
-            term = nxt.get(k.terminated)
-            y_r = td0_return_estimate(self.gamma, q_r, nxt.get(k.reward), terminated=term)
+            target = TensorDict({"module": {"0": actor, "1": self.target_value_network_params}})
+            y_r = self._value_estimator.value_estimate(tensordict, target_params=target)
             y_c = None
             if self.use_cost:
-                with self.target_cost_network_params.to_module(self.cost_network):
-                    q_c = self.cost_network(td).get(k.cost_value)
-                y_c = td0_return_estimate(self.gamma, q_c, nxt.get(k.cost), terminated=term)
+                target = TensorDict({"module": {"0": actor, "1": self.target_cost_network_params}})
+                y_c = self._cost_estimator.value_estimate(tensordict, target_params=target)
         return y_r, y_c
 
     def _critic_loss(self, net, params, key, tensordict, target, mask):
@@ -241,7 +256,7 @@ class DDPGLagrangianLoss(LossModule):
         err = distance_loss(pred, target, loss_function=self.loss_function)
         return _masked_mean(err, mask), pred
 
-    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+    def loss_value(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """The reward-critic loss (and the cost-critic loss when enabled)."""
         k = self.tensor_keys
         mask = tensordict.get(k.active)
@@ -270,8 +285,9 @@ class DDPGLagrangianLoss(LossModule):
             )
         return out
 
-    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """The actor loss: -Q_r, or the normalised Lagrangian with the cost critic."""
+    def loss_actor(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        """The actor loss (``loss_actor``): -Q_r, or the normalised Lagrangian with the cost
+        critic (then also ``actor_cost_value``, Q_c of the policy's action)."""
         k = self.tensor_keys
         mask = tensordict.get(k.active)
         keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
@@ -284,18 +300,25 @@ class DDPGLagrangianLoss(LossModule):
         with self.value_network_params.detach().to_module(self.value_network):
             q_r = self.value_network(td).get(k.state_action_value)
         if not self.use_cost:
-            return _masked_mean(-q_r, mask), {}
+            return {"loss_actor": _masked_mean(-q_r, mask)}
         with self.cost_network_params.detach().to_module(self.cost_network):
             q_c = self.cost_network(td).get(k.cost_value)
         lam = self.lagrangian.to(q_r.dtype)
         loss = _masked_mean((-q_r + lam * q_c) / (1.0 + lam), mask)
-        return loss, {"actor_cost_value": _masked_mean(q_c.detach(), mask)}
+        return {"loss_actor": loss, "actor_cost_value": _masked_mean(q_c.detach(), mask)}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        """All loss terms and diagnostics, as a TensorDict of scalars."""
-        out = self.loss_value(tensordict)
-        loss_actor, meta = self.loss_actor(tensordict)
-        out.update(meta)
-        out["loss_actor"] = loss_actor
+        """All loss terms and diagnostics (:attr:`out_keys`), as a TensorDict of scalars."""
+        out = {**self.loss_value(tensordict), **self.loss_actor(tensordict)}
         out["lagrangian"] = self.lagrangian.clone()
         return TensorDict(out, batch_size=[])
+
+    @property
+    def out_keys(self) -> list[str]:
+        """The entries of :meth:`forward`'s output: the losses (``loss_*``, to sum and
+        backpropagate) and their diagnostics."""
+        keys = ["loss_value", "pred_value", "target_value"]
+        if self.use_cost:
+            keys += ["loss_cost_value", "pred_cost_value", "target_cost_value"]
+            keys += ["actor_cost_value"]
+        return [*keys, "loss_actor", "lagrangian"]
