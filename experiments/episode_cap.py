@@ -32,14 +32,14 @@ from pathlib import Path
 
 import torch
 from _common import add_set_argument, behind_filter, outcome_cells, parse_overrides
-from storm_airspace import AirspaceConfig, preset_config
+from storm_airspace import FINAL_OUTCOMES, AirspaceConfig, preset_config
 
 import torchrl_maf
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.methods import available_methods, resolve_method
 from torchrl_maf.policies import load_policy
 
-OUTCOMES = ("reached", "aircraft_los", "storm_los", "left_airspace", "timeout")
+OUTCOMES = tuple(o.key for o in FINAL_OUTCOMES)  # reached, ..., timeout
 
 
 def _method(name: str, cap: int, overrides: dict):

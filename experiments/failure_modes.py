@@ -18,96 +18,101 @@ import json
 import numpy as np
 import torch
 from _common import add_set_argument, parse_overrides
+from storm_airspace import FINAL_OUTCOMES, Outcome
 
 import torchrl_maf
+from torchrl_maf import keys
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import bin_window
 from torchrl_maf.filters.geometry import heading_deg
 from torchrl_maf.policies import load_policy
 
-NAMES = {1: "reached", 2: "aircraft_los", 3: "storm_los", 4: "left", 5: "timeout"}
+REACHED = Outcome.REACHED
 
 
 def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
     env = StormAirspaceEnv(config, num_envs=runs, seed=seed)
-    sim = env.sim
-    W, H = sim.cfg.size_nm
+    cfg = env.config
+    W, H = cfg.size_nm
     td = env.reset()
+    shape = env.outcomes().shape
     last: dict[tuple[int, int], dict] = {}
     # steps in a row with no safe bin in reach, and whether the mask showed one elsewhere then
-    stuck = np.zeros(sim.outcome.shape, int)
-    elsewhere = np.zeros(sim.outcome.shape, bool)
+    stuck = np.zeros(shape, int)
+    elsewhere = np.zeros(shape, bool)
     # per aircraft: steps flown, steps with no desired bin (the exit cone closed), steps with
     # a storm over its exit (exit point within 2 NM of the ellipse), the turn history
-    flown = np.zeros(sim.outcome.shape, int)
-    no_desired = np.zeros(sim.outcome.shape, int)
-    exit_blocked = np.zeros(sim.outcome.shape, int)
-    turn = np.zeros(sim.outcome.shape)
-    turn_lo = np.zeros(sim.outcome.shape)
-    turn_hi = np.zeros(sim.outcome.shape)
+    flown = np.zeros(shape, int)
+    no_desired = np.zeros(shape, int)
+    exit_blocked = np.zeros(shape, int)
+    turn = np.zeros(shape)
+    turn_lo = np.zeros(shape)
+    turn_hi = np.zeros(shape)
     with torch.no_grad():
-        while not sim.done.all():
+        while not env.all_done:
             td = policy(td)
-            mask = td["agents", "action_mask"]
-            h = heading_deg(td["agents", "observation"])
-            w = bin_window(h.double(), mask.double(), sim.cfg.max_turn_deg)
+            mask = td[keys.ACTION_MASK]
+            h = heading_deg(td[keys.OBSERVATION])
+            w = bin_window(h.double(), mask.double(), cfg.max_turn_deg)
             reach_safe = (w.reach & (w.unsafe < 0.5)).any(-1).numpy()
             any_safe = (mask > 0.25).any(-1).numpy()
-            changed = (
-                (td["agents", "action"] - td["agents", "action_raw"]).abs()[..., 0] > 0.1
-            ).numpy()
-            act = sim.active.copy()
+            changed = ((td[keys.ACTION] - td[keys.ACTION_RAW]).abs()[..., 0] > 0.1).numpy()
+            act = td[keys.ACTIVE].reshape(shape).numpy().astype(bool)
             flown += act
             no_desired += act & ~(mask > 0.75).any(-1).numpy()
-            if sim.S:
-                pos = sim.pos
-                sim.pos = sim.exit  # the storm distance of the exit points
-                exit_blocked += act & (sim._storm_dist().min(-1) < 2.0)
-                sim.pos = pos
-            hdg0 = sim.hdg.copy()
-            free = reach_safe | ~sim.active  # waiting aircraft have no decision to make
+            if cfg.n_storms:
+                exit_blocked += act & (env.storm_distance_nm(env.exits).min(-1) < 2.0)
+            hdg0 = env.headings_rad
+            free = reach_safe | ~act  # waiting aircraft have no decision to make
             stuck = np.where(free, 0, stuck + 1)
             elsewhere = np.where(free, False, elsewhere | any_safe)
-            before = sim.outcome.copy()
+            before = env.outcomes()
             td = env.step(td)["next"]
-            turn += act * np.angle(np.exp(1j * (sim.hdg - hdg0)))
+            turn += act * np.angle(np.exp(1j * (env.headings_rad - hdg0)))
             turn_lo, turn_hi = np.minimum(turn_lo, turn), np.maximum(turn_hi, turn)
-            ended = (before == 0) & (sim.outcome != 0)
+            now = env.outcomes()
+            ended = (before == Outcome.FLYING) & (now != Outcome.FLYING)
+            if not ended.any():
+                continue
+            pos, exits, t, entry = env.positions, env.exits, env.time_steps, env.entry_steps
+            m = env.metrics()
             for e, i in zip(*np.nonzero(ended), strict=True):
-                x, y = sim.pos[e, i]
+                x, y = pos[e, i]
                 last[(e, i)] = {
                     "any_safe": bool(any_safe[e, i]),
                     "reach_safe": bool(reach_safe[e, i]),
                     "changed": bool(changed[e, i]),
                     "edge_nm": float(min(x, W - x, y, H - y)),
-                    "age": int(sim.t[e] - sim.entry_step[e, i]),
+                    "age": int(t[e] - entry[e, i]),
                     "stuck": int(stuck[e, i]),
                     "elsewhere": bool(elsewhere[e, i]),
                     "no_desired_share": float(no_desired[e, i] / max(1, flown[e, i])),
                     "exit_blocked_share": float(exit_blocked[e, i] / max(1, flown[e, i])),
                     "exit_blocked_at_end": bool(
-                        exit_blocked[e, i] and sim.S and _blocked_now(sim, e, i)
+                        exit_blocked[e, i] and cfg.n_storms and _blocked_now(env, e, i)
                     ),
                     "loop": bool(turn_hi[e, i] - turn_lo[e, i] >= 2 * np.pi),
-                    "flown_ratio": float(sim.flown_nm[e, i] / max(sim.straight_nm[e, i], 1e-9)),
-                    "dist_to_exit_nm": float(np.hypot(*(sim.pos[e, i] - sim.exit[e, i]))),
+                    "flown_ratio": float(m["flown_nm"][e, i] / max(m["straight_nm"][e, i], 1e-9)),
+                    "dist_to_exit_nm": float(np.hypot(*(pos[e, i] - exits[e, i]))),
                 }
-    oc = sim.outcome
+    oc = env.outcomes()
     out = {"aircraft_runs": int(oc.size), "counts": {}, "last_decision": {}, "by_slack": {}}
     # slack: steps to spare if flown straight (the cap minus entry step minus flight time)
-    slack = sim.cfg.episode_steps - sim.entry_step - sim.straight_nm / sim.cfg.step_nm
+    straight_nm = env.metrics()["straight_nm"]
+    slack = cfg.episode_steps - env.entry_steps - straight_nm / cfg.step_nm
     for lo, hi in ((-1e9, 10), (10, 20), (20, 30), (30, 45), (45, 1e9)):
         sel = (slack >= lo) & (slack < hi)
         key = f"{max(lo, -99):g}..{min(hi, 999):g}"
         out["by_slack"][key] = {
             "aircraft": int(sel.sum()),
-            "reached": round(float((oc[sel] == 1).mean()), 3) if sel.any() else None,
-            "timeout": round(float((oc[sel] == 5).mean()), 3) if sel.any() else None,
+            "reached": round(float((oc[sel] == REACHED).mean()), 3) if sel.any() else None,
+            "timeout": round(float((oc[sel] == Outcome.TIMEOUT).mean()), 3) if sel.any() else None,
         }
-    for code, name in NAMES.items():
+    for code in FINAL_OUTCOMES:
+        name = code.key
         out["counts"][name] = int((oc == code).sum())
         rows = [v for (e, i), v in last.items() if oc[e, i] == code]
-        if code == 1 or not rows:
+        if code == REACHED or not rows:
             continue
         out["last_decision"][name] = {
             "n": len(rows),
@@ -138,7 +143,7 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
             ),
         }
     # the same shares for the aircraft that reached, for comparison
-    rows = [v for (e, i), v in last.items() if oc[e, i] == 1]
+    rows = [v for (e, i), v in last.items() if oc[e, i] == REACHED]
     if rows:
         out["reached_for_comparison"] = {
             "n": len(rows),
@@ -153,13 +158,9 @@ def diagnose(policy, config: dict, *, runs: int, seed: int) -> dict:
     return out
 
 
-def _blocked_now(sim, e: int, i: int) -> bool:
+def _blocked_now(env, e: int, i: int) -> bool:
     """Whether a storm ellipse is within 2 NM of aircraft ``i``'s exit now (scenario ``e``)."""
-    pos = sim.pos
-    sim.pos = sim.exit
-    d = sim._storm_dist()[e, i].min()
-    sim.pos = pos
-    return bool(d < 2.0)
+    return bool(env.storm_distance_nm(env.exits)[e, i].min() < 2.0)
 
 
 def main() -> None:

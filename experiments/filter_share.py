@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 from _common import behind_filter
-from storm_airspace import preset_config
+from storm_airspace import Outcome, preset_config
 
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.policies import POLICY_DIR, load_policy
@@ -30,7 +30,7 @@ def share(make_policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
     policy = make_policy(env)
     changed = desired = total = 0
     with torch.no_grad():
-        while not env.sim.done.all():
+        while not env.all_done:
             active = td["agents", "active"].squeeze(-1)
             out = policy(td)
             a, raw = out["agents", "action"].squeeze(-1), out["agents", "action_raw"].squeeze(-1)
@@ -38,12 +38,12 @@ def share(make_policy, cfg, *, runs: int, seed: int, tol: float) -> dict:
             desired += int((td["agents", "action_mask"] == 1).any(-1)[active].sum())
             total += int(active.sum())
             td = env.step(out)["next"]
-    o = env.sim.outcome
+    o = env.outcomes()
     return {
         "filter_changed": changed / total,
         "desired_available": desired / total,
-        "reached": float((o == 1).mean()),
-        "timeout": float((o == 5).mean()),
+        "reached": float((o == Outcome.REACHED).mean()),
+        "timeout": float((o == Outcome.TIMEOUT).mean()),
         "decisions": total,
     }
 

@@ -19,8 +19,10 @@ import time
 
 import numpy as np
 import torch
+from storm_airspace import Outcome
 from tensordict.nn import TensorDictSequential
 
+from torchrl_maf import keys
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import FILTERS, bin_window, filter_targets, make_filter
 from torchrl_maf.filters.geometry import heading_deg
@@ -64,9 +66,9 @@ def fly(filter_name: str, *, runs: int, seed: int, preset: str) -> dict:
     td = env.reset()
     t0 = time.perf_counter()
     with torch.no_grad():
-        while not env.sim.done.all():
+        while not env.all_done:
             td = policy(td)
-            act = env.sim.active.copy()
+            act = td[keys.ACTIVE].reshape(E, N).numpy().astype(bool)
             a, raw = td["agents", "action"], td["agents", "action_raw"].clamp(-1, 1)
             w = bin_window(
                 heading_deg(td["agents", "observation"]),
@@ -85,24 +87,24 @@ def fly(filter_name: str, *, runs: int, seed: int, preset: str) -> dict:
             last_safe = np.where(act, (tg.cls[..., 0] > 0).numpy(), last_safe)
             td = env.step(td)["next"]
     wall = time.perf_counter() - t0
-    m = env.sim.metrics()
+    m = env.metrics()
     oc = m["outcome"]
-    reached = oc == 1
+    reached = oc == Outcome.REACHED
     # as torchrl_maf.evaluation: the sim ends a flight within exit_radius_nm of the exit
     ratio = (m["flown_nm"] / np.maximum(m["straight_nm"] - cfg.exit_radius_nm, 1e-9))[reached]
-    los = (oc == 2) | (oc == 3)
-    left = oc == 4
-    d_exit = np.hypot(*(env.sim.exit - env.sim.pos).transpose(2, 0, 1))
+    los = (oc == Outcome.AIRCRAFT_LOS) | (oc == Outcome.STORM_LOS)
+    left = oc == Outcome.LEFT_AIRSPACE
+    d_exit = np.hypot(*(env.exits - env.positions).transpose(2, 0, 1))
     f = lambda x: float(x.mean())  # noqa: E731
     return {
         "filter": filter_name,
         "runs": runs,
         "aircraft": int(oc.size),
-        "reached": f(oc == 1),
-        "aircraft_los": f(oc == 2),
-        "storm_los": f(oc == 3),
-        "left": f(oc == 4),
-        "timeout": f(oc == 5),
+        "reached": f(reached),
+        "aircraft_los": f(oc == Outcome.AIRCRAFT_LOS),
+        "storm_los": f(oc == Outcome.STORM_LOS),
+        "left": f(left),
+        "timeout": f(oc == Outcome.TIMEOUT),
         "distance_ratio_mean": float(ratio.mean()),
         "distance_ratio_sd": float(ratio.std()),
         "changed_decisions": float(n_chg.sum() / max(n_dec.sum(), 1)),

@@ -16,7 +16,7 @@ import math
 import sys
 
 import numpy as np
-from storm_airspace import OUTCOMES, PRESETS, AirspaceSim, preset_config
+from storm_airspace import FINAL_OUTCOMES, PRESETS, AirspaceSim, Outcome, preset_config
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -37,18 +37,18 @@ def straight(name: str, runs: int, seed: int) -> dict:
     zero = np.zeros((runs, cfg.n_aircraft))
     while not sim.done.all():
         sim.step(zero)
-    counts = np.bincount(sim.outcome.reshape(-1), minlength=6)
-    assert counts[0] == 0, "every aircraft ends with an outcome"
+    counts = np.bincount(sim.outcome.reshape(-1), minlength=len(Outcome))
+    assert counts[Outcome.FLYING] == 0, "every aircraft ends with an outcome"
     return {
         "preset": name,
         "cfg": cfg,
         "n": int(counts.sum()),
-        "counts": {OUTCOMES[k]: int(counts[k]) for k in range(1, 6)},
+        "counts": {o.key: int(counts[o]) for o in FINAL_OUTCOMES},
     }
 
 
 def table(results: list[dict]) -> str:
-    cols = ["reached", "aircraft_los", "storm_los", "left_airspace", "timeout"]
+    cols = [o.key for o in FINAL_OUTCOMES]
     lines = [
         "| preset | box NM | aircraft | storms | aircraft-runs | reached | aircraft LOS | "
         "storm LOS | left | timeout | any LOS (95 % CI) |",

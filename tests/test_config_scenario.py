@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from storm_airspace import (
     load_scenario,
     preset_config,
 )
+from storm_airspace.config import REMOVED_FIELDS
 
 # ---------------------------------------------------------------------------- config
 
@@ -81,7 +83,6 @@ BAD_CONFIGS = [
     ("time_budget", math.inf),
     ("time_budget", True),
     ("time_budget", "1.5"),
-    ("obs_action_mask", "no"),
     # magnitudes that never end an episode or make the simulation non-finite
     ("size_nm", (1e7, 1e7)),
     ("size_nm", (200.0, 1e300)),
@@ -124,6 +125,31 @@ def test_bound_errors_name_the_allowed_range(field, value, allowed):
     with pytest.raises(ValueError) as err:
         AirspaceConfig(**{field: value})
     assert field in str(err.value) and allowed in str(err.value), str(err.value)
+
+
+def test_stored_configs_with_removed_fields_load_only_at_their_no_op_values():
+    # obs_action_mask and mask_storm_lookahead_nm were removed in issue 12; dicts stored
+    # before (policy files' env_config, result JSONs' config) hold them at False / None
+    stored = dict(AirspaceConfig(n_aircraft=3).to_dict(), obs_action_mask=False)
+    stored["mask_storm_lookahead_nm"] = None
+    assert set(REMOVED_FIELDS) == {"obs_action_mask", "mask_storm_lookahead_nm"}
+    assert not set(REMOVED_FIELDS) & set(AirspaceConfig().to_dict())
+    assert AirspaceConfig.from_dict(stored) == AirspaceConfig(n_aircraft=3)
+    assert AirspaceConfig().replace(obs_action_mask=False) == AirspaceConfig()
+    for name, value in (("obs_action_mask", True), ("obs_action_mask", 0),
+                        ("mask_storm_lookahead_nm", 10.0)):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"AirspaceConfig\.{name}=.*removed in issue 12"):
+            AirspaceConfig.from_dict({**stored, name: value})
+    # the shipped policies' and committed results' stored configs still load
+    from torchrl_maf.evaluation import EvaluationResult
+    from torchrl_maf.policies import POLICY_DIR, load_policy
+
+    policy = load_policy(POLICY_DIR / "iddpg.pt")
+    assert policy.env_config["obs_action_mask"] is False
+    AirspaceConfig.from_dict(policy.env_config)
+    root = Path(__file__).resolve().parents[1] / "docs" / "results" / "paper"
+    res = EvaluationResult.load(root / "straight__paper-n8__sigma0.json")
+    assert res.config["mask_storm_lookahead_nm"] is None
 
 
 def _finite_flight(cfg, scenario=None, steps=4):

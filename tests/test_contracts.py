@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import storm_airspace
 import torch
 from storm_airspace import FINAL_OUTCOMES, OUTCOMES, Outcome
@@ -86,6 +87,32 @@ def test_env_exposes_what_callers_took_from_sim():
     env.step(StraightLinePolicy(config=env.config)(td))
     rec()
     assert rec.recording.n_frames == 2 and set(env.metrics()) >= {"outcome", "flown_nm"}
+
+
+def test_env_read_only_views_of_aircraft_and_storms():
+    # what the experiments read (issue 12): copies, so writing to them changes nothing
+    env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
+    td = env.reset()
+    E, N, S = 2, 3, env.config.n_storms
+    pos, hdg, exits = env.positions, env.headings_rad, env.exits
+    assert pos.shape == exits.shape == (E, N, 2) and hdg.shape == (E, N)
+    assert env.entry_steps.shape == (E, N) and (env.time_steps == 0).all()
+    # the observation's exit vector is (exit - position) / larger side
+    ly, side = env.obs_layout, max(env.config.size_nm)
+    vec = td[keys.OBSERVATION][..., ly["exit_vector"]].double().numpy()
+    np.testing.assert_allclose(vec, (exits - pos) / side, atol=1e-5)
+    pos[:] = 0.0
+    hdg[:] = 0.0
+    assert not (env.positions == 0).all() and env.headings_rad.any()
+    d = env.storm_distance_nm()
+    assert d.shape == (E, N, S) and (d >= 0).all()
+    at_exits = env.storm_distance_nm(env.exits)
+    assert at_exits.shape == (E, N, S)
+    np.testing.assert_allclose(env.storm_distance_nm(env.positions), d)
+    env.step(StraightLinePolicy(config=env.config)(td))
+    assert (env.time_steps == 1).all()
+    with pytest.raises(ValueError, match="points has shape"):
+        env.storm_distance_nm(np.zeros((E, 2)))
 
 
 def test_evaluate_on_an_env_uses_its_own_scenarios():

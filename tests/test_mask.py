@@ -84,23 +84,6 @@ def test_moving_storm_is_judged_where_it_will_be():
     assert static[2] == UNSAFE  # turning north-east flies into it either way
 
 
-def test_storm_look_ahead_can_be_shorter_than_the_aircraft_one():
-    # aircraft east along y=100 from x=20; a static storm of radius 6 NM at (50, 100): its
-    # grown edge (6 + 5 + 2 NM) is 17 NM ahead, inside the 30 NM look-ahead, outside 15 NM
-    route = [((20.0, 100.0), (180.0, 100.0))]
-    storms = [storm((50.0, 100.0), 6.0)]
-    full = scene_sim(route, storms).action_mask()[0, 0]
-    short = scene_sim(route, storms, mask_storm_lookahead_nm=15.0).action_mask()[0, 0]
-    assert full[2] == UNSAFE and full[3] == UNSAFE
-    assert short[2] > UNSAFE and short[3] > UNSAFE
-    # an aircraft ahead is still judged over the whole probe range
-    traffic = [((20.0, 100.0), (180.0, 100.0)), ((45.0, 100.0), (10.0, 100.0))]
-    m = scene_sim(traffic, mask_storm_lookahead_nm=15.0).action_mask()[0, 0]
-    assert m[2] == UNSAFE and m[3] == UNSAFE
-    with pytest.raises(ValueError, match="mask_storm_lookahead_nm"):
-        AirspaceConfig(mask_storm_lookahead_nm=40.0)
-
-
 def test_finished_and_waiting_aircraft_do_not_block_others():
     # B waits (enters at step 100) on A's route: not an obstacle yet
     sim = scene_sim(

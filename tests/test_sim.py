@@ -65,33 +65,17 @@ def test_observe_shapes_dtypes_and_layout():
     np.testing.assert_array_equal(o["observation"][..., ly["active"]][..., 0], o["active"])
 
 
-def test_the_observation_carries_the_action_mask_only_when_asked():
-    base = preset_config("paper-n6")
-    cfg = base.replace(obs_action_mask=True)
-    assert obs_layout(base)["action_mask"] == slice(
-        obs_layout(base)["aircraft"].stop, obs_layout(base)["aircraft"].stop
-    )
+def test_the_observation_is_the_papers_without_the_mask():
+    # the mask travels beside the observation (only the filter reads it); obs_action_mask,
+    # which put it inside, was removed in issue 12
+    cfg = preset_config("paper-n6")
     ly = obs_layout(cfg)
-    assert ly["active"].stop == obs_layout(base)["active"].stop + cfg.n_probes
-    sim = AirspaceSim(cfg, num_envs=3, seed=0)
+    assert "action_mask" not in ly and ly["time"].start == ly["aircraft"].stop
+    sim = AirspaceSim(cfg, num_envs=2, seed=0)
     sim.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(30):  # a few steps in, so storms and traffic shape the mask
-        sim.step(rng.uniform(-1, 1, (sim.E, sim.N)))
     o = sim.observe()
-    np.testing.assert_array_equal(o["observation"][..., ly["action_mask"]], o["action_mask"])
-    assert (o["action_mask"] < 1).any()  # not a trivially all-desired mask
-    # the other features are the ones the plain observation has, in the same places
-    plain = AirspaceSim(base, num_envs=3, seed=0)
-    plain.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(30):
-        plain.step(rng.uniform(-1, 1, (plain.E, plain.N)))
-    p = plain.observe()["observation"]
-    np.testing.assert_array_equal(o["observation"][..., : ly["action_mask"].start], p[..., :-2])
-    np.testing.assert_array_equal(o["observation"][..., -2:], p[..., -2:])
-    with pytest.raises(ValueError, match="obs_action_mask"):
-        base.replace(obs_action_mask=1)
+    assert o["observation"].shape[-1] == ly["active"].stop
+    assert o["action_mask"].shape[-1] == cfg.n_probes
 
 
 def test_same_seed_same_actions_identical_rollout():

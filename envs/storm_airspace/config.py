@@ -32,6 +32,7 @@ __all__ = [
     "PRESET_FAMILIES",
     "config_family",
     "parse_overrides",
+    "REMOVED_FIELDS",
 ]
 
 #: Largest airspace side (NM). The step cap grows with the box (150 steps per 200 NM), so an
@@ -89,8 +90,6 @@ class AirspaceConfig:
             heading; bin k covers ``[k, k+1) * 360 / n_probes`` deg.
         probe_range_nm: probe detection radius (NM); also the mask look-ahead distance.
         mask_samples_per_bin: headings tested per mask bin (bin edges and interior, evenly).
-        mask_storm_lookahead_nm: look-ahead (NM of own flight) of the mask's storm test; None:
-            ``probe_range_nm`` like the aircraft test.
         mask_margin_nm: extra distance (NM) added to separation and storm buffer in the mask's
             look-ahead, so the look-ahead errs on the safe side.
         mask_boundary: also mark a bin unsafe when its straight look-ahead leaves the airspace
@@ -119,10 +118,6 @@ class AirspaceConfig:
             aircraft meets them mid-route.
         n_obs_storms: nearest storm cells described in each observation.
         n_obs_aircraft: nearest other aircraft described in each observation.
-        obs_action_mask: also put the aircraft's time-dependent action mask (``n_probes``
-            values in {0, 0.5, 1}) in its observation, so the actor sees which headings stay
-            safe over the look-ahead (off: the paper's Eq. 9 observation, where only the
-            filter reads the mask).
         reward_weights: (dist, heading, sepa, cell, exit) weights of paper Eq. 12/13.
         terminate_on_violation: True (paper protocol): an aircraft's first LOS ends its flight.
             False: it flies on, and every step in violation costs 1.
@@ -155,7 +150,6 @@ class AirspaceConfig:
     probe_range_nm: float = 30.0
     mask_samples_per_bin: int = 3
     mask_margin_nm: float = 2.0
-    mask_storm_lookahead_nm: float | None = None
     mask_boundary: bool = True
     mask_boundary_nm: float = 10.0
     mask_stop_at_exit: bool = True
@@ -170,7 +164,6 @@ class AirspaceConfig:
     storm_on_route_fraction: float = 1 / 3
     n_obs_storms: int = 3
     n_obs_aircraft: int = 3
-    obs_action_mask: bool = False
     reward_weights: tuple[float, float, float, float, float] = (-0.5, -1.0, -10.0, -8.0, 10.0)
     terminate_on_violation: bool = True
 
@@ -284,18 +277,6 @@ class AirspaceConfig:
         # observations divide storm sizes by the probe range (float32): keep it >= 1 NM
         at_most("probe_range_nm", MAX_SIZE_NM, "NM", lo=1.0)
         positive("mask_samples_per_bin", integer=True)
-        msl = self.mask_storm_lookahead_nm
-        if msl is not None and (
-            isinstance(msl, bool)
-            or not isinstance(msl, (int, float))
-            or not (self.step_nm <= msl <= self.probe_range_nm)
-        ):
-            raise _err(
-                "mask_storm_lookahead_nm",
-                msl,
-                f"expected None or a distance from one step ({self.step_nm:.2f} NM) to "
-                f"probe_range_nm ({self.probe_range_nm:g} NM)",
-            )
         if self.mask_margin_nm < 0:
             raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
         at_most("mask_margin_nm", MAX_SIZE_NM, "NM")
@@ -343,7 +324,7 @@ class AirspaceConfig:
             raise _err(
                 "mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]"
             )
-        for flag in ("mask_boundary", "mask_stop_at_exit", "obs_action_mask"):
+        for flag in ("mask_boundary", "mask_stop_at_exit"):
             if not isinstance(getattr(self, flag), bool):
                 raise _err(flag, getattr(self, flag), "expected True or False")
         if not isinstance(self.terminate_on_violation, bool):
@@ -394,7 +375,13 @@ class AirspaceConfig:
         return 360.0 / self.n_probes
 
     def replace(self, **overrides: Any) -> AirspaceConfig:
-        """A copy with some fields changed; unknown names raise."""
+        """A copy with some fields changed; unknown names raise.
+
+        A field removed since (:data:`REMOVED_FIELDS`) is dropped when it holds the value
+        that made it a no-op, so stored configs (policy files, result JSONs) still load; any
+        other value raises ValueError naming the field.
+        """
+        overrides = _drop_removed(overrides)
         names = {f.name for f in dataclasses.fields(self) if not f.name.startswith("_")}
         bad = sorted(set(overrides) - names)
         if bad:
@@ -410,7 +397,29 @@ class AirspaceConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AirspaceConfig:
+        """The config of a stored dict (``to_dict``'s); see :meth:`replace` for removed
+        fields."""
         return cls().replace(**dict(d))
+
+
+#: Fields removed after measurements showed they gave nothing (issue 12), with the value that
+#: made each a no-op (its old default). Stored configs may still hold them; the measurements
+#: are reproducible at commit ``ed36d61``.
+REMOVED_FIELDS: dict[str, Any] = {"obs_action_mask": False, "mask_storm_lookahead_nm": None}
+
+
+def _drop_removed(d: Mapping[str, Any]) -> dict[str, Any]:
+    """``d`` without the removed fields that hold their no-op value; another value raises."""
+    out = dict(d)
+    for name, noop in REMOVED_FIELDS.items():
+        if name in out:
+            v = out.pop(name)
+            if v is not noop:  # both no-ops are singletons (False, None): 0 is not False
+                raise ValueError(
+                    f"AirspaceConfig.{name}={v!r}: the field was removed in issue 12 (only its "
+                    f"no-op value {noop!r} still loads); `git checkout ed36d61` to use it"
+                )
+    return out
 
 
 #: The paper's reading of what it leaves unstated (docs/environment.md, "Scenario families"):

@@ -43,7 +43,6 @@ def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
         ("probes", cfg.n_probes),
         ("storms", 10 * cfg.n_obs_storms),
         ("aircraft", 6 * cfg.n_obs_aircraft),
-        ("action_mask", cfg.n_probes if cfg.obs_action_mask else 0),
         ("time", 1),
         ("active", 1),
     ]
@@ -374,13 +373,17 @@ class AirspaceSim:
         d2 += dy * dy
         return dx, dy, d2
 
-    def _storm_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, r2, sin, cos)``: aircraft positions relative to each storm centre in the
-        storm's frame [E, N, S, 2] (component 0 along the major axis), their squared
-        distance to the centre [E, N, S], and sin/cos of the major-axis bearing [E, S]."""
+    def _storm_frame(
+        self, pos: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(q, r2, sin, cos)``: aircraft positions (or ``pos`` [E, N, 2]) relative to each
+        storm centre in the storm's frame [E, N, S, 2] (component 0 along the major axis),
+        their squared distance to the centre [E, N, S], and sin/cos of the major-axis
+        bearing [E, S]."""
         c = self.storm_center
-        rx = self.pos[:, :, None, 0] - c[:, None, :, 0]
-        ry = self.pos[:, :, None, 1] - c[:, None, :, 1]
+        pos = self.pos if pos is None else pos
+        rx = pos[:, :, None, 0] - c[:, None, :, 0]
+        ry = pos[:, :, None, 1] - c[:, None, :, 1]
         sn, cs = np.sin(self.s_ang), np.cos(self.s_ang)
         sn_, cs_ = sn[:, None, :], cs[:, None, :]
         qx = rx * sn_
@@ -391,9 +394,10 @@ class AirspaceSim:
         r2 += ry * ry
         return (qx, qy), r2, sn, cs
 
-    def _storm_dist(self) -> np.ndarray:
-        """[E, N, S] distance (NM) of every aircraft to every storm ellipse (0 inside)."""
-        q = self._storm_frame()[0]
+    def _storm_dist(self, pos: np.ndarray | None = None) -> np.ndarray:
+        """[E, N, S] distance (NM) of every aircraft (or of ``pos`` [E, N, 2]) to every
+        storm ellipse (0 inside)."""
+        q = self._storm_frame(pos)[0]
         return ellipse_distance(q, self.s_a[:, None, :], self.s_b[:, None, :])
 
     def _update_storm_dist(self) -> None:
@@ -627,8 +631,6 @@ class AirspaceSim:
                 dd = (Q * Q).sum(-1).astype(np.float32)
                 rows = e * N + i
                 hz = horizon if np.isscalar(horizon) else horizon[rows]
-                if cfg.mask_storm_lookahead_nm is not None:
-                    hz = np.minimum(hz, np.float32(scale * cfg.mask_storm_lookahead_nm / V))
                 mark(rows, self._closest_below(dd, qw, ww, 1.0, hz))
         if cfg.mask_boundary:
             self._mark_boundary(alive, unsafe, scale * cfg.mask_boundary_nm)
@@ -852,8 +854,6 @@ class AirspaceSim:
             feat[5, ..., :ka] = present
             obs[..., ly["aircraft"]] = feat.transpose(1, 2, 3, 0).reshape(E, N, -1)
         mask = self.action_mask(geo)
-        if cfg.obs_action_mask:
-            obs[..., ly["action_mask"]] = mask
         obs[..., ly["time"]] = (self.t / cfg.episode_steps)[:, None, None]
         obs[..., ly["active"]] = self.active[..., None]
         # global state: every aircraft and storm, for centralised critics

@@ -309,6 +309,42 @@ class StormAirspaceEnv(EnvBase):
         """Whether every aircraft of every scenario has an outcome."""
         return bool(self.sim.done.all())
 
+    @property
+    def positions(self) -> np.ndarray:
+        """[E, N, 2] float64 aircraft positions (NM, x east, y north) now; a waiting
+        aircraft sits at its entry point, a finished one where it ended."""
+        return self.sim.pos.copy()
+
+    @property
+    def headings_rad(self) -> np.ndarray:
+        """[E, N] float64 compass headings (rad, 0 north, clockwise) now."""
+        return self.sim.hdg.copy()
+
+    @property
+    def exits(self) -> np.ndarray:
+        """[E, N, 2] float64 exit points (NM) of the current scenarios."""
+        return self.sim.exit.copy()
+
+    @property
+    def entry_steps(self) -> np.ndarray:
+        """[E, N] int64 step at which each aircraft of the current scenarios enters."""
+        return self.sim.entry_step.copy()
+
+    @property
+    def time_steps(self) -> np.ndarray:
+        """[E] int64 steps elapsed in each scenario's current episode."""
+        return self.sim.t.copy()
+
+    def storm_distance_nm(self, points: np.ndarray | None = None) -> np.ndarray:
+        """[E, N, S] distance (NM) of every aircraft, or of ``points`` [E, N, 2] (e.g.
+        :attr:`exits`), to every storm ellipse of its scenario now (0 inside; no buffer)."""
+        if points is None:
+            return self.sim._storm_dist()
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.shape != self.sim.pos.shape:
+            raise ValueError(f"points has shape {pts.shape}; expected {self.sim.pos.shape}")
+        return self.sim._storm_dist(pts)
+
     def recorder(self, env_index: int = 0) -> TrajectoryRecorder:
         """A :class:`storm_airspace.render.TrajectoryRecorder` of scenario ``env_index``: call
         it after every reset and step; its ``recording`` is the episode so far."""

@@ -416,12 +416,9 @@ class FMTPolicy(PlannerPolicy):
             from the forecast they planned with.
         retry_steps: steps before a failed plan is tried again.
         replan_every_steps: also replan every aircraft this often (None: never).
-        lead_steps: look-ahead of the tracker along the plan (steps).
-        safe_fallback: when no conflict-free path arrives before the step cap, plan again
-            without the cap and fly that path (the aircraft will time out rather than lose
-            separation) while retrying. False (default): fly toward the exit from the tree
-            node closest to it, checking nothing on that last leg. On paper-n8 (100 runs,
-            seed 0) True moved aircraft LOS from 2.5 % to 2.2 % and tripled planning time.
+        lead_steps: look-ahead of the tracker along the plan (steps). When no
+            conflict-free path arrives before the step cap, the aircraft flies toward the
+            exit from the tree node closest to it (checking nothing on that last leg).
         state_key, action_key: keys read and written.
 
     Example:
@@ -450,7 +447,6 @@ class FMTPolicy(PlannerPolicy):
         retry_steps: int = 10,
         replan_every_steps: int | None = None,
         lead_steps: int = 2,
-        safe_fallback: bool = False,
         seed: int = 0,
         state_key: str | tuple = keys.STATE,
         action_key: tuple = keys.ACTION,
@@ -487,7 +483,6 @@ class FMTPolicy(PlannerPolicy):
         self.retry_steps = retry_steps
         self.replan_every_steps = replan_every_steps
         self.lead_steps = lead_steps
-        self.safe_fallback = bool(safe_fallback)
         self._E = None
         self.reset_stats()
 
@@ -578,23 +573,7 @@ class FMTPolicy(PlannerPolicy):
             args = (pic.pos[e, i], float(pic.hdg[e, i]), pic.exit[e, i])
             kw = dict(t0=t, storms=fc, others=self._pos[e, others], t_others0=0)
             plan = self.planner.plan(*args, **kw)
-            plan_time = plan.plan_time_s
-            if not plan.success and self.safe_fallback:
-                # no conflict-free path reaches the exit before the step cap: fly one that
-                # reaches it late (the aircraft times out instead of losing separation), and
-                # keep retrying for an on-time one
-                late = self.planner.plan(*args, **kw, horizon=float("inf"))
-                plan_time += late.plan_time_s
-                if late.success:
-                    plan = Plan(
-                        late.waypoints,
-                        late.positions,
-                        late.t0,
-                        False,
-                        plan_time,
-                        plan.expanded + late.expanded,
-                    )
-            self.plan_times_s.append(plan_time)
+            self.plan_times_s.append(plan.plan_time_s)
             self.replans[reason[i]] += 1
             self.n_failed += int(not plan.success)
             k = min(plan.positions.shape[0], self._T - t)

@@ -17,10 +17,10 @@ What a loaded policy fits:
 * An independent actor (DDPG; ``share_params=False``) has one network per aircraft and flies
   its training count only.
 * Both need the observation layout they were trained on (``n_probes``, ``n_obs_storms``,
-  ``n_obs_aircraft``, ``obs_action_mask``) and the filter its mask layout (``n_probes``,
-  ``max_turn_deg``). The loaded policy checks the observation and mask sizes and the aircraft
-  count of every tensordict it is given (one-line ValueError naming the file); ``max_turn_deg``
-  is not in the tensordict, so only ``load_policy(..., config=env.config)`` can check it.
+  ``n_obs_aircraft``) and the filter its mask layout (``n_probes``, ``max_turn_deg``). The
+  loaded policy checks the observation and mask sizes and the aircraft count of every
+  tensordict it is given (one-line ValueError naming the file); ``max_turn_deg`` is not in
+  the tensordict, so only ``load_policy(..., config=env.config)`` can check it.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ _MASK = keys.ACTION_MASK
 #: entries every policy file has (filter_arch and filter_variant are None unless MAF-Net)
 _REQUIRED = ("actor_kwargs", "actor_state", "filter", "filter_state", "env_config")
 #: the AirspaceConfig fields that fix the observation vector's layout
-_OBS_FIELDS = ("n_probes", "n_obs_storms", "n_obs_aircraft", "obs_action_mask")
+_OBS_FIELDS = ("n_probes", "n_obs_storms", "n_obs_aircraft")
 _WHAT = "a torchrl-maf policy file (policy.pt of `torchrl-maf train`, or export_policy's)"
 
 
@@ -297,8 +297,8 @@ def load_policy(
         device: where the module lives.
         config: optionally, the AirspaceConfig (or its dict) it will fly in, checked now:
             its aircraft count (an independent actor flies its training count only), its
-            observation layout (``n_probes``, ``n_obs_storms``, ``n_obs_aircraft``,
-            ``obs_action_mask``) and, for a MAF-Net filter, its ``max_turn_deg``; a
+            observation layout (``n_probes``, ``n_obs_storms``, ``n_obs_aircraft``) and,
+            for a MAF-Net filter, its ``max_turn_deg``; a
             projection or identity filter is built for its mask layout. Without it the
             policy checks what the tensordicts it is given show (all but ``max_turn_deg``).
 
