@@ -103,7 +103,7 @@ def filter_options(name: str) -> dict[str, Any]:
 
     Example:
         >>> filter_options("maf")
-        {'path': None}
+        {'path': None, 'escape': True}
     """
     if name not in FILTERS:
         raise ValueError(f"filter={name!r} is invalid; allowed: {sorted(FILTERS)}")
