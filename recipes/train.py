@@ -129,16 +129,19 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
     tracker = EpisodeTracker(s.n_envs)
 
-    def save(evaluation: dict, runs: int) -> None:  # the checkpoint and the small policy file
-        plain = OmegaConf.to_container(cfg, resolve=True)
-        state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=cfg.checkpoint.save_buffer)
+    def export(evaluation: dict, runs: int, name: str = "policy.pt") -> None:
         export_policy(
-            run_dir / "policy.pt", actor=algo.actor, actor_kwargs=algo.actor_kwargs,
+            run_dir / name, actor=algo.actor, actor_kwargs=algo.actor_kwargs,
             filter_name=str(cfg.filter.name), filt=filt, env_config=ecfg.to_dict(),
             filter_options={k: v for k, v in f_opts.items() if k != "path"},
             info={"algorithm": str(cfg.algorithm.name), "eval": evaluation, "eval_runs": runs}
             | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
         )  # fmt: skip
+
+    def save(evaluation: dict, runs: int) -> None:  # the checkpoint and the small policy file
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=cfg.checkpoint.save_buffer)
+        export(evaluation, runs)
 
     # ---- the loop
     remaining = s.iterations - counters["iteration"]
@@ -165,7 +168,10 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         it = counters["iteration"]
         if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
             eval_env.set_seed(cfg.eval.seed)
-            row.update({f"eval_{k}": v for k, v in rollout_rates(algo.policy, eval_env).items()})
+            ev = rollout_rates(algo.policy, eval_env)
+            row.update({f"eval_{k}": v for k, v in ev.items()})
+            if cfg.checkpoint.get("keep_best") and state.improved(ev):
+                export(ev | {"iteration": it}, cfg.eval.runs, name="policy_best.pt")
         logger.log(row, step=it)
         bar.update(1)
         bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",

@@ -318,3 +318,21 @@ def test_pruned_timeout_penalty_is_an_unknown_key(capsys, tmp_path):
     """timeout_penalty gave nothing when measured (docs/results/training.md) and was removed."""
     assert main([*TINY, "timeout_penalty=1", f"run_dir={tmp_path}"]) == 2
     assert "timeout_penalty" in capsys.readouterr().err
+
+
+def test_keep_best_exports_the_policy_of_the_best_periodic_evaluation(tmp_path):
+    res = run(
+        _cfg("algorithm=iddpg", "checkpoint.keep_best=true", "eval.every=1",
+             "schedule.iterations=4"),
+        run_dir=tmp_path,
+    )  # fmt: skip
+    rows = read_progress(tmp_path)[:-1]  # periodic evaluations run before the last iteration
+    scores = [r["eval_reached"] - r["eval_los"] for r in rows]
+    best = load_policy(tmp_path / "policy_best.pt")
+    assert best.info["eval"]["iteration"] == 1 + scores.index(max(scores))  # the first best
+    ck = load_checkpoint(tmp_path)
+    assert ck["best"]["score"] == pytest.approx(max(scores))
+    assert res["counters"]["iteration"] == 4
+    assert not (tmp_path / "off").exists()
+    run(_cfg("algorithm=iddpg", "eval.every=1", "schedule.iterations=2"), run_dir=tmp_path / "off")
+    assert not (tmp_path / "off" / "policy_best.pt").exists()  # off by default

@@ -32,6 +32,8 @@ checkpoint:
   every: 20               # iterations between periodic checkpoints (0: only the final one);
                           # a killed run loses at most this many iterations
   save_buffer: false      # include the replay buffer (large): needed for a bit-exact resume
+  keep_best: false        # also keep policy_best.pt: the policy of the best periodic
+                          # evaluation (goal reach minus LOS rate, on eval.runs of eval.seed)
 
 logger:
   backend: csv            # csv | wandb | none (progress.csv is always written)

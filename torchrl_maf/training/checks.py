@@ -81,6 +81,8 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     ck = cfg["checkpoint"]
     _int(ck, "checkpoint", "every", lo=0)
     _bool(ck, "checkpoint", "save_buffer")
+    if "keep_best" in ck:
+        _bool(ck, "checkpoint", "keep_best")
     if cfg.get("stop_after") is not None:
         _int(cfg, "", "stop_after", lo=1)
     for key in ("resume", "run_dir"):

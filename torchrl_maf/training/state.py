@@ -46,6 +46,17 @@ class TrainingState:
         self.algorithm, self.buffer, self.env = algorithm, buffer, env
         self.counters: dict[str, float] = {k: 0 for k in COUNTERS}
         self.counters["wall_s"] = 0.0
+        #: the best periodic evaluation so far (:meth:`improved`), and at which iteration
+        self.best: dict[str, float] = {"score": float("-inf"), "iteration": 0}
+
+    def improved(self, evaluation: Mapping[str, float]) -> bool:
+        """Whether a periodic evaluation beats every earlier one (score: goal reach minus the
+        LOS rate, both per aircraft); if so it becomes the best."""
+        score = float(evaluation["reached"]) - float(evaluation["los"])
+        if score <= self.best["score"]:
+            return False
+        self.best = {"score": score, "iteration": int(self.counters["iteration"])}
+        return True
 
     def record(
         self, *, frames: int, stats: Mapping[str, float], losses: list, seconds: dict
@@ -82,6 +93,7 @@ class TrainingState:
             "counters": dict(self.counters),
             "rng": rng_state(self.env),
             "buffer": self.buffer.state_dict() if with_buffer else None,
+            "best": dict(self.best),
         }
 
     def load_state_dict(self, state: Mapping[str, Any], *, source: str = "checkpoint") -> None:
@@ -96,6 +108,8 @@ class TrainingState:
                 self.buffer.load_state_dict(state["buffer"])
             set_rng_state(state["rng"], self.env)
             self.counters.update({k: state["counters"][k] for k in COUNTERS})
+            if "best" in state:  # checkpoints before keep_best have none
+                self.best = {k: float(state["best"][k]) for k in ("score", "iteration")}
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
             # the configs agree, so only a damaged or hand-made file gets here
             first = " ".join(str(err).split())[:200] or type(err).__name__
