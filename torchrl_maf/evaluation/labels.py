@@ -13,7 +13,15 @@ from storm_airspace import config_family
 
 from .protocol import EvaluationResult
 
-__all__ = ["PAPER_PRESETS", "family", "method_key", "method_label", "method_order", "sweeps"]
+__all__ = [
+    "PAPER_PRESETS",
+    "family",
+    "method_key",
+    "method_label",
+    "method_order",
+    "register_label",
+    "sweeps",
+]
 
 _LABELS = {
     "straight": "Straight line",
@@ -102,6 +110,22 @@ def method_label(method: str) -> str:
     if run is not None:
         return f"{_LABELS.get(method_key(run[0]), run[0])}, run {run[1]}"
     return _LABELS.get(method_key(method), method)
+
+
+def register_label(method: str, label: str) -> None:
+    """Give ``method`` (a method or policy name) its display ``label``; it sorts after the
+    built-in methods, in registration order. :func:`~.methods.register_method` calls this
+    with its ``label`` argument.
+
+    Example:
+        >>> register_label("mvp-short", "MVP, 2 min look-ahead")
+        >>> method_label("mvp-short")
+        'MVP, 2 min look-ahead'
+    """
+    key = method_key(method)
+    _LABELS[key] = str(label)
+    if key not in _ORDER:
+        _ORDER.append(key)
 
 
 def method_order(method: str) -> tuple:

@@ -23,6 +23,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .labels import register_label
+
 __all__ = ["METHODS", "register_method", "resolve_method", "available_methods", "policy_file"]
 
 #: the name of a run folder (:func:`torchrl_maf.training.checkpoint.new_run_dir`):
@@ -56,8 +58,15 @@ METHODS: dict[str, Callable[[Any], Any]] = {
 }
 
 
-def register_method(name: str, factory: Callable[[Any], Any], *, overwrite: bool = False) -> None:
-    """Add a method: ``factory(env)`` returns a policy writing ``("agents", "action")``.
+def register_method(
+    name: str,
+    factory: Callable[[Any], Any],
+    *,
+    overwrite: bool = False,
+    label: str | None = None,
+) -> None:
+    """Add a method: ``factory(env)`` returns a policy writing ``("agents", "action")``;
+    ``label`` is its name in report tables and figures (default: ``name``).
 
     Example:
         >>> from torchrl_maf.planners import MVPPolicy
@@ -76,6 +85,8 @@ def register_method(name: str, factory: Callable[[Any], Any], *, overwrite: bool
     if name in METHODS and not overwrite:
         raise ValueError(f"method {name!r} is already registered; pass overwrite=True")
     METHODS[name] = factory
+    if label is not None:
+        register_label(name, label)
 
 
 def available_methods() -> list[str]:
