@@ -239,14 +239,26 @@ class DDPGLagrangianLoss(LossModule):
     def _targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self._value_estimator is None:
             self.make_value_estimator(gamma=self.gamma)
-        actor = self.target_actor_network_params
+        k = self.tensor_keys
+        nxt = tensordict.get("next")
         with torch.no_grad():
-            target = TensorDict({"module": {"0": actor, "1": self.target_value_network_params}})
-            y_r = self._value_estimator.value_estimate(tensordict, target_params=target)
+            # the next state's values with the target networks, on the keys they read only
+            # (cheaper than the estimator's own step_mdp of the whole batch), then the
+            # estimators' TD(0) targets from them
+            keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
+            if self.use_cost:
+                keys |= set(self.cost_network.in_keys)
+            td = nxt.select(*keys, strict=False).copy()
+            with self.target_actor_network_params.to_module(self.actor_network):
+                td = self.actor_network(td)
+            with self.target_value_network_params.to_module(self.value_network):
+                q_r = self.value_network(td).get(k.state_action_value)
+            y_r = self._value_estimator.value_estimate(tensordict, next_value=q_r)
             y_c = None
             if self.use_cost:
-                target = TensorDict({"module": {"0": actor, "1": self.target_cost_network_params}})
-                y_c = self._cost_estimator.value_estimate(tensordict, target_params=target)
+                with self.target_cost_network_params.to_module(self.cost_network):
+                    q_c = self.cost_network(td).get(k.cost_value)
+                y_c = self._cost_estimator.value_estimate(tensordict, next_value=q_c)
         return y_r, y_c
 
     def _critic_loss(self, net, params, key, tensordict, target, mask):
