@@ -127,6 +127,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     logger = RunLogger(run_dir, exp_name=str(cfg.algorithm.name), resume_step=resume_step,
                        **cfg.logger)  # fmt: skip
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
+    cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
     tracker = EpisodeTracker(s.n_envs)
 
     def export(evaluation: dict, runs: int, name: str = "policy.pt") -> None:
@@ -156,7 +157,11 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         t_collect = time.time() - t_iter
         stats = tracker.update(data)  # Eq. 12 rewards and outcome rates of this batch
         tracker.reset()  # the next batch starts from fresh scenarios
-        algo.on_batch(stats, frames=data.numel())  # the multiplier on J_c, noise annealing
+        measured = stats  # J_c: the LOS rate of the batch's finished aircraft, or of what
+        if cfg.get("cost_measure") == "deterministic":  # evaluation will fly
+            cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
+            measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
+        algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
         flat = data.reshape(-1)
         flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
         buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
@@ -165,6 +170,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             losses = [algo.update(buffer.sample()) for _ in range(s.updates_per_batch)]
         seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
         row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)
+        row["cost_measured"] = measured["los"]
         it = counters["iteration"]
         if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
             eval_env.set_seed(cfg.eval.seed)

@@ -336,3 +336,15 @@ def test_keep_best_exports_the_policy_of_the_best_periodic_evaluation(tmp_path):
     assert not (tmp_path / "off").exists()
     run(_cfg("algorithm=iddpg", "eval.every=1", "schedule.iterations=2"), run_dir=tmp_path / "off")
     assert not (tmp_path / "off" / "policy_best.pt").exists()  # off by default
+
+
+def test_cost_measure_deterministic_feeds_the_multiplier_the_deterministic_los(tmp_path):
+    common = ["algorithm=iddpg_lag", "schedule.iterations=3"]
+    run(_cfg(*common, "cost_measure=deterministic"), run_dir=tmp_path / "det")
+    run(_cfg(*common), run_dir=tmp_path / "batch")
+    det, batch = read_progress(tmp_path / "det"), read_progress(tmp_path / "batch")
+    assert [r["cost_measured"] for r in batch] == [r["los"] for r in batch]  # the default
+    assert det[0]["los"] == batch[0]["los"]  # same first batch, another J_c
+    assert [r["cost_measured"] for r in det] != [r["los"] for r in det]
+    with pytest.raises(ValueError, match="cost_measure='eval'"):
+        check_config(_cfg("cost_measure=eval"))

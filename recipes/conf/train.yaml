@@ -19,6 +19,9 @@ network:
 train_escape: false       # the filter's escape turn while learning (evaluation always flies it)
 leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box
 cost_limit: 0.01          # paper epsilon, on the per-aircraft LOS rate of finished aircraft
+cost_measure: batch       # J_c for the multiplier: batch (the exploring batch's finished
+                          # aircraft) | deterministic (n_envs fresh scenarios flown by the
+                          # deterministic policy each iteration: what evaluation will see)
 seed: 0
 torch_threads: 1          # 2-core CPU shared with the simulator: one thread each is fastest
 

@@ -18,7 +18,10 @@ from torchrl_maf.envs import make_config
 
 from .logging import LOGGER_BACKENDS
 
-__all__ = ["check_train_config", "env_config"]
+__all__ = ["COST_MEASURES", "check_train_config", "env_config"]
+
+#: where the multiplier's cost J_c is measured (the recipe's ``cost_measure``)
+COST_MEASURES = ("batch", "deterministic")
 
 
 def check_train_config(cfg: Mapping[str, Any]) -> None:
@@ -52,6 +55,10 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
 
     algorithm_config(cfg["algorithm"])  # the algorithm family's own checks
     _num(cfg, "", "cost_limit", lo=0, hi=1, hi_open=True, what="0 <= value < 1 (a LOS rate)")
+    if cfg.get("cost_measure", "batch") not in COST_MEASURES:
+        raise ValueError(
+            f"cost_measure={cfg.get('cost_measure')!r} is invalid; allowed: {list(COST_MEASURES)}"
+        )
     filt = dict(cfg.get("filter") or {})
     known = filter_options(filt.get("name"))  # a ValueError names the registered filters
     unknown = sorted(set(filt) - {"name"} - set(known))
