@@ -3,7 +3,7 @@
 Example::
 
     torchrl-maf evaluate --methods straight,mvp,fmt --presets paper-n4,paper-n6,paper-n8 \\
-        --runs 100 --seed 0 --out results/baselines
+        --runs 100 --seed 0 --out results/baselines --workers 2
 
 Every mistake in the arguments (an unknown method, preset or policy, a missing or broken
 scenario file, a count below 1) is one line on stderr and exit status 2, before any run.
@@ -104,7 +104,18 @@ def _parser() -> argparse.ArgumentParser:
         help="seed of the scenario draws: the same seed flies every method on the same "
         "scenarios (default 0; the shipped policies were tuned on 1000, held out: 2026)",
     )
-    p.add_argument("--max-batch", type=int, default=None, help="runs side by side at most")
+    p.add_argument(
+        "--max-batch",
+        type=int,
+        default=None,
+        help="runs side by side at most, the chunk size (default: all, or runs / workers)",
+    )
+    p.add_argument(
+        "--workers",
+        default="1",
+        help="processes that fly the chunks (default 1); the results are those of one "
+        "process for the same seed and chunk size, only the timing differs",
+    )
     p.add_argument(
         "--out",
         default="results/evaluate",
@@ -153,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         _count(args.runs, "runs", lo=1)
         if args.max_batch is not None:
             _count(args.max_batch, "max-batch", lo=1)
+        workers = _count(args.workers, "workers", lo=1)
         if args.scenario is not None:
             _check_scenario(args.scenario)
         overrides = parse_overrides(args.set)
@@ -178,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                         max_batch=args.max_batch,
                         method=m,
                         record_runs=record,
+                        workers=workers,
                     )
                 except ValueError as err:  # e.g. an unknown policy:NAME, a bad scenario file
                     print(f"torchrl-maf evaluate: {m} on {name}: {err}", file=sys.stderr)

@@ -8,9 +8,15 @@ of the simulator. The outcome of an aircraft is exactly one of ``reached``,
 reach) do.
 
 Seeding: the scenarios of a seed are the ones ``StormAirspaceEnv(num_envs=n_runs,
-seed=seed)`` draws on its first reset, whatever the method, ``sigma`` or ``max_batch`` (the
-scenario generator reads one stream that nothing else touches); position noise comes from a
-second stream per chunk of runs, seeded from ``(seed, first run of the chunk)``.
+seed=seed)`` draws on its first reset, whatever the method, ``sigma``, ``max_batch`` or
+``workers`` (the scenario generator reads one stream that nothing else touches); position
+noise comes from a second stream per chunk of runs, seeded from ``(seed, first run of the
+chunk)``, so at ``sigma > 0`` the noise a run sees depends on the chunking.
+
+Workers: ``workers > 1`` flies the chunks in a pool of processes and merges them in chunk
+order; for the same seed and chunk size the result is the one of ``workers=1`` (only the
+timing fields differ), as each chunk gets the scenario stream's state at its first run and
+its own noise stream.
 """
 
 from __future__ import annotations
@@ -18,9 +24,12 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import multiprocessing
+import pickle
 import platform
 import time
 from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,8 +138,10 @@ class EvaluationResult:
             over the steps), ``{"mean", "sd"}`` over the runs; empty in older files.
         steps: steps until every scenario was done.
         timing: decision time per aircraft and step (``decision_ms_mean``,
-            ``decision_ms_p95``), wall time, and the policy's own statistics (e.g. FMT*'s
-            planning time); the only fields that differ between identical runs.
+            ``decision_ms_p95``), wall time, torch threads, ``workers`` (the processes that
+            flew the chunks; absent in older files, read as 1), and the policy's own
+            statistics (e.g. FMT*'s planning time); the only fields that differ between
+            identical runs.
         version: package version; ``extra`` free-form additions (e.g. trajectories).
     """
 
@@ -249,6 +260,12 @@ class EvaluationResult:
         except (TypeError, ValueError) as err:
             raise ValueError(f"{where}: bad 'config': {err}") from None
         _check_consistent(d, cfg, total, where)
+        timing = d["timing"]
+        if not isinstance(timing, Mapping):
+            raise ValueError(f"{where}: 'timing' must be a JSON object, got {timing!r}")
+        w = timing.get("workers", 1)  # absent in files written before workers existed
+        if isinstance(w, bool) or not isinstance(w, int) or w < 1:
+            raise ValueError(f"{where}: timing['workers']={w!r} is not an integer >= 1")
         _check_episodes(d, where)
         return cls(
             method=str(d["method"]),
@@ -267,7 +284,7 @@ class EvaluationResult:
             distance_ratio=dict(d["distance_ratio"]),
             heading_changes=dict(d["heading_changes"]),
             reward=dict(d.get("reward") or {}),
-            timing=dict(d["timing"]),
+            timing=dict(timing),
             version=str(d["version"]),
             extra=dict(d.get("extra") or {}),
         )
@@ -454,6 +471,7 @@ def evaluate(
     record_runs: tuple[int, ...] = (0,),
     device: str | torch.device = "cpu",
     env: StormAirspaceEnv | None = None,
+    workers: int = 1,
 ) -> EvaluationResult:
     """Score a policy over ``n_runs`` scenarios with the paper's per-aircraft protocol.
 
@@ -469,7 +487,8 @@ def evaluate(
         n_runs: scenarios (runs).
         seed: fixes the scenarios (the same for every method) and the position noise.
         sigma: position noise (overrides the config's).
-        max_batch: at most this many runs side by side (None: all at once).
+        max_batch: at most this many runs side by side, the chunk size (None: all at once,
+            or ``ceil(n_runs / workers)`` with ``workers > 1``, so each worker gets a chunk).
         method: name stored in the result (default: the policy's class name).
         record_runs: runs whose trajectories are stored in ``result.extra["trajectories"]``
             (for the report's trajectory plots); ``()`` for none.
@@ -478,6 +497,21 @@ def evaluate(
             its next reset (its ``num_envs`` runs; ``n_runs``, ``seed``, ``sigma``,
             ``max_batch`` and ``device`` are not used, ``scenario``, ``preset`` and
             ``config`` must be None). Training's periodic evaluation uses it.
+        workers: fly the chunks in this many processes (``fork`` where the platform has it,
+            else ``spawn``; one torch thread each; CPU only; not with ``env``). The policy
+            reaches them as it is with ``fork``; ``spawn`` pickles it, so a lambda or closure
+            then raises ValueError (pass a module-level factory or an nn.Module). The chunks
+            are merged in chunk order: for the same seed and chunk size the result (counts,
+            rates, episode counts, distance ratio, heading changes, reward, steps,
+            trajectories) is the one of ``workers=1``; only ``timing`` differs (it records
+            ``workers``, the processes that flew). A policy object (not a factory) must not
+            carry state from one chunk to the next, as each worker has its own copy.
+
+    Identity across chunk sizes: the scenarios of a seed never depend on the chunking; at
+    ``sigma = 0`` nothing else is random, so the outcomes agree across chunk sizes as far as
+    the policy's own arithmetic does not depend on the batch size (the planners and the
+    shipped policies agree in the tests); at ``sigma > 0`` the noise stream of a chunk
+    starts at its first run, so another chunk size flies other noise and other numbers.
 
     Returns:
         The :class:`EvaluationResult`.
@@ -491,6 +525,7 @@ def evaluate(
     """
     _check_positive_int("n_runs", n_runs)
     _check_positive_int("max_batch", max_batch, allow_none=True)
+    _check_positive_int("workers", workers)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"evaluate seed={seed!r} is invalid: expected an integer >= 0")
     if sigma is not None and not (
@@ -509,6 +544,11 @@ def evaluate(
         clash = [k for k, v in given.items() if v is not None]
         if clash:
             raise ValueError(f"evaluate: env= flies the env's own scenarios; drop {clash}")
+        if workers > 1:
+            raise ValueError(
+                f"evaluate workers={workers}: env= flies one env in this process; "
+                "drop env or use workers=1"
+            )
         sc, cfg, n_runs = None, env.config, env.num_envs
     else:
         sc = as_scenario(scenario)
@@ -516,47 +556,51 @@ def evaluate(
         cfg = make_config(config, preset=preset, **overrides)
         if sc is not None:
             cfg = sc.config(cfg)
+    if workers > 1 and torch.device(device).type != "cpu":
+        raise ValueError(
+            f"evaluate workers={workers} with device={str(device)!r}: worker processes fly "
+            "on the CPU only; use device='cpu' or workers=1"
+        )
     record = sorted({int(r) for r in record_runs if 0 <= int(r) < n_runs})
     factory = _is_factory(policy)
-    chunk = n_runs if max_batch is None or env is not None else min(max_batch, n_runs)
+    if env is not None:
+        chunk = n_runs
+    elif max_batch is not None:
+        chunk = min(max_batch, n_runs)
+    else:  # all at once, or an equal share per worker
+        chunk = -(-n_runs // workers)
+    starts = list(range(0, n_runs, chunk))
+    n_proc = 1 if env is not None else min(workers, len(starts))
     scen_rng = np.random.default_rng(int(seed))
-    metrics: list[dict] = []
-    returns: list[torch.Tensor] = []
-    decision_ms: list[float] = []
-    trajectories: dict[str, dict] = {}
-    steps_max = 0
-    stats = None
+    chunks: list[dict] = []
     tic = time.perf_counter()
-    for start in range(0, n_runs, chunk):
-        b = min(chunk, n_runs - start)
-        if env is None:
-            e = StormAirspaceEnv(cfg, num_envs=b, scenario=sc, device=device)
-            # scenarios from the one stream of this seed, noise from a stream of this chunk
-            e.rng = scen_rng
-            td = e.reset()
-            e.rng = np.random.default_rng([int(seed), start])
-        else:
-            e = env
-            td = e.reset()
-        pol = policy(e) if factory else policy
-        if hasattr(pol, "reset_stats"):
-            pol.reset_stats()
-        recorders = {r: e.recorder(r - start) for r in record if start <= r < start + b}
-        flight = fly(pol, e, td, recorders=list(recorders.values()), decision_ms=decision_ms)
-        steps_max = max(steps_max, flight.steps)
-        returns.append(flight.returns)
-        metrics.append(e.metrics())
-        for r, recorder in recorders.items():
-            trajectories[str(r)] = recorder.recording.to_dict()
-        if hasattr(pol, "evaluation_stats"):
-            stats = _merge_stats(stats, pol.evaluation_stats())
+    if env is not None:
+        td = env.reset()
+        chunks.append(_fly_chunk(policy, factory, env, td, 0, record))
+    elif n_proc == 1:
+        for start in starts:
+            b = min(chunk, n_runs - start)
+            e, td = _chunk_env(cfg, sc, device, b, scen_rng, seed, start)
+            chunks.append(_fly_chunk(policy, factory, e, td, start, record))
+    else:
+        name = method or _method_name(policy)
+        name = repr(name) if name != "policy" else repr(policy)
+        chunks = _fly_in_pool(
+            policy, name, factory, cfg, sc, seed, n_runs, chunk, starts, record, n_proc, scen_rng
+        )
     wall = time.perf_counter() - tic
-    m = {k: np.concatenate([x[k] for x in metrics]) for k in metrics[0]}
-    ret = torch.cat(returns)
+    m = {k: np.concatenate([c["metrics"][k] for c in chunks]) for k in chunks[0]["metrics"]}
+    ret = torch.from_numpy(np.concatenate([c["returns"] for c in chunks]))
     m["reward"] = {
         "mean": float(ret.mean()),
         "sd": float(ret.std()) if ret.numel() > 1 else 0.0,
     }
+    stats = None
+    trajectories: dict[str, dict] = {}
+    for c in chunks:  # in chunk order, whichever process flew them
+        trajectories.update(c["trajectories"])
+        if c["stats"] is not None:
+            stats = _merge_stats(stats, c["stats"])
     return _result(
         m,
         cfg=cfg,
@@ -565,12 +609,114 @@ def evaluate(
         scenario=None if sc is None else sc.to_dict(),
         seed=int(seed),
         n_runs=n_runs,
-        steps=steps_max,
-        decision_ms=np.asarray(decision_ms),
+        steps=max(c["steps"] for c in chunks),
+        decision_ms=np.asarray([x for c in chunks for x in c["decision_ms"]]),
         wall=wall,
         stats=stats,
         trajectories=trajectories,
+        workers=n_proc,
+        torch_threads=1 if n_proc > 1 else torch.get_num_threads(),
     )
+
+
+def _chunk_env(cfg, sc, device, b: int, scen_rng: np.random.Generator, seed, start: int):
+    """The env of the ``b`` runs from ``start``: its scenarios drawn from ``scen_rng`` (the one
+    stream of the seed, advanced past them), its noise from the stream ``(seed, start)``."""
+    e = StormAirspaceEnv(cfg, num_envs=b, scenario=sc, device=device)
+    e.rng = scen_rng
+    td = e.reset()
+    e.rng = np.random.default_rng([int(seed), start])
+    return e, td
+
+
+def _fly_chunk(policy, factory: bool, e: StormAirspaceEnv, td, start: int, record) -> dict:
+    """Fly one chunk (runs ``start`` .. ``start + e.num_envs - 1``); a picklable dict back."""
+    pol = policy(e) if factory else policy
+    if hasattr(pol, "reset_stats"):
+        pol.reset_stats()
+    b = e.num_envs
+    recorders = {r: e.recorder(r - start) for r in record if start <= r < start + b}
+    decision_ms: list[float] = []
+    flight = fly(pol, e, td, recorders=list(recorders.values()), decision_ms=decision_ms)
+    return {
+        "metrics": e.metrics(),
+        "returns": flight.returns.numpy(),  # numpy: tensors would travel by shared memory
+        "steps": flight.steps,
+        "decision_ms": decision_ms,
+        "trajectories": {str(r): rec.recording.to_dict() for r, rec in recorders.items()},
+        "stats": pol.evaluation_stats() if hasattr(pol, "evaluation_stats") else None,
+    }
+
+
+#: start method of the worker pool; None: ``fork`` where the platform has it, else ``spawn``
+_START_METHOD: str | None = None
+#: what a worker process flies with (set by :func:`_init_worker`)
+_WORKER: dict = {}
+
+
+def _start_method() -> str:
+    if _START_METHOD is not None:
+        return _START_METHOD
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+def _init_worker(policy, factory, cfg, sc, seed, record) -> None:
+    torch.set_num_threads(1)
+    _WORKER.update(policy=policy, factory=factory, cfg=cfg, sc=sc, seed=seed, record=record)
+
+
+def _worker_chunk(start: int, b: int, scen_state: dict) -> dict:
+    w = _WORKER
+    scen_rng = _generator(scen_state)
+    e, td = _chunk_env(w["cfg"], w["sc"], "cpu", b, scen_rng, w["seed"], start)
+    return _fly_chunk(w["policy"], w["factory"], e, td, start, w["record"])
+
+
+def _generator(state: dict) -> np.random.Generator:
+    bit_generator = getattr(np.random, state["bit_generator"])()
+    bit_generator.state = state
+    return np.random.Generator(bit_generator)
+
+
+def _fly_in_pool(
+    policy, name, factory, cfg, sc, seed, n_runs, chunk, starts, record, n_proc, scen_rng
+):
+    """The chunks flown by ``n_proc`` processes, in chunk order.
+
+    The scenario stream is shared by the chunks in turn, so this process draws the scenarios
+    of each chunk first (as the one-process loop does) and hands each worker the stream's
+    state at its chunk's first run; the worker draws the same scenarios again.
+    """
+    method = _start_method()
+    if method != "fork":  # fork hands the policy over as it is; spawn pickles it
+        try:
+            pickle.dumps(policy)
+        except Exception as err:  # noqa: BLE001 - any pickling failure means the same
+            why = " ".join(str(err).split())
+            raise ValueError(
+                f"evaluate policy {name} cannot be sent to worker processes "
+                f"(start method {method!r} pickles it: {why}); pass a module-level factory "
+                "or an nn.Module, or workers=1"
+            ) from None
+    jobs = []
+    for start in starts:
+        b = min(chunk, n_runs - start)
+        state = scen_rng.bit_generator.state
+        _chunk_env(cfg, sc, "cpu", b, scen_rng, seed, start)  # advance past its scenarios
+        jobs.append((start, b, state))
+    with ProcessPoolExecutor(
+        max_workers=n_proc,
+        mp_context=multiprocessing.get_context(method),
+        initializer=_init_worker,
+        initargs=(policy, factory, cfg, sc, int(seed), tuple(record)),
+    ) as pool:
+        futures = [pool.submit(_worker_chunk, *job) for job in jobs]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
 
 
 def _method_name(policy: Any) -> str:
@@ -716,7 +862,21 @@ def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
 
 
 def _result(
-    m, *, cfg, method, preset, scenario, seed, n_runs, steps, decision_ms, wall, stats, trajectories
+    m,
+    *,
+    cfg,
+    method,
+    preset,
+    scenario,
+    seed,
+    n_runs,
+    steps,
+    decision_ms,
+    wall,
+    stats,
+    trajectories,
+    workers=1,
+    torch_threads=None,
 ) -> EvaluationResult:
     outcome = m["outcome"].reshape(-1)
     if (outcome == Outcome.FLYING).any():  # pragma: no cover - the step cap ends every aircraft
@@ -742,7 +902,8 @@ def _result(
         "decision_ms_p95": float(np.percentile(decision_ms, 95)) if decision_ms.size else 0.0,
         "wall_s": float(wall),
         "machine": platform.machine(),
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": torch.get_num_threads() if torch_threads is None else torch_threads,
+        "workers": int(workers),
     }
     if stats is not None:
         timing["policy"] = stats
