@@ -3,6 +3,14 @@
 Imports no torch. See docs/environment.md for units, conventions, the reward and the mask.
 """
 
+from .bluesky import (
+    BlueSkyImportError,
+    LatLonMapping,
+    preset_scenarios,
+    scenario_to_scn,
+    scn_to_scenario,
+    write_scn,
+)
 from .config import (
     OUTCOMES,
     PAPER_FAMILY,
@@ -39,6 +47,12 @@ __all__ = [
     "config_family",
     "parse_overrides",
     "parallel_env",
+    "BlueSkyImportError",
+    "LatLonMapping",
+    "preset_scenarios",
+    "scenario_to_scn",
+    "scn_to_scenario",
+    "write_scn",
     "FLYING",
     "REACHED",
     "AIRCRAFT_LOS",
