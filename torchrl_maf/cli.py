@@ -24,8 +24,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("torchrl_maf.evaluation.cli", "score methods with the evaluation protocol"),
     "report": ("torchrl_maf.evaluation.report", "tables and figures from result JSONs"),
     "plot-curves": ("torchrl_maf.plotting", "learning curves of a training run"),
-    "export-bluesky": ("torchrl_maf.interop.export_bluesky", "preset scenarios as BlueSky .scn"),
-    "import-bluesky": ("torchrl_maf.interop.import_bluesky", "a BlueSky .scn as a scenario file"),
+    "export-bluesky": ("torchrl_maf.bluesky_export", "preset scenarios as BlueSky .scn"),
+    "import-bluesky": ("torchrl_maf.bluesky_import", "a BlueSky .scn as a scenario file"),
 }
 
 

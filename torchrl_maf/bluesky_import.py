@@ -5,6 +5,7 @@ Example::
     torchrl-maf import-bluesky run000.scn --out my_case.yaml
     torchrl-maf evaluate --scenario my_case.yaml --methods straight
 
+Command-line glue only: the transform is :mod:`storm_airspace.bluesky` (no torch).
 Reads each aircraft's ``CRE`` (entry, entry step) and its ``ADDWPT`` or ``DEST`` (exit),
 through the mapping of docs/bluesky.md (from the file's header when this package wrote it,
 else ``--size``, ``--ref-lat``, ``--ref-lon``, ``--dt``). Whatever cannot be mapped is one

@@ -4,6 +4,7 @@ Example::
 
     torchrl-maf export-bluesky --preset paper-n8 --seed 0 --runs 10 --out bluesky_scn
 
+Command-line glue only: the transforms are :mod:`storm_airspace.bluesky` (no torch).
 Writes ``<preset>__seed<S>__run<NNN>.scn`` per run (the scenarios ``torchrl-maf evaluate
 --presets P --seed S --runs R`` flies) and ``manifest.json`` (mapping, settings, preset, seed,
 files). See docs/bluesky.md. Argument mistakes are one line on stderr and exit status 2.
