@@ -26,20 +26,22 @@ reference point (default 52.0 N, 4.0 E)::
 
 with ``R = rwgs84(ref_lat)``, the WGS-84 radius that BlueSky's ``geo.qdrdist`` uses for
 distances at that latitude, so distances in BlueSky match ours at the reference point. Away
-from it east-west distances scale by ``cos(lat) / cos(ref_lat)``: about 1 + 0.0233 *
-tan(ref_lat) per 100 NM north of the reference (3 % at the top of a 200 NM box at 52 N);
-``ref_lat=0`` makes the mapping nearly isometric (0.02 % over the same box).
+from it, BlueSky's east-west distances are ours times ``cos(lat) / cos(ref_lat)``: 0.962 at
+the top of a 200 NM box at 52 N, 1.037 at its bottom (north-south distances within 0.01 %),
+and the initial bearing to the exit differs from our flat heading by up to 1.6 deg (100
+paper-n8 scenarios). ``ref_lat=0`` makes the mapping nearly isometric (0.04 %, 0.02 deg).
 
-**Export** (:func:`scenario_to_scn`): settings at 00:00:00 (``DT`` = our step length, ``ZONER``
-our separation, ``RSZONER``, ``DTLOOK``, ``ASAS OFF`` and ``RESO OFF`` by default, for straight
-flight), then per aircraft at ``entry_step * dt_s``: ``CRE`` at its entry heading for its exit
-(the initial great-circle bearing BlueSky computes between the two mapped points), FL200, the
-CAS whose ISA TAS at FL200 is our speed (299.9 kt for 400 kt), ``BANK`` for our largest turn per
-step (42.476 deg: 30 deg per 12 s at 400 kt TAS; issue 14 measured 42.47) *before* ``ADDWPT`` at its exit. Storms are
-areas: a ``POLY`` of ``POLY_VERTICES`` points around the ellipse (circumscribed: it contains
-the storm; a ``CIRCLE`` when the axes are equal), deleted and re-created at every storm update
-(every ``storm_update_steps``), where our storm jumps. This is an approximation: BlueSky's
-areas are static and nothing in BlueSky avoids them; they are for display and area checks.
+**Export** (:func:`scenario_to_scn`): settings at 00:00:00 (``DT`` = our step length,
+``ZONER`` our separation, ``RSZONER``, ``DTLOOK``, ``ASAS OFF`` and ``RESO OFF`` by default,
+for straight flight), then per aircraft at ``entry_step * dt_s``: ``CRE`` at its entry heading
+for its exit (the initial great-circle bearing BlueSky computes between the two mapped
+points), FL200, the CAS whose ISA TAS at FL200 is our speed (299.9 kt for 400 kt), ``BANK`` for
+our largest turn per step (42.476 deg: 30 deg per 12 s at 400 kt TAS; issue 14 measured 42.47)
+*before* ``ADDWPT`` at its exit. Storms are areas: a ``POLY`` of ``POLY_VERTICES`` points
+around the ellipse (circumscribed: it contains the storm; a ``CIRCLE`` when the axes are
+equal), deleted and re-created at every storm update (every ``storm_update_steps``), where our
+storm jumps. This is an approximation: BlueSky's areas are static and nothing in BlueSky
+avoids them; they are for display and area checks.
 
 **Import** (:func:`scn_to_scenario`): ``CRE`` gives the entry and entry step, the one
 ``ADDWPT`` or ``DEST`` (``lat,lon``) of each aircraft its exit, through the same mapping;
@@ -144,8 +146,8 @@ def bank_for_turn_deg(turn_deg: float, dt_s: float, tas_kt: float) -> float:
     in ``dt_s`` at ``tas_kt``.
 
     Example:
-        >>> round(bank_for_turn_deg(30.0, 12.0, 400.0), 2)
-        42.47
+        >>> round(bank_for_turn_deg(30.0, 12.0, 400.0), 3)
+        42.476
     """
     omega = math.radians(turn_deg) / dt_s
     return math.degrees(math.atan(omega * tas_kt * _KT / _G0))
@@ -510,8 +512,8 @@ def scn_to_scenario(
     Each ``CRE acid,type,lat,lon,...`` is an aircraft entering at ``(lat, lon)`` at step
     ``time / dt_s``; its one ``ADDWPT acid,lat,lon`` or ``DEST acid,lat,lon`` is its exit.
     Aircraft are numbered in ``CRE`` order (by time, then line), except in a file this
-    module wrote (its header comment), where ``ACnnn`` is aircraft ``nnn`` again. Other commands are ignored; the scenario has no
-    storms. Mapping and step come from the arguments, else from the file's header comment (a
+    module wrote (its header comment), where ``ACnnn`` is aircraft ``nnn`` again. Other
+    commands are ignored; the scenario has no storms. Mapping and step come from the arguments, else from the file's header comment (a
     file this module wrote), else the defaults (200 x 200 NM, 52.0 N 4.0 E, 12 s).
 
     Args:
