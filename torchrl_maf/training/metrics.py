@@ -17,7 +17,7 @@ from torchrl_maf import keys
 from torchrl_maf.evaluation import evaluate
 from torchrl_maf.evaluation.protocol import fly
 
-__all__ = ["EpisodeTracker", "rollout_rates"]
+__all__ = ["EpisodeTracker", "final_evaluation", "rollout_rates"]
 
 
 def _rates(outcomes: np.ndarray) -> dict[str, float]:
@@ -143,47 +143,6 @@ def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out
     if out_dir is not None:
         Path(out_dir, "eval.json").write_text(json.dumps(res.to_dict(), indent=1))
     return rates, res
-
-
-def penalise_leaving(batch: TensorDictBase, penalty: float) -> TensorDictBase:
-    """Subtract ``penalty`` from the reward of the step in which an aircraft left the airspace.
-
-    The Eq. 12 reward has no term for leaving the box, so ending the flight there stops the
-    per-step costs: a learner discovers that flying out early beats a long detour. The penalty
-    (the recipe's ``leave_penalty``, default the LOS weight 10) closes that exit. Applied to
-    the replayed data only; logged rewards stay the environment's.
-    """
-    return _penalise_outcome(batch, Outcome.LEFT_AIRSPACE, penalty, terminal=False)
-
-
-def penalise_timeout(batch: TensorDictBase, penalty: float) -> TensorDictBase:
-    """Make the step cap a terminal failure for the learner: subtract ``penalty`` and stop
-    the bootstrap at the step in which a flying aircraft timed out.
-
-    The environment flags a timeout as truncated (``("agents","truncated")``), the usual
-    time-limit convention, so the critics bootstrap through it as if the flight went on.
-    But the 150-step cap is part of the task (an aircraft not at its exit by then has
-    failed) and the observation carries the time, so the learner may as well be told: with
-    the bootstrap it never sees that a long detour ends in nothing. The recipe's
-    ``timeout_penalty`` (0: off, the environment's convention) sets it. Applied to the
-    replayed data only; logged rewards and the environment's flags stay as they are.
-    """
-    return _penalise_outcome(batch, Outcome.TIMEOUT, penalty, terminal=True)
-
-
-def _penalise_outcome(batch, outcome: int, penalty: float, *, terminal: bool):
-    """Subtract ``penalty`` from the replayed reward of the step in which a flying aircraft
-    ended with ``outcome``; with ``terminal`` also stop the bootstrap there."""
-    if penalty == 0:
-        return batch
-    nxt = batch.get("next")
-    hit = (nxt.get(keys.OUTCOME) == outcome) & ~batch.get(keys.AGENT_DONE)
-    reward = nxt.get(keys.REWARD)
-    nxt.set(keys.REWARD, reward - penalty * hit.to(reward.dtype))
-    if terminal:
-        term = nxt.get(keys.AGENT_TERMINATED)
-        nxt.set(keys.AGENT_TERMINATED, term | hit.reshape(term.shape))
-    return batch
 
 
 def batch_outcomes(batch: TensorDictBase) -> dict[str, float]:
