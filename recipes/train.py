@@ -127,7 +127,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     logger = RunLogger(run_dir, exp_name=str(cfg.algorithm.name), resume_step=resume_step,
                        **cfg.logger)  # fmt: skip
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
-    cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
+    if cfg.cost_measure == "deterministic":  # scenarios for J_c, reseeded every iteration
+        cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
     tracker = EpisodeTracker(s.n_envs)
 
     def export(evaluation: dict, runs: int, name: str = "policy.pt") -> None:
@@ -158,7 +159,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         stats = tracker.update(data)  # Eq. 12 rewards and outcome rates of this batch
         tracker.reset()  # the next batch starts from fresh scenarios
         measured = stats  # J_c: the LOS rate of the batch's finished aircraft, or of what
-        if cfg.get("cost_measure") == "deterministic":  # evaluation will fly
+        if cfg.cost_measure == "deterministic":  # evaluation will fly
             cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
             measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
         algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
@@ -176,7 +177,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             eval_env.set_seed(cfg.eval.seed)
             ev = rollout_rates(algo.policy, eval_env)
             row.update({f"eval_{k}": v for k, v in ev.items()})
-            if cfg.checkpoint.get("keep_best") and state.improved(ev):
+            if cfg.checkpoint.keep_best and state.improved(ev):
                 export(ev | {"iteration": it}, cfg.eval.runs, name="policy_best.pt")
         logger.log(row, step=it)
         bar.update(1)

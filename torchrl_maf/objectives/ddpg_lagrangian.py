@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule, ValueEstimators
 from torchrl.objectives.utils import distance_loss
@@ -159,13 +159,6 @@ class DDPGLagrangianLoss(LossModule):
             self.lagrange = lagrange if lagrange is not None else LagrangeMultiplier()
         else:
             self.lagrange = None
-        # actor then critic: what a TD0Estimator steps on the next state. Kept out of the
-        # module tree (like TorchRL's DDPGLoss.actor_critic): its parameters are the loss's
-        self.__dict__["_actor_value"] = TensorDictSequential(self.actor_network, self.value_network)
-        if self.use_cost:
-            self.__dict__["_actor_cost"] = TensorDictSequential(
-                self.actor_network, self.cost_network
-            )
         self.gamma = 0.99
         self._in_keys = None
         self._value_estimator = None
@@ -223,9 +216,10 @@ class DDPGLagrangianLoss(LossModule):
             raise ValueError(f"gamma={gamma!r} is invalid: expected 0 <= gamma <= 1")
         self.gamma = gamma
         self.value_type = value_type
-        self._value_estimator = TD0Estimator(gamma=gamma, value_network=self._actor_value)
+        # the loss computes the next values itself (_targets), on the keys the networks read
+        self._value_estimator = TD0Estimator(gamma=gamma, value_network=None)
         if self.use_cost:
-            self._cost_estimator = TD0Estimator(gamma=gamma, value_network=self._actor_cost)
+            self._cost_estimator = TD0Estimator(gamma=gamma, value_network=None)
         self._forward_value_estimator_keys()
 
     # ------------------------------------------------------------------ loss terms

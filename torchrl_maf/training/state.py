@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import OmegaConf
 
-from .checkpoint import rng_state, save_training_checkpoint, set_rng_state
+from .checkpoint import (
+    load_checkpoint,
+    resume_config,
+    rng_state,
+    save_training_checkpoint,
+    set_rng_state,
+)
 
 __all__ = ["TrainingState"]
 
@@ -129,12 +137,6 @@ def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
         set_keys: the keys this invocation set (None: every key of ``cfg`` counts as set).
         check: validates the merged config (raises ValueError).
     """
-    from pathlib import Path
-
-    from omegaconf import OmegaConf
-
-    from .checkpoint import load_checkpoint, resume_config
-
     path = Path(cfg.resume)
     folder, path = (path, path / "checkpoint.pt") if path.is_dir() else (path.parent, path)
     ckpt = load_checkpoint(path)  # a one-line ValueError for anything but a training checkpoint
