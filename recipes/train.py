@@ -163,7 +163,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
             measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
         algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
-        flat = data.reshape(-1)
+        flat = algo.replay_data(data).reshape(-1)  # n-step transitions with algorithm.n_steps
         flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
         buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
         t0, losses = time.time(), []

@@ -126,6 +126,11 @@ class Algorithm(abc.ABC):
         aircraft that finished, the cost measure J_c; ``aircraft_done``: how many did)."""
         return None  # an algorithm without either has nothing to do
 
+    def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
+        """The transitions to store from a collected ``[num_envs, T]`` batch (before it is
+        flattened into the replay buffer); by default the batch itself."""
+        return batch
+
     @abc.abstractmethod
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs (networks, targets, optimisers, noise)."""

@@ -33,7 +33,12 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
 from torchrl_maf.modules import make_actor, make_critic
-from torchrl_maf.objectives import DDPGLagrangianLoss, LagrangeMultiplier, PIDLagrangeMultiplier
+from torchrl_maf.objectives import (
+    DDPGLagrangianLoss,
+    LagrangeMultiplier,
+    NStepReturns,
+    PIDLagrangeMultiplier,
+)
 
 from .base import Algorithm, AlgorithmConfig, ScheduleConfig, _err
 
@@ -111,6 +116,8 @@ class DDPGLagrangianConfig(AlgorithmConfig):
         centralised_critic: critics see the global state and all actions (CTDE).
         cost_critic: a cost critic and a Lagrange multiplier in the actor loss.
         lagrange: the multiplier (used with ``cost_critic`` only).
+        n_steps: the critics' targets over this many steps per aircraft
+            (:class:`~torchrl_maf.objectives.NStepReturns`; 1: TD(0), the paper's).
 
     Example:
         >>> DDPGLagrangianConfig(name="iddpg_lag", cost_critic=True).lagrange.type
@@ -122,9 +129,12 @@ class DDPGLagrangianConfig(AlgorithmConfig):
     centralised_critic: bool = True
     cost_critic: bool = False
     lagrange: LagrangeConfig = field(default_factory=LagrangeConfig)
+    n_steps: int = 1
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
+            raise _err("algorithm.n_steps", self.n_steps, "an integer >= 1")
         for key in ("share_params", "centralised_critic", "cost_critic"):
             if not isinstance(getattr(self, key), bool):
                 raise _err(f"algorithm.{key}", getattr(self, key), "true or false")
@@ -270,6 +280,18 @@ class DDPGLagrangian(Algorithm):
             self.critic_params += list(loss.cost_network_params.values(True, True))
         self.opt_actor = torch.optim.Adam(self.actor_params, lr=float(schedule.lr_actor))
         self.opt_critic = torch.optim.Adam(self.critic_params, lr=float(schedule.lr_critic))
+
+    def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
+        """The batch as n-step transitions when ``n_steps > 1`` (the rewards the loss reads,
+        now: call after ``loss.set_keys``)."""
+        if self.config.n_steps == 1:
+            return batch
+        k = self.loss.tensor_keys
+        return NStepReturns(
+            n_steps=self.config.n_steps,
+            gamma=float(self.schedule.gamma),
+            reward_keys=[k.reward, k.cost] if self.loss.use_cost else [k.reward],
+        )(batch)
 
     def on_batch(self, stats: Mapping[str, float], frames: int) -> None:
         if self.loss.use_cost and stats["aircraft_done"]:

@@ -37,6 +37,7 @@ from torchrl.objectives.value import TD0Estimator
 from torchrl_maf import keys
 
 from .lagrange import LagrangeMultiplier, PIDLagrangeMultiplier
+from .multistep import STEPS_TO_NEXT_OBS
 
 __all__ = ["DDPGLagrangianLoss"]
 
@@ -65,7 +66,7 @@ class DDPGLagrangianLoss(LossModule):
         delay_value: use target critics.
 
     Keys (``set_keys``): ``state_action_value``, ``cost_value``, ``reward``, ``cost``,
-    ``done``, ``terminated``, ``active``; defaults are the ``("agents", ...)`` keys of
+    ``done``, ``terminated``, ``active``, ``steps_to_next_obs``; defaults are the ``("agents", ...)`` keys of
     :class:`~torchrl_maf.envs.StormAirspaceEnv`.
 
     Example:
@@ -103,6 +104,9 @@ class DDPGLagrangianLoss(LossModule):
             done: per-aircraft done flag, read under ``"next"``.
             terminated: per-aircraft terminated flag, read under ``"next"`` (no bootstrap).
             active: per-aircraft active flag of the transition's first state (loss mask).
+            steps_to_next_obs: per-aircraft window length ``k`` of n-step transitions
+                (:class:`~torchrl_maf.objectives.NStepReturns`): the bootstrap is discounted
+                by ``gamma ** k``; absent, by ``gamma`` (TD(0)).
         """
 
         state_action_value: NestedKey = keys.STATE_ACTION_VALUE
@@ -112,6 +116,7 @@ class DDPGLagrangianLoss(LossModule):
         done: NestedKey = keys.AGENT_DONE
         terminated: NestedKey = keys.AGENT_TERMINATED
         active: NestedKey = keys.ACTIVE
+        steps_to_next_obs: NestedKey = STEPS_TO_NEXT_OBS
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -168,7 +173,7 @@ class DDPGLagrangianLoss(LossModule):
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         # set_keys reaches the estimators: the reward (or cost) they read and the value key
         k = self.tensor_keys
-        flags = dict(done=k.done, terminated=k.terminated)
+        flags = dict(done=k.done, terminated=k.terminated, steps_to_next_obs=k.steps_to_next_obs)
         if self._value_estimator is not None:
             self._value_estimator.set_keys(value=k.state_action_value, reward=k.reward, **flags)
         if self._cost_estimator is not None:
@@ -182,7 +187,7 @@ class DDPGLagrangianLoss(LossModule):
             nets = [self.actor_network, self.value_network]
             if self.use_cost:
                 nets.append(self.cost_network)
-            keys = {k.active}
+            keys = {k.active, k.steps_to_next_obs}
             for net in nets:
                 keys.update(net.in_keys)
                 keys.update(

@@ -12,6 +12,7 @@ family: ddpg
 share_params: true          # one actor/critic for all aircraft
 centralised_critic: true    # critics see the global state and all actions (CTDE)
 cost_critic: true           # cost critic + Lagrange multiplier in the actor loss
+n_steps: 1                  # critic targets over n steps per aircraft (1: TD(0), the paper's)
 lagrange:
   type: dual              # dual (projected dual ascent) | pid (Stooke et al. 2020)
   lr: 0.5                 # dual: step per collected batch, on the LOS-rate error
