@@ -22,7 +22,6 @@ import hydra
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
 from tqdm import tqdm
@@ -42,9 +41,11 @@ from torchrl_maf.training import (
     claim_run_dir,
     env_config,
     final_evaluation,
+    make_collector,
     quiet_storage_init,
     resume_run,
     rollout_rates,
+    sync_policy,
     write_text_atomic,
 )  # fmt: skip
 
@@ -102,16 +103,14 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     algo.loss.set_keys(reward=LEARNING_REWARD)  # Eq. 12 minus the leave penalty
 
     # ---- collector (each batch: fresh scenarios flown for one episode cap, so a checkpoint
-    # between batches holds the whole run) and replay buffer
-    collector = Collector(
-        env,
-        algo.exploration_policy,
-        frames_per_batch=frames_per_batch,
-        total_frames=total_frames,
-        reset_at_each_iter=True,
-        postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),
-        auto_register_policy_transforms=False,
-    )
+    # between batches holds the whole run; collector.workers > 1: worker processes) and
+    # replay buffer
+    collector = make_collector(
+        env=env, policy=algo.exploration_policy, frames_per_batch=frames_per_batch,
+        total_frames=total_frames, postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),
+        workers=int(cfg.collector.workers), seed=int(cfg.seed),
+        start_iteration=ckpt["counters"]["iteration"] if ckpt is not None else 0,
+    )  # fmt: skip
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(s.buffer_size), batch_size=s.batch_size
     )
@@ -169,6 +168,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         t0, losses = time.time(), []
         if len(buffer) >= s.batch_size:
             losses = [algo.update(buffer.sample()) for _ in range(s.updates_per_batch)]
+        sync_policy(collector)  # worker processes fly the updated weights and noise
         seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
         row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)
         row["cost_measured"] = measured["los"]

@@ -25,6 +25,10 @@ cost_measure: batch       # J_c for the multiplier: batch (the exploring batch's
 seed: 0
 torch_threads: 1          # 2-core CPU shared with the simulator: one thread each is fastest
 
+collector:
+  workers: 1              # collecting processes (TorchRL's MultiSyncCollector when > 1; each
+                          # flies schedule.n_envs / workers scenarios with its own seed)
+
 eval:
   every: 20               # iterations between deterministic evaluations (0: only at the end)
   runs: 20                # scenarios per periodic evaluation
@@ -46,7 +50,8 @@ logger:
 stop_after: null          # run at most this many iterations now (the schedule stays the same)
 resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
                           # stored config (only stop_after, progress_bar, figures, torch_threads,
-                          # logger.*, checkpoint.*, eval.every, eval.final_runs may change)
+                          # collector.*, logger.*, checkpoint.*, eval.every, eval.final_runs
+                          # may change)
 run_dir: null             # null: a fresh runs/<algorithm>/<YYYYmmdd-HHMMSS>[-N]; a folder that
                           # already holds a run is refused (resume it instead)
 progress_bar: true

@@ -9,6 +9,7 @@ from .checkpoint import (
     write_text_atomic,
 )
 from .checks import check_train_config, env_config
+from .collectors import make_collector, sync_policy, worker_seed
 from .logging import RunLogger, quiet_storage_init, read_progress
 from .metrics import (
     EpisodeTracker,
@@ -24,6 +25,9 @@ __all__ = [
     "TrainingState",
     "claim_run_dir",
     "env_config",
+    "make_collector",
+    "sync_policy",
+    "worker_seed",
     "quiet_storage_init",
     "resume_run",
     "write_text_atomic",

@@ -72,6 +72,7 @@ RESUME_OVERRIDABLE = (
     "progress_bar",
     "figures",
     "torch_threads",
+    "collector",
     "logger",
     "checkpoint",
     "eval.every",

@@ -80,6 +80,14 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
 
+    col = cfg.get("collector") or {"workers": 1}
+    _int(col, "collector", "workers", lo=1)
+    if s["n_envs"] % col["workers"]:
+        raise ValueError(
+            f"collector.workers={col['workers']} is invalid: schedule.n_envs={s['n_envs']} "
+            "must be a multiple of it (each worker flies n_envs / workers scenarios)"
+        )
+
     ev = cfg["eval"]
     _int(ev, "eval", "every", lo=0)
     _int(ev, "eval", "runs", lo=1)

@@ -1,0 +1,66 @@
+"""Multi-process collection (collector.workers): TorchRL's MultiSyncCollector behind the same
+batch shape, weights that reach the workers, and the recipe option."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from conftest import TINY_TRAIN
+from hydra import compose, initialize_config_dir
+from tensordict.nn import TensorDictSequential
+from torchrl_maf_recipes.train import CONF, run
+
+from torchrl_maf import keys
+from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.filters import make_filter
+from torchrl_maf.modules import make_actor
+from torchrl_maf.training import check_train_config as check_config
+from torchrl_maf.training import make_collector, read_progress, sync_policy
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=CONF, version_base=None):
+        return compose("train", overrides=[*TINY_TRAIN, *overrides])
+
+
+def test_two_workers_give_the_single_collector_batch_shape_and_follow_weight_updates():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
+    actor = make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8)
+    policy = TensorDictSequential(actor, make_filter("identity"))
+    T = env.config.episode_steps
+    col = make_collector(env=env, policy=policy, frames_per_batch=4 * T, total_frames=3 * 4 * T,
+                         workers=2, seed=0)  # fmt: skip
+    try:
+        it = iter(col)
+        first = next(it)
+        assert first.batch_size == (4, T)
+        raw = first[keys.ACTION_RAW][first[keys.ACTIVE].squeeze(-1)]
+        assert raw.abs().max() > 0.01  # an untrained actor turns
+        # the two workers fly different scenarios (their own seeds)
+        s0 = first[keys.STATE]
+        assert not torch.equal(s0[:2, 0], s0[2:, 0])
+        with torch.no_grad():  # an actor that flies straight: tanh(0) = 0 everywhere
+            for p in actor.parameters():
+                p.zero_()
+        sync_policy(col)
+        second = next(it)
+        raw = second[keys.ACTION_RAW][second[keys.ACTIVE].squeeze(-1)]
+        assert raw.numel() > 0 and torch.all(raw == 0)
+    finally:
+        col.shutdown()
+
+
+def test_workers_must_divide_the_scenarios():
+    with pytest.raises(ValueError, match="collector.workers=3"):
+        check_config(_cfg("schedule.n_envs=4", "collector.workers=3"))
+    with pytest.raises(ValueError, match="collector.workers=0"):
+        check_config(_cfg("collector.workers=0"))
+
+
+def test_recipe_trains_with_two_collecting_workers(tmp_path):
+    res = run(_cfg("algorithm=iddpg", "collector.workers=2"), run_dir=tmp_path)
+    rows = read_progress(tmp_path)
+    assert res["counters"]["iteration"] == 2 and res["counters"]["updates"] > 0
+    assert all(math.isfinite(r["loss_value"]) for r in rows[1:])

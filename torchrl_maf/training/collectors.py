@@ -1,0 +1,109 @@
+"""The training collector: one TorchRL Collector, or a MultiSyncCollector over worker processes.
+
+With ``workers = 1`` the recipe's env is stepped in the trainer's process (TorchRL's
+:class:`~torchrl.collectors.Collector`), as before. With ``workers = W > 1`` TorchRL's
+:class:`~torchrl.collectors.MultiSyncCollector` runs ``W`` processes, each with its own
+:class:`~torchrl_maf.envs.StormAirspaceEnv` of ``n_envs / W`` scenarios; their batches are
+concatenated along the scenario axis (``cat_results=0``), so the recipe sees the same
+``[n_envs, T]`` batch either way. After each round of updates the trainer sends the new policy
+weights to the workers (:func:`sync_policy`), which TorchRL's collector does for the
+parameters and buffers of the policy (the exploration noise's annealed sigma included).
+
+Each worker draws its own scenarios (seed :func:`worker_seed`), so a run with ``W`` workers
+trains on other scenarios than the same run with one; W fixed, a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+from storm_airspace import AirspaceConfig
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
+
+from torchrl_maf.envs import StormAirspaceEnv
+
+__all__ = ["make_collector", "sync_policy", "worker_seed"]
+
+
+def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
+    """The scenario seed of worker ``worker`` for a run (or a resumed part of it) that starts
+    at ``start_iteration``: distinct per worker and per resumption point.
+
+    Example:
+        >>> worker_seed(0, 0), worker_seed(0, 1), worker_seed(1, 0)
+        (104729, 209458, 104730)
+    """
+    return int(seed) + 104729 * (int(worker) + 1) + 7919 * int(start_iteration)
+
+
+def make_collector(
+    *,
+    env: StormAirspaceEnv,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    frames_per_batch: int,
+    total_frames: int,
+    postproc: Callable[[TensorDictBase], TensorDictBase] | None = None,
+    workers: int = 1,
+    seed: int = 0,
+    start_iteration: int = 0,
+) -> Collector | MultiSyncCollector:
+    """A collector whose every batch is ``env.num_envs`` fresh scenarios flown for one cap.
+
+    Args:
+        env: the training env (``workers = 1``: stepped in this process; otherwise its config
+            and batch size are what each worker's env is built from).
+        policy: the exploring policy.
+        frames_per_batch: frames per batch, all workers together (``num_envs * cap``).
+        total_frames: frames of the whole run.
+        postproc: applied to each batch (e.g. :class:`~torchrl_maf.training.LeavePenalty`).
+        workers: collecting processes; ``env.num_envs`` must be a multiple of it.
+        seed: the run's seed (the workers' scenario seeds derive from it).
+        start_iteration: the iteration this collector starts at (a resumed run's workers draw
+            other scenarios than the interrupted run's first ones).
+
+    Example:
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> env = StormAirspaceEnv(preset="paper-n4", num_envs=2, seed=0)
+        >>> col = make_collector(env=env, policy=None, frames_per_batch=2 * 150,
+        ...                      total_frames=2 * 150)
+        >>> next(iter(col)).batch_size
+        torch.Size([2, 150])
+        >>> col.shutdown()
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"collector.workers={workers!r} is invalid: expected an integer >= 1")
+    n_envs = int(env.num_envs)
+    if n_envs % workers:
+        raise ValueError(
+            f"collector.workers={workers} is invalid: schedule.n_envs={n_envs} must be a "
+            "multiple of it (each worker flies n_envs / workers scenarios)"
+        )
+    common = dict(
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        reset_at_each_iter=True,
+        postproc=postproc,
+        auto_register_policy_transforms=False,
+    )
+    if workers == 1:
+        return Collector(env, policy, **common)
+    config: AirspaceConfig = env.config
+    fns = [
+        functools.partial(
+            StormAirspaceEnv,
+            config.to_dict(),
+            num_envs=n_envs // workers,
+            seed=worker_seed(seed, w, start_iteration),
+        )
+        for w in range(workers)
+    ]
+    return MultiSyncCollector(fns, policy, cat_results=0, **common)
+
+
+def sync_policy(collector: Collector | MultiSyncCollector) -> None:
+    """Send the trainer's policy weights to the collector's workers (nothing to do in-process:
+    the single collector steps the trainer's own policy object)."""
+    if isinstance(collector, MultiSyncCollector):
+        collector.update_policy_weights_()
