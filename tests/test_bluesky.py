@@ -7,7 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from storm_airspace import AirspaceSim, load_scenario
+import torch
+from storm_airspace import AirspaceConfig, AirspaceSim, load_scenario
 from storm_airspace.bluesky import (
     BlueSkyImportError,
     LatLonMapping,
@@ -21,6 +22,7 @@ from storm_airspace.bluesky import (
 )
 
 from torchrl_maf import cli
+from torchrl_maf.evaluation import OUTCOME_KEYS
 
 
 def _commands(text: str) -> list[tuple[float, str, list[str]]]:
@@ -243,3 +245,99 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "paper-n9" in err
     assert cli.main(["export-bluesky", "--runs", "0", "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- driver, no BlueSky
+def test_format_1_files_import_with_the_wgs84_radius(tmp_path):
+    from storm_airspace.bluesky import EARTH_RADIUS_M
+
+    cfg, (sc,) = preset_scenarios("paper-n4", 0, 1)
+    text = scenario_to_scn(sc, cfg, ref_lat=30.0, storms=False)
+    head = json.loads(text.split("# storm_airspace:")[1].splitlines()[0])
+    assert head["format"] == 2 and head["earth_radius_m"] == EARTH_RADIUS_M
+    # a format-1 file: the same entries mapped with rwgs84(ref_lat), no radius in the header
+    old = LatLonMapping(sc.size_nm, 30.0, 4.0, earth_radius_m=None)
+    new = LatLonMapping(sc.size_nm, 30.0, 4.0)
+    assert old.radius_m != new.radius_m == EARTH_RADIUS_M
+    lat, lon = old.to_latlon(sc.entry)
+    lat_x, lon_x = old.to_latlon(sc.exit)
+    body = [
+        f"00:00:{12 * int(s):02d}.00>CRE AC{i:03d},B744,{a:.8f},{o:.8f},0,FL200,300\n"
+        f"00:00:{12 * int(s):02d}.00>ADDWPT AC{i:03d},{b:.8f},{p:.8f}\n"
+        for i, (a, o, b, p, s) in enumerate(
+            zip(lat, lon, lat_x, lon_x, sc.entry_step % 5, strict=True)
+        )
+    ]
+    header = {k: v for k, v in head.items() if k != "earth_radius_m"} | {"format": 1}
+    path = tmp_path / "old.scn"
+    path.write_text(f"# storm_airspace: {json.dumps(header)}\n" + "".join(body))
+    back = scn_to_scenario(path)
+    assert np.abs(back.entry - sc.entry).max() < 1e-6
+    # read with the new radius, the far entries would move by more than 0.005 NM
+    assert np.abs(new.to_xy(lat, lon) - sc.entry).max() > 0.005
+    with pytest.raises(ValueError, match="earth_radius_m"):
+        LatLonMapping((200.0, 200.0), earth_radius_m=1.0)
+
+
+def test_flat_traffic_driver_reproduces_our_evaluation():
+    from torchrl_maf.bluesky_driver import FlatTraffic, fly_in_bluesky
+    from torchrl_maf.evaluation import evaluate
+    from torchrl_maf.planners import MVPPolicy
+    from torchrl_maf.policies import load_pretrained_policy
+
+    cfg, scs = preset_scenarios("paper-n8", 3, 8)
+    for name, policy in [
+        ("iddpg_maf", load_pretrained_policy("iddpg_maf", config=cfg)),
+        ("mvp", MVPPolicy(config=cfg)),
+    ]:
+        flight = fly_in_bluesky(policy, scs, cfg, traffic=FlatTraffic(scs, cfg))
+        res = evaluate(policy, preset="paper-n8", n_runs=8, seed=3)
+        o = flight.metrics["outcome"]
+        counts = {k: int((o == code).sum()) for k, code in OUTCOME_KEYS.items()}
+        assert counts == res.counts, name
+        assert flight.sync_error_nm < 1e-9 and flight.turn_error_deg < 1e-6
+
+
+def test_driver_inputs_and_errors(monkeypatch):
+    import sys
+
+    import torchrl_maf.bluesky_driver as drv
+    from torchrl_maf.bluesky_driver import BlueSkyUnavailable, FlatTraffic, policy_input
+
+    cfg, scs = preset_scenarios("paper-n4", 0, 2)
+    sim = AirspaceSim(cfg, scenario=scs[0])
+    sim.reset()
+    td = policy_input([sim.observe(), sim.observe()])
+    assert td["agents", "observation"].shape == (2, 4, sim.obs_dim)
+    assert td["agents", "active"].dtype == torch.bool and td["state"].shape == (2, sim.state_dim)
+    with pytest.raises(ValueError, match="sigma"):
+        drv.fly_in_bluesky(None, scs, cfg.replace(sigma=0.1), traffic=FlatTraffic(scs, cfg))
+    _, six = preset_scenarios("paper-n6", 0, 1)
+    with pytest.raises(ValueError, match="aircraft count"):
+        drv.fly_in_bluesky(None, [scs[0], six[0]], cfg)
+    monkeypatch.setattr(drv, "_SESSION", {})
+    monkeypatch.setitem(sys.modules, "bluesky", None)
+    with pytest.raises(BlueSkyUnavailable, match="pip install"):
+        drv.start_bluesky()
+
+
+def test_los_pairs_follow_our_rules():
+    from torchrl_maf.bluesky_crosscheck import flying_mask, los_pairs, without_storms
+
+    cfg = AirspaceConfig(size_nm=(100.0, 100.0), n_aircraft=3, entry_spread_steps=0)
+    # aircraft 0 and 1 close at steps 1-2; aircraft 1 reaches its exit at step 1, so only
+    # step 1 counts; aircraft 2 enters at step 2 beside aircraft 0
+    pos = np.array(
+        [
+            [[10, 10], [10, 20], [50, 50]],
+            [[10, 11], [10, 14], [50, 50]],
+            [[10, 12], [10, 13], [12, 12]],
+        ],
+        float,
+    )
+    exits = np.array([[10, 100], [10, 10], [100, 50]], float)
+    fly = flying_mask(pos, np.array([0, 0, 2]), exits, cfg)
+    assert fly.tolist() == [[1, 1, 0], [1, 1, 0], [1, 0, 1]]
+    assert los_pairs(pos, fly, 5.0) == {(0, 1): 1, (0, 2): 2}
+    _, (sc,) = preset_scenarios("paper-n4", 0, 1)
+    assert sc.n_storms and without_storms(sc).n_storms == 0

@@ -24,12 +24,16 @@ reference point (default 52.0 N, 4.0 E)::
     lon = ref_lon + (x - W/2) / (K cos(ref_lat))
     K   = R pi / 180 / 1852   (NM per degree of latitude)
 
-with ``R = rwgs84(ref_lat)``, the WGS-84 radius that BlueSky's ``geo.qdrdist`` uses for
-distances at that latitude, so distances in BlueSky match ours at the reference point. Away
-from it, BlueSky's east-west distances are ours times ``cos(lat) / cos(ref_lat)``: 0.962 at
-the top of a 200 NM box at 52 N, 1.037 at its bottom (north-south distances within 0.01 %),
-and the initial bearing to the exit differs from our flat heading by up to 1.6 deg (100
-paper-n8 scenarios). ``ref_lat=0`` makes the mapping nearly isometric (0.04 %, 0.02 deg).
+with ``R = 6371 km``, BlueSky's ``aero.Rearth``: the radius of its position update
+(``Traffic.update_pos``) and of its conflict detector (``geo.kwikqdrdist_matrix``), so
+aircraft move and conflicts are measured in BlueSky as in our box at the reference point.
+(Format 1 files used the WGS-84 radius ``rwgs84(ref_lat)`` of BlueSky's ``geo.qdrdist``:
+BlueSky's aircraft then flew 0.11 % too far per step in our box at the equator; the import
+still reads them with that radius.) Away from the reference point, BlueSky's east-west
+distances are ours times ``cos(lat) / cos(ref_lat)``: 0.962 at the top of a 200 NM box at
+52 N, 1.037 at its bottom, and the initial bearing to the exit differs from our flat heading
+by up to 1.6 deg (100 paper-n8 scenarios). ``ref_lat=0`` makes the mapping nearly isometric
+(0.04 %, 0.02 deg).
 
 **Export** (:func:`scenario_to_scn`): settings at 00:00:00 (``DT`` = our step length,
 ``ZONER`` our separation, ``RSZONER``, ``DTLOOK``, ``ASAS OFF`` and ``RESO OFF`` by default,
@@ -67,6 +71,7 @@ from .scenario import Scenario, generate_scenario
 __all__ = [
     "REF_LAT",
     "REF_LON",
+    "EARTH_RADIUS_M",
     "FLIGHT_LEVEL",
     "POLY_VERTICES",
     "BlueSkyImportError",
@@ -89,6 +94,10 @@ FLIGHT_LEVEL = 200
 POLY_VERTICES = 24
 #: the comment line that carries the mapping and settings (read back by the import)
 HEADER_TAG = "# storm_airspace:"
+#: header format written by the export: 2 maps with :data:`EARTH_RADIUS_M` (1: ``rwgs84``)
+FORMAT = 2
+#: BlueSky's earth radius (m, ``aero.Rearth``): its position update and conflict detector
+EARTH_RADIUS_M = 6371000.0
 
 # BlueSky's constants (bluesky/tools/aero.py)
 _KT = 0.514444  # m/s of 1 kt
@@ -180,7 +189,8 @@ class LatLonMapping:
     """Flat NM (x east, y north, origin the box's south-west corner) <-> lat/lon (deg).
 
     The box centre sits at (``ref_lat``, ``ref_lon``); see the module docstring for the
-    formulas.
+    formulas. ``earth_radius_m`` is BlueSky's radius (:data:`EARTH_RADIUS_M`); None is the
+    format-1 radius, ``rwgs84(ref_lat)``.
 
     Example:
         >>> m = LatLonMapping((200.0, 200.0))
@@ -189,13 +199,24 @@ class LatLonMapping:
         (52.0, 4.0)
         >>> [round(float(v), 9) for v in m.to_xy(*m.to_latlon([[0.0, 200.0]]))[0]]
         [0.0, 200.0]
+        >>> round(m.nm_per_deg_lat, 3)
+        60.04
     """
 
     size_nm: tuple[float, float]
     ref_lat: float = REF_LAT
     ref_lon: float = REF_LON
+    earth_radius_m: float | None = EARTH_RADIUS_M
 
     def __post_init__(self) -> None:
+        r = self.earth_radius_m
+        if r is not None and (
+            isinstance(r, bool) or not isinstance(r, (int, float)) or not 6.3e6 <= r <= 6.4e6
+        ):
+            raise ValueError(
+                f"earth_radius_m={r!r} is invalid: expected an earth radius in [6.3e6, 6.4e6] m "
+                "or None"
+            )
         for name in ("ref_lat", "ref_lon"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -214,8 +235,14 @@ class LatLonMapping:
         object.__setattr__(self, "size_nm", (w, h))
 
     @property
+    def radius_m(self) -> float:
+        """The earth radius of the mapping (m)."""
+        r = self.earth_radius_m
+        return _rwgs84(self.ref_lat) if r is None else float(r)
+
+    @property
     def nm_per_deg_lat(self) -> float:
-        return _rwgs84(self.ref_lat) * math.pi / 180.0 / _NM
+        return self.radius_m * math.pi / 180.0 / _NM
 
     @property
     def nm_per_deg_lon(self) -> float:
@@ -242,6 +269,7 @@ class LatLonMapping:
             "size_nm": list(self.size_nm),
             "ref_lat": self.ref_lat,
             "ref_lon": self.ref_lon,
+            "earth_radius_m": self.radius_m,
             "nm_per_deg_lat": self.nm_per_deg_lat,
             "nm_per_deg_lon": self.nm_per_deg_lon,
         }
@@ -334,10 +362,11 @@ def scenario_to_scn(
     cas = tas_to_cas_kt(cfg.speed_kt, alt_ft)
     bank = bank_for_turn_deg(cfg.max_turn_deg, dt, cfg.speed_kt)
     header = {
-        "format": 1,
+        "format": FORMAT,
         "size_nm": list(mapping.size_nm),
         "ref_lat": mapping.ref_lat,
         "ref_lon": mapping.ref_lon,
+        "earth_radius_m": mapping.radius_m,
         "dt_s": dt,
         "speed_kt": float(cfg.speed_kt),
         **(meta or {}),
@@ -535,11 +564,15 @@ def scn_to_scenario(
     cmds = read_scn(path)
     head = _header(path)
     size = size_nm if size_nm is not None else head.get("size_nm", (200.0, 200.0))
+    # the header's radius; a format-1 header (none) mapped with rwgs84 (None here); a file
+    # without a header is BlueSky's own, in BlueSky's radius
+    radius = head.get("earth_radius_m") if head else EARTH_RADIUS_M
     try:
         mapping = LatLonMapping(
             tuple(float(v) for v in size),
             float(ref_lat if ref_lat is not None else head.get("ref_lat", REF_LAT)),
             float(ref_lon if ref_lon is not None else head.get("ref_lon", REF_LON)),
+            radius,
         )
     except (TypeError, ValueError) as err:
         raise BlueSkyImportError(f"{path}: {err}") from None
