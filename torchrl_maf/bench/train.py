@@ -2,7 +2,8 @@
 
 Measures, with the parts the recipe wires (the recipe's config composed for ``algorithm=NAME
 schedule=cpu``, the filter and algorithm of ``torchrl_maf.algorithms.make_algorithm``, a
-Collector and a LazyTensorStorage buffer):
+Collector, or with ``--workers W`` a MultiSyncCollector of W processes, and a
+LazyTensorStorage buffer):
 
 * collection: env frames per second (one frame = one scenario step, all aircraft);
 * updates: gradient steps per second at the schedule's batch size;
@@ -22,13 +23,13 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import make_filter
+from torchrl_maf.training import make_collector, sync_policy
 
 
 def _conf_dir() -> str:
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--updates", type=int, default=20, help="updates per timed repeat")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--workers", type=int, default=1, help="collecting processes (MultiSyncCollector if > 1)"
+    )
     args = p.parse_args(argv)
     if args.repeats < 1 or args.updates < 1:
         p.error(f"--repeats={args.repeats} and --updates={args.updates} must be >= 1")
@@ -87,13 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         network=cfg.network,
         cost_limit=float(cfg.cost_limit),
     )
-    collector = Collector(
-        env,
-        algo.exploration_policy,
+    collector = make_collector(
+        env=env,
+        policy=algo.exploration_policy,
         frames_per_batch=frames,
         total_frames=-1,
-        reset_at_each_iter=True,
-        auto_register_policy_transforms=False,
+        workers=args.workers,
     )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=batch)
     keep = list(algo.loss.in_keys)
@@ -110,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         t2 = time.perf_counter()
         for _ in range(args.updates):
             algo.update(buffer.sample())
+        sync_policy(collector)  # as the recipe does (a no-op in one process)
         t3 = time.perf_counter()
         if r:
             fps.append(data.numel() / (t1 - t0))
@@ -119,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     t_iter = frames / f + sched.updates_per_batch / u
     print(
         f"bench train: {args.algorithm} on {args.preset}, {n_envs} scenarios x {steps} steps "
-        f"per batch, batch {batch}, {args.threads} thread(s), median of {args.repeats}"
+        f"per batch, batch {batch}, {args.threads} thread(s), {args.workers} collecting "
+        f"process(es), median of {args.repeats}"
     )
     print(f"  collection: {f:8.0f} env frames/s  ({f * env.n_agents:.0f} aircraft-steps/s)")
     print(f"  updates:    {u:8.2f} updates/s   ({u * batch:.0f} transitions/s)")
