@@ -258,3 +258,103 @@ def test_fmt_respects_the_time_cap_and_reports_failure():
     assert np.hypot(*(late.waypoints[-1] - goal)) < 1e-9
     assert planner.plan(start, np.pi / 2, goal, t0=0, horizon=float("inf")).success
     assert planner.plan(start, np.pi / 2, goal, t0=0).success  # the default cap: 149 steps
+
+
+def _fmt_queries(forecast_cls, n=12, seed=7):
+    """Random planning queries (storms, earlier plans, caps) from a fixed stream."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for q in range(n):
+        S, M = int(rng.integers(0, 5)), int(rng.integers(0, 5))
+        storms = None
+        if S:
+            storms = forecast_cls(
+                int(rng.integers(0, 40)),
+                rng.uniform(20, 180, (S, 2)),
+                rng.normal(0, 0.3, (S, 2)),
+                rng.uniform(10, 30, S),
+                rng.uniform(5, 10, S),
+                rng.uniform(0, np.pi, S),
+                update_steps=int(rng.integers(1, 4)),
+            )
+        others = None
+        if M:
+            others = np.full((M, 300, 2), np.nan)
+            for m in range(M):
+                a0, a1, t1 = rng.uniform(0, 200, 2), rng.uniform(0, 200, 2), rng.integers(0, 30)
+                others[m, t1 : t1 + 150] = a0 + np.linspace(0, 1, 150)[:, None] * (a1 - a0)
+        start, goal = rng.uniform(5, 195, 2), rng.uniform(5, 195, 2)
+        kw = dict(
+            t0=int(rng.integers(0, 50)),
+            storms=storms,
+            others=others,
+            t_others0=int(rng.integers(0, 5)),
+            horizon=[None, None, float("inf"), 60.0][q % 4],
+        )
+        out.append((start, float(rng.uniform(0, 2 * np.pi)), goal, kw))
+    return out
+
+
+def _path_ids(planner, plan, start, goal):
+    """The plan's waypoints as node ids: sample index, -1 the start, -2 the goal."""
+    ids = []
+    for w in plan.waypoints:
+        hit = np.flatnonzero((planner.samples == w).all(-1))
+        ids.append(int(hit[0]) if hit.size else (-1 if (w == start).all() else -2))
+        assert hit.size or (w == start).all() or (w == goal).all()
+    return ids
+
+
+# (success, expanded, path) of each query of _fmt_queries(), computed by the batched numpy
+# FMT* loop that the compiled kernel replaced (commit 4c27710's fmt.py): the kernel must
+# reproduce that loop's plans exactly, ties and float rounding included
+_FMT_EXPECTED = {
+    "turn90": [
+        (True, 353, [-1, 125, 501, 111, 282, 114, 5, 245, 454, 535, 43, 582, -2]),
+        (True, 437, [-1, 515, 358, 168, 200, 389, 241, 559, 28, 103, 477, 298, 100, 147, -2]),
+        (True, 326, [-1, 599, 127, 278, 13, 463, 111, 207, 499, 574, 28, -2]),
+        (False, 27, [-1, 557, 416, -2]),
+        (True, 122, [-1, 184, 586, 1, 569, 286, -2]),
+        (True, 170, [-1, 71, 442, 304, 49, 196, -2]),
+        (True, 307, [-1, 446, 294, 573, 356, 505, 400, 324, -2]),
+        (False, 48, [-1, 315, 171, 430, -2]),
+        (
+            False,
+            337,
+            [-1, 420, 254, 236, 367, 37, 76, 331, 584, 531, 454, 208, 6, 207, 221, 471, -2],
+        ),
+        (True, 13, [-1, 154, -2]),
+        (True, 282, [-1, 228, 502, 103, 560, 316, 97, -2]),
+        (False, 24, [-1, 222, 525, -2]),
+    ],
+    "noturn": [
+        (True, 362, [-1, 476, 540, 221, 207, 309, 5, 245, 454, 535, 43, 582, -2]),
+        (True, 442, [-1, 332, 131, 74, 165, 241, 559, 28, 103, 477, 298, 100, 147, -2]),
+        (True, 316, [-1, 257, 511, 587, 288, 111, 207, 499, 574, 28, -2]),
+        (False, 40, [-1, 557, 416, -2]),
+        (True, 142, [-1, 184, 586, 1, 569, 286, -2]),
+        (True, 171, [-1, 71, 442, 304, 49, 196, -2]),
+        (True, 243, [-1, 174, 552, 356, 505, 400, 324, -2]),
+        (False, 70, [-1, 424, 174, 217, -2]),
+        (
+            False,
+            348,
+            [-1, 420, 254, 236, 367, 37, 76, 331, 584, 531, 454, 208, 6, 207, 221, 471, -2],
+        ),
+        (True, 37, [-1, 154, -2]),
+        (True, 196, [-1, 126, 220, 280, 338, 553, -2]),
+        (False, 33, [-1, 485, 148, -2]),
+    ],
+}
+
+
+@pytest.mark.parametrize("variant", ["turn90", "noturn"])
+def test_fmt_kernel_reproduces_the_numpy_loop_on_fixed_queries(variant):
+    cfg = AirspaceConfig(n_aircraft=8, n_storms=4)
+    turn = 90.0 if variant == "turn90" else None
+    planner = FMTStarPlanner(config=cfg, n_samples=600, seed=3, max_edge_turn_deg=turn)
+    got = []
+    for start, heading, goal, kw in _fmt_queries(StormForecast):
+        plan = planner.plan(start, heading, goal, **kw)
+        got.append((plan.success, plan.expanded, _path_ids(planner, plan, start, goal)))
+    assert got == _FMT_EXPECTED[variant]

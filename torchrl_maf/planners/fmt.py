@@ -23,18 +23,17 @@ off its plan by more than ``replan_tol_nm`` (position noise), when the storm for
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from storm_airspace import AirspaceConfig
-from storm_airspace.geometry import to_ellipse_frame
 
 from torchrl_maf import keys
 
 from ._common import PlannerPolicy, TrafficPicture
+from ._fmt_kernels import fmt_search
 
 __all__ = ["FMTStarPlanner", "FMTPolicy", "StormForecast", "Plan", "fmt_radius"]
 
@@ -126,8 +125,10 @@ class FMTStarPlanner:
 
     The ``n_samples`` uniform samples of the box and their ``r_n``-neighbourhoods are drawn
     once (a multi-query roadmap: every aircraft and every replan reuses them; only the start
-    and the goal are added per query). The collision check is vectorised over all the edges
-    tried in one FMT* iteration and all the steps they span.
+    and the goal are added per query). The search loop and its collision checks run compiled
+    (:func:`~._fmt_kernels.fmt_search`, numba), each edge checked step by step with an early
+    exit at its first conflict; plans are those of the batched numpy loop it replaced, bit
+    for bit (``tests/test_planners.py`` holds that loop's results on fixed queries).
 
     Args:
         config: the env's AirspaceConfig (box, speed, separation, buffer, step cap).
@@ -228,46 +229,25 @@ class FMTStarPlanner:
         self._tree = tree
 
     # ------------------------------------------------------------------ edge checks
-    def _edges_free(self, pa, pb, ta, tb, din, goal, storms, others, t_others0, horizon):
-        """[B] which edges pa -> pb, flown from step ta to tb (floats), are free."""
-        cfg = self.config
-        seg = pb - pa
-        length = np.hypot(seg[:, 0], seg[:, 1])
-        ok = tb <= horizon
-        if self._cos_turn > -1.5:
-            cos = (din * seg).sum(-1) / np.maximum(length, 1e-9)
-            ok &= cos >= self._cos_turn - 1e-9
-        lo = np.floor(ta).astype(np.int64) + 1
-        hi = np.floor(tb).astype(np.int64)
-        n_t = np.maximum(hi - lo + 1, 0)
-        J = int(n_t.max()) if n_t.size else 0
-        if J == 0:
-            return ok
-        taus = lo[:, None] + np.arange(J)[None]
-        valid = np.arange(J)[None] < n_t[:, None]
-        frac = (taus - ta[:, None]) / np.maximum(tb - ta, 1e-9)[:, None]
-        pts = pa[:, None, :] + frac[..., None] * seg[:, None, :]  # [B, J, 2]
-        # the simulator takes the aircraft out within exit_radius of its exit
-        gone = np.hypot(*(pts - goal).transpose(2, 0, 1)) < cfg.exit_radius_nm - 0.5
-        valid &= ~gone
-        hit = np.zeros(valid.shape, bool)
-        if storms is not None and storms.center.shape[0]:
-            c = storms.at(taus)  # [B, J, S, 2]
-            q = to_ellipse_frame(pts[:, :, None, :] - c, storms.ang)
-            g = cfg.storm_buffer_nm + self.storm_margin_nm
-            # the ellipse with both semi-axes grown by g contains the g-offset of the cell
-            hit |= (
-                ((q[..., 0] / (storms.a + g)) ** 2 + (q[..., 1] / (storms.b + g)) ** 2) < 1.0
-            ).any(-1)
-        if others is not None and others.shape[0]:
-            idx = taus - t_others0
-            inside = (idx >= 0) & (idx < others.shape[1])
-            o = others[:, np.clip(idx, 0, others.shape[1] - 1)]  # [M, B, J, 2]
-            dd = ((o - pts[None]) ** 2).sum(-1)
-            r = cfg.separation_nm + self.separation_margin_nm
-            close = np.nan_to_num(dd, nan=np.inf) < r * r
-            hit |= close.any(0) & inside
-        return ok & ~(hit & valid).any(-1)
+    def _storm_args(self, storms: StormForecast | None) -> tuple:
+        """The forecast as :func:`~._fmt_kernels.edge_free` takes it: centres, velocities,
+        semi-axes grown by the buffer and margin, the axes' sines and cosines, the step and
+        the jump period."""
+        if storms is None or not storms.center.shape[0]:
+            z2, z1 = np.zeros((0, 2)), np.zeros(0)
+            return z2, z2, z1, z1, z1, z1, 0, 1
+        g = self.config.storm_buffer_nm + self.storm_margin_nm
+        f64 = np.float64
+        return (
+            np.ascontiguousarray(storms.center, f64),
+            np.ascontiguousarray(storms.velocity, f64),
+            np.ascontiguousarray(storms.a + g, f64),
+            np.ascontiguousarray(storms.b + g, f64),
+            np.ascontiguousarray(np.sin(storms.ang), f64),
+            np.ascontiguousarray(np.cos(storms.ang), f64),
+            int(storms.t_now),
+            int(storms.update_steps),
+        )
 
     # ------------------------------------------------------------------ FMT*
     def plan(
@@ -311,70 +291,47 @@ class FMTStarPlanner:
         ids = [np.asarray(self._tree.query_ball_point(p, r), np.int64) for p in (start, goal)]
         k = self._nbr.shape[1]
         width = max(k + 2, len(ids[0]) + 1, len(ids[1]) + 1)
+        # the samples' part is fixed: copy it, then add the start's and the goal's entries
         nbr = np.full((n + 2, width), -1, np.int64)
+        ndist = np.full((n + 2, width), np.inf)
         nbr[:n, :k] = self._nbr
+        ndist[:n, :k] = self._ndist
         for col, (node, lst) in enumerate(((S, ids[0]), (G, ids[1]))):
             nbr[lst, k + col] = node
+            d = P[node] - P[lst]
+            ndist[lst, k + col] = np.hypot(d[:, 0], d[:, 1])
             nbr[node, : len(lst)] = lst
+            d = P[lst] - P[node]
+            ndist[node, : len(lst)] = np.hypot(d[:, 0], d[:, 1])
         if np.hypot(*(goal - start)) < r:
             nbr[S, len(ids[0])] = G
             nbr[G, len(ids[1])] = S
-        valid = nbr >= 0
-        diff = P[np.where(valid, nbr, 0)] - P[:, None, :]
-        ndist = np.where(valid, np.hypot(diff[..., 0], diff[..., 1]), np.inf)
+            ndist[S, len(ids[0])] = np.hypot(*(P[G] - P[S]))
+            ndist[G, len(ids[1])] = np.hypot(*(P[S] - P[G]))
 
-        cost = np.full(n + 2, np.inf)
-        parent = np.full(n + 2, -1, np.int64)
-        din = np.zeros((n + 2, 2))
-        state = np.zeros(n + 2, np.int8)  # 0 unvisited (W), 1 open (H), 2 closed
-        cost[S] = 0.0
-        din[S] = (math.sin(heading), math.cos(heading))
-        state[S] = 1
-        heap = [(0.0, S)]
-        expanded = 0
-        success = False
-        while heap:
-            c_z, z = heapq.heappop(heap)
-            if state[z] != 1:
-                continue
-            if z == G:
-                success = True
-                break
-            expanded += 1
-            nz = nbr[z]
-            nz = nz[nz >= 0]
-            X = nz[state[nz] == 0]
-            if X.size:
-                Yn = nbr[X]
-                Ys = np.where(Yn >= 0, Yn, 0)
-                is_open = (Yn >= 0) & (state[Ys] == 1)
-                cand = np.where(is_open, cost[Ys] + ndist[X], np.inf)
-                j = cand.argmin(1)
-                rows = np.arange(X.size)
-                y = Ys[rows, j]
-                c_new = cand[rows, j]
-                free = self._edges_free(
-                    P[y],
-                    P[X],
-                    t0 + cost[y] / V,
-                    t0 + c_new / V,
-                    din[y],
-                    goal,
-                    storms,
-                    others,
-                    t_others0,
-                    horizon,
-                )
-                if free.any():
-                    xs, ys = X[free], y[free]
-                    cost[xs] = c_new[free]
-                    parent[xs] = ys
-                    seg = P[xs] - P[ys]
-                    din[xs] = seg / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)[:, None]
-                    state[xs] = 1
-                    for x_, c_ in zip(xs.tolist(), c_new[free].tolist(), strict=True):
-                        heapq.heappush(heap, (c_, x_))
-            state[z] = 2
+        storm_args = self._storm_args(storms)
+        if others is None or not others.shape[0]:
+            others = np.zeros((0, 1, 2))
+        sep = cfg.separation_nm + self.separation_margin_nm
+        cost, parent, success, expanded = fmt_search(
+            P,
+            nbr,
+            ndist,
+            S,
+            G,
+            math.sin(heading),
+            math.cos(heading),
+            int(t0),
+            V,
+            np.ascontiguousarray(goal, np.float64),
+            cfg.exit_radius_nm - 0.5,
+            self._cos_turn,
+            horizon,
+            *storm_args,
+            np.ascontiguousarray(others, np.float64),
+            int(t_others0),
+            sep * sep,
+        )
         if success:
             end = G
         else:
