@@ -1,13 +1,20 @@
-"""The batched airspace simulator: E scenarios x N aircraft, numpy only.
+"""The batched airspace simulator: E scenarios x N aircraft.
 
 One :meth:`AirspaceSim.step` applies every aircraft's heading change, moves it (paper Eq. 6
 and 7 with the multiplicative displacement noise), moves the storms, detects losses of
 separation, pays the reward (Eq. 11 to 13) and the cost, and ends aircraft with exactly one
 outcome each. :meth:`AirspaceSim.observe` builds the local observations, the time-dependent
 action mask and the global state.
+
+Two implementations compute the same thing: the vectorised numpy code in this module (the
+reference) and compiled numba kernels (:mod:`._kernels`), several times faster. The kernels
+are used when numba imports; ``STORM_AIRSPACE_KERNELS=numpy`` (or ``AirspaceSim(...,
+kernels="numpy")``) selects the numpy code, e.g. for debugging.
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -20,7 +27,18 @@ from .geometry import (
 from .outcomes import Outcome
 from .scenario import Scenario, generate_scenario
 
-__all__ = ["AirspaceSim", "FLYING", "REACHED", "AIRCRAFT_LOS", "STORM_LOS", "LEFT", "TIMEOUT"]
+__all__ = [
+    "AirspaceSim",
+    "KERNELS",
+    "KERNELS_ENV",
+    "resolve_kernels",
+    "FLYING",
+    "REACHED",
+    "AIRCRAFT_LOS",
+    "STORM_LOS",
+    "LEFT",
+    "TIMEOUT",
+]
 
 # the pre-enum module-level names, kept as aliases of the members (ints, so numpy takes them)
 FLYING = Outcome.FLYING
@@ -29,6 +47,44 @@ AIRCRAFT_LOS = Outcome.AIRCRAFT_LOS
 STORM_LOS = Outcome.STORM_LOS
 LEFT = Outcome.LEFT_AIRSPACE
 TIMEOUT = Outcome.TIMEOUT
+
+
+#: the simulator's implementations (``AirspaceSim(kernels=...)``)
+KERNELS = ("numpy", "numba")
+#: environment variable choosing the implementation where ``kernels`` is not given
+KERNELS_ENV = "STORM_AIRSPACE_KERNELS"
+#: the compiled kernels module once imported (module-level, not per simulator: a simulator
+#: stays picklable and deep-copyable)
+_nb = None
+
+
+def resolve_kernels(kernels: str | None = None) -> str:
+    """The implementation to use: ``"numba"`` or ``"numpy"``.
+
+    Args:
+        kernels: ``"numba"``, ``"numpy"`` or ``"auto"`` (numba if it imports, else numpy);
+            None reads :data:`KERNELS_ENV` (unset or empty: ``"auto"``).
+
+    Raises:
+        ValueError: an unknown name.
+        ImportError: ``"numba"`` asked for and numba does not import.
+    """
+    src = "kernels" if kernels is not None else KERNELS_ENV
+    name = (kernels if kernels is not None else os.environ.get(KERNELS_ENV, "")).strip().lower()
+    name = name or "auto"
+    if name not in KERNELS + ("auto",):
+        raise ValueError(f"{src}={name!r} is invalid: expected one of numba, numpy, auto")
+    if name == "numpy":
+        return name
+    global _nb
+    try:
+        from . import _kernels
+    except ImportError as err:
+        if name == "numba":
+            raise ImportError(f"{src}=numba but numba does not import: {err}") from err
+        return "numpy"
+    _nb = _kernels
+    return "numba"
 
 
 def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
@@ -87,6 +143,9 @@ class AirspaceSim:
         scenario: if given, every reset replays this scenario (with ``sigma = 0`` the same
             episode each time).
         seed: seed of the generator that draws scenarios and position noise.
+        kernels: ``"numba"`` (compiled kernels), ``"numpy"`` (the reference code) or
+            ``"auto"``; None: the ``STORM_AIRSPACE_KERNELS`` environment variable, else auto
+            (see :func:`resolve_kernels`). Both give the same results.
 
     Example:
         >>> sim = AirspaceSim(AirspaceConfig(n_aircraft=4), num_envs=2, seed=0)
@@ -103,6 +162,7 @@ class AirspaceSim:
         num_envs: int = 1,
         scenario: Scenario | None = None,
         seed: int | None = None,
+        kernels: str | None = None,
     ) -> None:
         config = config or AirspaceConfig()
         if scenario is not None:
@@ -177,6 +237,74 @@ class AirspaceSim:
                 )
             )
         self._box_coef = coef
+        self.kernels = resolve_kernels(kernels)
+        self._fast = self.kernels == "numba"
+        if self._fast:
+            self._init_kernels()
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.__dict__.get("_fast"):
+            resolve_kernels("numba")  # unpickled in a fresh process: import the kernels there
+
+    def _init_kernels(self) -> None:
+        """The compiled kernels and their constant arguments."""
+        cfg = self.cfg
+        w, h = cfg.size_nm
+        self._nb_box = np.ascontiguousarray(np.stack(self._box_coef))  # [2, 3, B]
+        self._nb_noise = np.empty((0, 0))
+        wd, wh, ws, wc, wx = cfg.reward_weights
+        self._nb_step = np.array(
+            [
+                cfg.sigma,
+                float(np.deg2rad(cfg.max_turn_deg)),
+                cfg.step_nm,
+                cfg.max_turn_deg,
+                cfg.storm_update_steps,
+                cfg.separation_nm**2,
+                cfg.storm_buffer_nm,
+                cfg.exit_radius_nm,
+                w,
+                h,
+                cfg.episode_steps,
+                wd,
+                wh,
+                ws,
+                wc,
+                wx,
+                float(cfg.terminate_on_violation),
+                4,  # ellipse iterations, as ellipse_distance's default
+            ]
+        )
+        self._nb_mask_f = np.array(
+            [
+                cfg.step_nm,
+                cfg.probe_range_nm,
+                cfg.separation_nm + cfg.mask_margin_nm,
+                cfg.storm_buffer_nm + cfg.mask_margin_nm,
+                w,
+                h,
+                float(cfg.mask_boundary),
+                cfg.mask_boundary_nm,
+                cfg.probe_range_nm / cfg.step_nm,
+                cfg.exit_radius_nm,
+                cfg.desired_buffer_deg,
+            ]
+        )
+        self._nb_mask_i = np.array(
+            [self.B, int(cfg.mask_stop_at_exit), cfg.mask_fallback_levels], np.int64
+        )
+        ly = self.layout
+        self._nb_obs_f = np.array(
+            [w, h, cfg.probe_range_nm, cfg.separation_nm, cfg.storm_buffer_nm, cfg.step_nm,
+             cfg.episode_steps],
+            np.float64,
+        )  # fmt: skip
+        self._nb_obs_i = np.array(
+            [ly["probes"].start, ly["storms"].start, ly["aircraft"].start, ly["time"].start,
+             ly["active"].start, cfg.n_obs_storms, cfg.n_obs_aircraft],
+            np.int64,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ properties
     @property
@@ -281,6 +409,8 @@ class AirspaceSim:
                 " actions must be finite numbers in [-1, 1]"
             )
         a = np.clip(a, -1.0, 1.0)
+        if self._fast:
+            return self._step_kernel(a)
         flew = self.active.copy()
         d_prev = _norm2(self.exit - self.pos)
         dh = np.where(flew, a * np.deg2rad(cfg.max_turn_deg), 0.0)
@@ -356,6 +486,28 @@ class AirspaceSim:
         self.ended_now = ended
         return reward, cost
 
+    def _step_kernel(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`step` by the compiled kernel (``a``: the checked, clipped action)."""
+        E, N = self.E, self.N
+        # the same draw as the numpy step, so both paths fly the same noise
+        noise = self.rng.standard_normal((E, N)) if self.cfg.sigma > 0 else self._nb_noise
+        # fresh arrays where the numpy step makes them (outcomes and flags may be out as views)
+        hdg, outcome = np.empty_like(self.hdg), np.empty_like(self.outcome)
+        first, ended = np.empty_like(self.first_violation), np.empty((E, N), bool)
+        storm_dist = np.empty((E, N, self.S))
+        reward, cost = np.empty((E, N)), np.empty((E, N))
+        _nb.step(
+            a, noise, self._nb_step, self.hdg, hdg, self.pos, self.flown_nm,
+            self.heading_changes, self.t, self.entry_step, self.active, self.outcome, outcome,
+            self.first_violation, first, ended, self.exit, self.s_c0, self.s_v, self.s_a,
+            self.s_b, self.s_ang, storm_dist, reward, cost,
+        )  # fmt: skip
+        self.hdg, self.outcome, self.first_violation = hdg, outcome, first
+        self.ended_now = ended
+        if self.S:
+            self.storm_dist = storm_dist
+        return reward, cost
+
     # ------------------------------------------------------------------ geometry helpers
     # Every per-step computation below is vectorised over all (env, aircraft, other) triples
     # at once. Pairwise tests run only on the pairs a cheap distance bound keeps, and the
@@ -397,6 +549,9 @@ class AirspaceSim:
     def _storm_dist(self, pos: np.ndarray | None = None) -> np.ndarray:
         """[E, N, S] distance (NM) of every aircraft (or of ``pos`` [E, N, 2]) to every
         storm ellipse (0 inside)."""
+        if self._fast:
+            p = self.pos if pos is None else np.ascontiguousarray(pos, dtype=np.float64)
+            return _nb.storm_distance(p, self.storm_center, self.s_ang, self.s_a, self.s_b, 4)
         q = self._storm_frame(pos)[0]
         return ellipse_distance(q, self.s_a[:, None, :], self.s_b[:, None, :])
 
@@ -514,6 +669,12 @@ class AirspaceSim:
         desired (1) when its centre is within ``desired_buffer_deg`` of the bearing to the
         exit, otherwise undesired (0.5).
         """
+        if self._fast:
+            return _nb.action_mask(
+                self.pos, self.hdg, self.exit, self.active, self.outcome, self.storm_center,
+                self.s_v, self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin,
+                self._mask_poly, self._probe_deg, self._nb_mask_f, self._nb_mask_i,
+            )  # fmt: skip
         cfg = self.cfg
         E, N, B = self.E, self.N, self.B
         T = cfg.probe_range_nm / cfg.step_nm
@@ -685,6 +846,13 @@ class AirspaceSim:
         (radius ``separation_nm``), grown storm ellipse (``storm_buffer_nm``) or boundary,
         capped at ``probe_range_nm``."""
         cfg = self.cfg
+        if self._fast:
+            w, h = cfg.size_nm
+            return _nb.probes(
+                self.pos, self.active, self.storm_center, self.s_a, self.s_b, self.s_ang,
+                self._probe_u, self._probe_quad, self._nb_box, cfg.probe_range_nm,
+                cfg.separation_nm, cfg.storm_buffer_nm, w, h,
+            )  # fmt: skip
         E, N, B = self.E, self.N, self.B
         rng_ = cfg.probe_range_nm
         (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
@@ -783,6 +951,8 @@ class AirspaceSim:
             idx = np.asarray(envs)
             idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(np.int64)
             return self._subset(idx).observe()
+        if self._fast:
+            return self._observe_kernel()
         cfg = self.cfg
         E, N, S = self.E, self.N, self.S
         w, h = cfg.size_nm
@@ -887,6 +1057,22 @@ class AirspaceSim:
         return {
             "observation": obs,
             "action_mask": mask,
+            "state": state,
+            "active": self.active.copy(),
+        }
+
+    def _observe_kernel(self) -> dict[str, np.ndarray]:
+        """:meth:`observe` by the compiled kernels."""
+        obs = np.zeros((self.E, self.N, self.obs_dim), np.float32)
+        state = np.zeros((self.E, self.state_dim), np.float32)
+        _nb.observe(
+            self.pos, self.hdg, self.exit, self.active, self.outcome, self.t, self.storm_center,
+            self.s_v, self.s_a, self.s_b, self.s_ang, self.storm_dist, self._probe_u,
+            self._probe_quad, self._nb_box, self._nb_obs_f, self._nb_obs_i, obs, state,
+        )  # fmt: skip
+        return {
+            "observation": obs,
+            "action_mask": self.action_mask(),
             "state": state,
             "active": self.active.copy(),
         }

@@ -1,0 +1,855 @@
+"""Compiled (numba) kernels of the simulator's hot paths: step, storm distances, observation,
+probes and action mask.
+
+Each kernel loops over (env, aircraft) and, inside, over the other aircraft, the storms and
+the sample headings, so nothing of size [E, N, N] or [pairs, headings] is ever built; the
+numpy implementation in :mod:`.sim` stays the reference (``STORM_AIRSPACE_KERNELS=numpy``).
+
+The kernels follow the numpy code operation by operation, rounding included, so that the
+two paths agree: the mask's float32 closest-approach terms are rounded where numpy rounds
+them, and the small matrix products numpy hands to BLAS (a chain of fused multiply-adds
+from zero, in the order of the inner dimension, in OpenBLAS's kernels) are written as the
+same chain of :func:`fma`. Masks and outcomes then come out identical, and floats within a
+few units in the last place (numpy's and libm's transcendentals may differ by one).
+
+Kernels are compiled on first use and cached next to this file (``cache=True``); where that
+folder is not writable numba uses its user-wide cache, and where no cache location exists
+at all the kernels compile in memory (a few seconds per process) instead of failing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+from numba.extending import intrinsic
+
+__all__ = [
+    "fma",
+    "storm_distance",
+    "step",
+    "probes",
+    "action_mask",
+    "observe",
+]
+
+
+def _njit(fn):
+    """``njit(cache=True)``, or uncached where numba finds no writable cache location (a
+    read-only install without a writable home): numba raises at decoration then."""
+    try:
+        return njit(cache=True, nogil=True)(fn)
+    except RuntimeError:
+        return njit(cache=False, nogil=True)(fn)
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` with one rounding (LLVM's ``llvm.fma``), for float32 or float64."""
+    if not (isinstance(a, types.Float) and a == b == c):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return a(a, b, c), codegen
+
+
+F32 = np.float32
+
+
+# ---------------------------------------------------------------------- storm distances
+@_njit
+def _ellipse_block(px, py, a, b, iters, tx, ty, out):
+    """geometry.ellipse_distance of the points ``(px, py)`` (|q| in the ellipse frame) to
+    ellipses of semi-axes ``a >= b``: Chatfield's trig-free iteration, the same operations
+    in the same order. The iteration is the outer loop and the points the inner, branch-free
+    one, so that LLVM vectorises it; ``tx``, ``ty`` are scratch buffers."""
+    P = px.shape[0]
+    for p in range(P):
+        tx[p] = 0.70710678
+        ty[p] = 0.70710678
+    for _ in range(iters):
+        for p in range(P):
+            ap, bp, x, y = a[p], b[p], px[p], py[p]
+            a2b2 = ap * ap - bp * bp
+            ex = tx[p] * tx[p] * tx[p] * (a2b2 / ap)
+            ey = ty[p] * ty[p] * ty[p] * -(a2b2 / bp)
+            rx = tx[p] * ap - ex
+            ry = ty[p] * bp - ey
+            qx = x - ex
+            qy = y - ey
+            r = math.sqrt(rx * rx + ry * ry) / max(math.sqrt(qx * qx + qy * qy), 1e-12)
+            u = min(max((qx * r + ex) * (1.0 / ap), 0.0), 1.0)
+            v = min(max((qy * r + ey) * (1.0 / bp), 0.0), 1.0)
+            n = max(math.sqrt(u * u + v * v), 1e-12)
+            tx[p] = u / n
+            ty[p] = v / n
+    for p in range(P):
+        ap, bp, x, y = a[p], b[p], px[p], py[p]
+        rx = x - tx[p] * ap
+        ry = y - ty[p] * bp
+        ua, ub = x / ap, y / bp
+        d = math.sqrt(rx * rx + ry * ry)
+        out[p] = 0.0 if ua * ua + ub * ub <= 1.0 else d
+
+
+@_njit
+def _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, buf, out):
+    """out[e] = distance of every aircraft of env ``e`` to every storm ellipse; ``buf`` is a
+    [7, N * S] scratch array."""
+    N, S = pos.shape[1], centre.shape[1]
+    px, py, a, b, tx, ty, d = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6]
+    for i in range(N):
+        x, y = pos[e, i, 0], pos[e, i, 1]
+        for s in range(S):
+            rx = x - centre[e, s, 0]
+            ry = y - centre[e, s, 1]
+            p = i * S + s
+            px[p] = abs(rx * sn[e, s] + ry * cs[e, s])
+            py[p] = abs(ry * sn[e, s] - rx * cs[e, s])
+            a[p] = s_a[e, s]
+            b[p] = s_b[e, s]
+    _ellipse_block(px, py, a, b, iters, tx, ty, d)
+    for i in range(N):
+        for s in range(S):
+            out[e, i, s] = d[i * S + s]
+
+
+@_njit
+def storm_distance(pos, centre, s_ang, s_a, s_b, iters):
+    """[E, N, S] distance (NM) of positions ``pos`` [E, N, 2] to the storm ellipses (0 inside).
+
+    Args:
+        pos: aircraft positions [E, N, 2].
+        centre: storm centres [E, S, 2].
+        s_ang: major-axis bearings [E, S] (rad).
+        s_a: semi-major axes [E, S].
+        s_b: semi-minor axes [E, S].
+        iters: Chatfield iterations (4 in the simulator).
+    """
+    E, N, S = pos.shape[0], pos.shape[1], centre.shape[1]
+    out = np.empty((E, N, S))
+    sn, cs = np.sin(s_ang), np.cos(s_ang)
+    scratch = np.empty((7, N * S))
+    for e in range(E):
+        _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, scratch, out)
+    return out
+
+
+# ---------------------------------------------------------------------- step
+@_njit
+def step(
+    a,
+    noise,
+    params,
+    hdg_old,
+    hdg,
+    pos,
+    flown,
+    hchg,
+    t,
+    entry_step,
+    active,
+    outcome_old,
+    outcome,
+    fv_old,
+    fv,
+    ended,
+    exit_,
+    s_c0,
+    s_v,
+    s_a,
+    s_b,
+    s_ang,
+    storm_dist,
+    reward,
+    cost,
+):
+    """One :meth:`AirspaceSim.step` after the action checks, in the numpy step's order.
+
+    ``a`` [E, N] is the clipped action and ``noise`` [E, N] the standard normals of the
+    displacement noise (empty when ``sigma`` is 0). ``hdg``, ``outcome``, ``fv``
+    (first violation), ``ended``, ``storm_dist``, ``reward`` and ``cost`` are fresh output
+    arrays; ``pos``, ``flown``, ``hchg``, ``t`` and ``active`` are updated in place, as the
+    numpy step does. ``params`` holds, in order: sigma, turn (rad per unit action), step
+    length, max turn (deg), storm update steps, separation squared, storm buffer, exit
+    radius, box width, box height, episode steps, the five reward weights, terminate on
+    violation (0/1) and the ellipse iterations.
+    """
+    sigma, turn, V, max_turn_deg = params[0], params[1], params[2], params[3]
+    upd = np.int64(params[4])
+    sep2, buf, exit_r, w, h = params[5], params[6], params[7], params[8], params[9]
+    ep_steps = np.int64(params[10])
+    wd, wh, ws, wc, wx = params[11], params[12], params[13], params[14], params[15]
+    terminate = params[16] != 0.0
+    iters = np.int64(params[17])
+    E, N, S = pos.shape[0], pos.shape[1], s_c0.shape[1]
+    two_pi = 2 * np.pi
+    flew = np.empty(N, np.bool_)
+    d_prev = np.empty(N)
+    los_ac = np.empty(N, np.bool_)
+    centre = np.empty((E, S, 2))
+    sn, cs = np.sin(s_ang), np.cos(s_ang)
+    scratch = np.empty((7, N * S))
+    for e in range(E):
+        for i in range(N):
+            f = active[e, i]
+            flew[i] = f
+            dx, dy = exit_[e, i, 0] - pos[e, i, 0], exit_[e, i, 1] - pos[e, i, 1]
+            d_prev[i] = math.sqrt(dx * dx + dy * dy)
+            dh = a[e, i] * turn if f else 0.0
+            hd = (hdg_old[e, i] + dh) % two_pi
+            hdg[e, i] = hd
+            st = V
+            if sigma > 0:
+                st = st * (1.0 + sigma * noise[e, i])
+            if not f:
+                st = 0.0
+            pos[e, i, 0] += st * math.sin(hd)
+            pos[e, i, 1] += st * math.cos(hd)
+            flown[e, i] += abs(st)
+            if f and abs(a[e, i]) * max_turn_deg >= 1.0:
+                hchg[e, i] += 1
+        t[e] += 1
+        te = t[e]
+        for i in range(N):
+            if entry_step[e, i] == te and outcome_old[e, i] == 0 and not active[e, i]:
+                active[e, i] = True
+        # losses of separation among the active aircraft
+        for i in range(N):
+            hit = False
+            if active[e, i]:
+                for j in range(N):
+                    if j != i and active[e, j]:
+                        dx = pos[e, j, 0] - pos[e, i, 0]
+                        dy = pos[e, j, 1] - pos[e, i, 1]
+                        if dx * dx + dy * dy < sep2:
+                            hit = True
+                            break
+            los_ac[i] = hit
+        t_upd = np.float64(te - te % upd)
+        for s in range(S):
+            centre[e, s, 0] = s_c0[e, s, 0] + s_v[e, s, 0] * t_upd
+            centre[e, s, 1] = s_c0[e, s, 1] + s_v[e, s, 1] * t_upd
+        _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, scratch, storm_dist)
+        at_cap = te >= ep_steps
+        for i in range(N):
+            act = active[e, i]
+            lac = los_ac[i]
+            lst = False
+            if act and not lac:
+                for s in range(S):
+                    if storm_dist[e, i, s] < buf:
+                        lst = True
+                        break
+            x, y = pos[e, i, 0], pos[e, i, 1]
+            dx, dy = exit_[e, i, 0] - x, exit_[e, i, 1] - y
+            d_now = math.sqrt(dx * dx + dy * dy)
+            reached = act and d_now < exit_r and not lac and not lst
+            outside = x < 0 or x > w or y < 0 or y > h
+            left = act and outside and not reached and not lac and not lst
+            if flew[i]:
+                progress = d_prev[i] - d_now
+                r_dist = min(max(0.5 * (1.0 - progress / V), 0.0), 1.0)
+                r = wd * r_dist + wh * abs(a[e, i])
+                r = r + ws * (1.0 if lac else 0.0)
+                r = r + wc * (1.0 if lst else 0.0)
+                reward[e, i] = r + wx * (1.0 if reached else 0.0)
+            else:
+                reward[e, i] = 0.0
+            cost[e, i] = 1.0 if (lac or lst) else 0.0
+            viol = 2 if lac else (3 if lst else 0)
+            f_v = fv_old[e, i]
+            if f_v == 0 and viol != 0:
+                f_v = viol
+            fv[e, i] = f_v
+            end = 0
+            if left:
+                end = 4
+            if reached:
+                end = 1
+            if terminate and viol != 0:
+                end = viol
+            if at_cap and outcome_old[e, i] == 0 and end == 0:
+                end = 5
+            if not terminate and end != 0 and f_v != 0:
+                end = f_v
+            done = end != 0
+            ended[e, i] = done
+            outcome[e, i] = end if done else outcome_old[e, i]
+            if done:
+                active[e, i] = False
+
+
+# ---------------------------------------------------------------------- probes
+@_njit
+def _probe_row(
+    e, i, pos, active, centre, s_a, s_b, sn, cs, probe_u, probe_quad, box, pr, sep, g, w, h, out
+):
+    """out[:] = probe distances (NM) of aircraft (e, i), as AirspaceSim.probes (numpy)."""
+    B = probe_u.shape[0]
+    x, y = pos[e, i, 0], pos[e, i, 1]
+    wx_, wy_ = w - x, h - y
+    for b in range(B):
+        # the box probe as the numpy path's product (wall, x, 1) . (1/u+, 1/u-, never)
+        tx = fma(1.0, box[0, 2, b], fma(x, box[0, 1, b], wx_ * box[0, 0, b]))
+        ty = fma(1.0, box[1, 2, b], fma(y, box[1, 1, b], wy_ * box[1, 0, b]))
+        out[b] = min(max(min(tx, ty), 0.0), pr)
+    r2 = sep * sep
+    lim = (pr + sep) ** 2
+    for j in range(pos.shape[1]):
+        if j == i or not active[e, j]:
+            continue
+        Dx = pos[e, j, 0] - x
+        Dy = pos[e, j, 1] - y
+        d2 = Dx * Dx + Dy * Dy
+        if not d2 < lim:
+            continue
+        for b in range(B):  # branch-free: vectorised
+            proj = fma(Dy, probe_u[b, 1], Dx * probe_u[b, 0])
+            miss2 = d2 - proj * proj
+            half = math.sqrt(max(r2 - miss2, 0.0))
+            hit = (miss2 <= r2) & (proj + half >= 0.0)
+            out[b] = min(out[b], max(proj - half, 0.0) if hit else np.inf)
+    for s in range(centre.shape[1]):
+        rx = x - centre[e, s, 0]
+        ry = y - centre[e, s, 1]
+        reach = pr + s_a[e, s] + g
+        if not rx * rx + ry * ry < reach * reach:
+            continue
+        sne, cse = sn[e, s], cs[e, s]
+        qx = rx * sne + ry * cse
+        qy = ry * sne - rx * cse
+        isa, isb = 1.0 / (s_a[e, s] + g), 1.0 / (s_b[e, s] + g)
+        Q0, Q1 = qx * isa, qy * isb
+        qa, qb = Q0 * isa, Q1 * isb
+        L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
+        g0, g1 = isa * isa, isb * isb
+        G0 = g0 * sne * sne + g1 * cse * cse
+        G1 = 2.0 * (g0 - g1) * sne * cse
+        G2 = g0 * cse * cse + g1 * sne * sne
+        c = Q0 * Q0 + Q1 * Q1 - 1.0
+        if c <= 0.0:  # inside the grown ellipse: every probe is 0
+            for b in range(B):
+                out[b] = 0.0
+            continue
+        for b in range(B):
+            # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
+            aa = max(
+                fma(G2, probe_quad[2, b], fma(G1, probe_quad[1, b], G0 * probe_quad[0, b])), 1e-12
+            )
+            bb = fma(L1, probe_u[b, 1], L0 * probe_u[b, 0])
+            disc = bb * bb - aa * c
+            v = -(math.sqrt(max(disc, 0.0)) + bb) / aa
+            out[b] = min(out[b], v if (disc >= 0.0) & (v >= 0.0) else np.inf)
+    for b in range(B):
+        out[b] = min(out[b], pr)
+
+
+@_njit
+def probes(pos, active, centre, s_a, s_b, s_ang, probe_u, probe_quad, box, pr, sep, g, w, h):
+    """[E, N, B] probe distances (NM), as :meth:`AirspaceSim.probes`."""
+    E, N, B = pos.shape[0], pos.shape[1], probe_u.shape[0]
+    out = np.empty((E, N, B))
+    sn, cs = np.sin(s_ang), np.cos(s_ang)
+    for e in range(E):
+        for i in range(N):
+            _probe_row(
+                e,
+                i,
+                pos,
+                active,
+                centre,
+                s_a,
+                s_b,
+                sn,
+                cs,
+                probe_u,
+                probe_quad,
+                box,
+                pr,
+                sep,
+                g,
+                w,
+                h,
+                out[e, i],
+            )
+    return out
+
+
+# ---------------------------------------------------------------------- action mask
+@_njit
+def _closest_below(dd, dv, vr2, thr2, t_max):
+    """Float32 AirspaceSim._closest_below of one pair and heading, in numpy's order."""
+    ts = -(dv / max(vr2, F32(1e-12)))
+    ts = min(max(ts, F32(1.0)), t_max)
+    f = ts * vr2
+    f = f + dv
+    f = f + dv
+    f = f * ts
+    f = f + dd
+    return f < thr2
+
+
+@_njit
+def _ray_box(x, y, ux, uy, w, h):
+    """geometry.ray_box of one point and direction."""
+    if ux > 1e-12:
+        tx = (w - x) / ux
+    elif ux < -1e-12:
+        tx = -x / ux
+    else:
+        tx = np.inf
+    if uy > 1e-12:
+        ty = (h - y) / uy
+    elif uy < -1e-12:
+        ty = -y / uy
+    else:
+        ty = np.inf
+    return max(min(tx, ty), 0.0)
+
+
+@_njit
+def _unsafe_row(
+    e,
+    i,
+    pos,
+    active,
+    exit_,
+    centre,
+    s_v,
+    s_a,
+    s_b,
+    sn,
+    cs,
+    vxs,
+    vys,
+    mask_u,
+    lin,
+    poly,
+    hz,
+    T,
+    scale,
+    fp,
+    bad,
+    unsafe,
+):
+    """unsafe[:] = AirspaceSim._unsafe_bins of aircraft (e, i) with look-ahead ``hz`` [K]
+    (float32 steps), pruning horizon ``T`` and boundary look-ahead scaled by ``scale``.
+
+    ``fp`` holds V, probe range, R (separation + margin), grow (buffer + margin), box width,
+    box height, boundary on (0/1) and boundary look-ahead (NM).
+    """
+    V, pr, R, grow = fp[0], fp[1], fp[2], fp[3]
+    w, h, boundary, boundary_nm = fp[4], fp[5], fp[6] != 0.0, fp[7]
+    K = mask_u.shape[0]
+    B = unsafe.shape[0]
+    M = K // B
+    for k in range(K):
+        bad[k] = False
+    x, y = pos[e, i, 0], pos[e, i, 1]
+    # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
+    lim = (pr + R + V * T) ** 2
+    thr2 = F32(R * R)
+    skip2 = R * R + 1.0 + 1e-5 * lim
+    VV = V * V
+    for j in range(pos.shape[1]):
+        if j == i or not active[e, j]:
+            continue
+        Dx = pos[e, j, 0] - x
+        Dy = pos[e, j, 1] - y
+        d2 = Dx * Dx + Dy * Dy
+        if not d2 < lim:
+            continue
+        vx, vy = vxs[j], vys[j]
+        # a skip that cannot change the result: the distance at step t is at least
+        # g(t) = |D + t v_j| - t V, non-increasing in t (both fly at V), so g(T) bounds it on
+        # [1, T] for every heading; skip when g(T)^2 clears R^2 by more than the float32
+        # test's rounding (a few 1e-7 of its terms, each below ``lim``)
+        gx, gy = Dx + T * vx, Dy + T * vy
+        g = math.sqrt(gx * gx + gy * gy) - T * V
+        if g > 0.0 and g * g >= skip2:
+            continue
+        F0, F1, F2 = F32(Dx * vx + Dy * vy), F32(Dx), F32(Dy)
+        G0, G1, G2 = F32(vx * vx + vy * vy + VV), F32(vx), F32(vy)
+        dd = F32(d2)
+        # branch-free over the headings, so that LLVM vectorises the loop
+        for k in range(K):
+            dv = fma(F2, lin[2, k], fma(F1, lin[1, k], F0 * lin[0, k]))
+            vr2 = fma(G2, lin[5, k], fma(G1, lin[4, k], G0 * lin[3, k]))
+            bad[k] |= _closest_below(dd, dv, vr2, thr2, hz[k])
+    # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
+    one = F32(1.0)
+    for s in range(centre.shape[1]):
+        vsx, vsy = s_v[e, s, 0], s_v[e, s, 1]
+        reach = pr + s_a[e, s] + grow + math.sqrt(vsx * vsx + vsy * vsy) * T
+        rx = x - centre[e, s, 0]
+        ry = y - centre[e, s, 1]
+        if not rx * rx + ry * ry < reach * reach:
+            continue
+        sne, cse = sn[e, s], cs[e, s]
+        qx = rx * sne + ry * cse
+        qy = ry * sne - rx * cse
+        isa, isb = 1.0 / (s_a[e, s] + grow), 1.0 / (s_b[e, s] + grow)
+        Q0, Q1 = qx * isa, qy * isb
+        qa, qb = Q0 * isa, Q1 * isb
+        L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
+        g0, g1 = isa * isa, isb * isb
+        G0 = g0 * sne * sne + g1 * cse * cse
+        G1 = 2.0 * (g0 - g1) * sne * cse
+        G2 = g0 * cse * cse + g1 * sne * sne
+        vfx = vsx * sne + vsy * cse
+        vfy = vsy * sne - vsx * cse
+        Vs0, Vs1 = vfx * isa, vfy * isb
+        va, vb = Vs0 * isa, Vs1 * isb
+        Lv0, Lv1 = va * sne - vb * cse, va * cse + vb * sne
+        A0, A1, A2 = F32(-(Q0 * Vs0 + Q1 * Vs1)), F32(V * L0), F32(V * L1)
+        W0 = F32(Vs0 * Vs0 + Vs1 * Vs1)
+        W1, W2 = F32((-2 * V) * Lv0), F32((-2 * V) * Lv1)
+        W3, W4, W5 = F32(VV * G0), F32(VV * G1), F32(VV * G2)
+        dd = F32(Q0 * Q0 + Q1 * Q1)
+        for k in range(K):
+            qw = fma(A2, poly[2, k], fma(A1, poly[1, k], A0 * poly[0, k]))
+            ww = fma(W2, poly[2, k], fma(W1, poly[1, k], W0 * poly[0, k]))
+            ww = fma(W5, poly[5, k], fma(W4, poly[4, k], fma(W3, poly[3, k], ww)))
+            bad[k] |= _closest_below(dd, qw, ww, one, hz[k])
+    if boundary:
+        look = scale * boundary_nm
+        edge = min(min(x, w - x), min(y, h - y))
+        if edge < look:
+            ex, ey = exit_[e, i, 0], exit_[e, i, 1]
+            far2 = (0.5 * pr) ** 2
+            for k in range(K):
+                ux, uy = mask_u[k, 0], mask_u[k, 1]
+                d = _ray_box(x, y, ux, uy, w, h)
+                fx = x + d * ux - ex
+                fy = y + d * uy - ey
+                if d < look and fx * fx + fy * fy > far2:
+                    bad[k] = True
+    for b in range(B):
+        u = False
+        for m in range(M):
+            u |= bad[b * M + m]
+        unsafe[b] = u
+
+
+@_njit
+def _exit_horizon(pos, exit_, mask_u, V, r, T0, out):
+    """out [E, N, K] = AirspaceSim._exit_horizon (float32); returns its maximum."""
+    E, N, K = pos.shape[0], pos.shape[1], mask_u.shape[0]
+    rin2 = (0.8 * r) ** 2
+    top = F32(-np.inf)
+    for e in range(E):
+        for i in range(N):
+            rx = exit_[e, i, 0] - pos[e, i, 0]
+            ry = exit_[e, i, 1] - pos[e, i, 1]
+            rr = rx * rx + ry * ry
+            for k in range(K):
+                along = fma(ry, mask_u[k, 1], rx * mask_u[k, 0])
+                perp2 = rr - along * along
+                v = T0
+                if along > 0 and perp2 < rin2:
+                    t_in = (along - math.sqrt(max(r * r - perp2, 0.0))) / V
+                    v = min(max(np.ceil(t_in), 1.0), T0)
+                v32 = F32(v)
+                out[e, i, k] = v32
+                top = max(top, v32)
+    return top
+
+
+@_njit
+def action_mask(
+    pos,
+    hdg,
+    exit_,
+    active,
+    outcome,
+    centre,
+    s_v,
+    s_a,
+    s_b,
+    s_ang,
+    mask_u,
+    lin,
+    poly,
+    probe_deg,
+    fp,
+    ip,
+):
+    """[E, N, B] float32 action mask, as :meth:`AirspaceSim.action_mask` (numpy).
+
+    ``fp`` holds the floats of :func:`_unsafe_row` followed by T0 (probe range / step),
+    the exit radius and the desired-bin buffer (deg); ``ip`` the bins B, whether the
+    look-ahead stops at the exit (0/1) and the fallback levels.
+    """
+    E, N, K = pos.shape[0], pos.shape[1], mask_u.shape[0]
+    B, stop_at_exit, levels = ip[0], ip[1] != 0, ip[2]
+    V = fp[0]
+    T0, exit_r, desired = fp[8], fp[9], fp[10]
+    horizon = np.empty((E, N, K), np.float32)
+    if stop_at_exit:
+        top = _exit_horizon(pos, exit_, mask_u, V, exit_r, T0, horizon)
+    else:
+        top = F32(T0)
+        horizon[:] = top
+    T_all = np.float64(top)
+    out = np.empty((E, N, B), np.float32)
+    sn, cs = np.sin(s_ang), np.cos(s_ang)
+    vxs, vys = np.empty(N), np.empty(N)
+    bad = np.empty(K, np.bool_)
+    hz = np.empty(K, np.float32)
+    unsafe = np.empty(B, np.bool_)
+    for e in range(E):
+        for j in range(N):
+            vxs[j] = V * math.sin(hdg[e, j])
+            vys[j] = V * math.cos(hdg[e, j])
+        for i in range(N):
+            if outcome[e, i] != 0:
+                unsafe[:] = False
+            else:
+                _unsafe_row(
+                    e,
+                    i,
+                    pos,
+                    active,
+                    exit_,
+                    centre,
+                    s_v,
+                    s_a,
+                    s_b,
+                    sn,
+                    cs,
+                    vxs,
+                    vys,
+                    mask_u,
+                    lin,
+                    poly,
+                    horizon[e, i],
+                    T_all,
+                    1.0,
+                    fp,
+                    bad,
+                    unsafe,
+                )
+                # every bin unsafe: halve the look-ahead, up to ``levels`` times
+                scale = 1.0
+                for _ in range(levels):
+                    trapped = True
+                    for b in range(B):
+                        if not unsafe[b]:
+                            trapped = False
+                            break
+                    if not trapped:
+                        break
+                    scale *= 0.5
+                    cap = F32(max(1.0, T0 * scale))
+                    for k in range(K):
+                        hz[k] = min(horizon[e, i, k], cap)
+                    _unsafe_row(
+                        e,
+                        i,
+                        pos,
+                        active,
+                        exit_,
+                        centre,
+                        s_v,
+                        s_a,
+                        s_b,
+                        sn,
+                        cs,
+                        vxs,
+                        vys,
+                        mask_u,
+                        lin,
+                        poly,
+                        hz,
+                        np.float64(min(top, cap)),
+                        scale,
+                        fp,
+                        bad,
+                        unsafe,
+                    )
+            tx = exit_[e, i, 0] - pos[e, i, 0]
+            ty = exit_[e, i, 1] - pos[e, i, 1]
+            bearing = math.atan2(tx, ty) * (180.0 / np.pi)
+            if bearing < 0:
+                bearing += 360.0
+            for b in range(B):
+                if unsafe[b]:
+                    out[e, i, b] = 0.0
+                else:
+                    diff = abs(probe_deg[b] - bearing)
+                    diff = min(diff, 360.0 - diff)
+                    out[e, i, b] = 1.0 if diff <= desired else 0.5
+    return out
+
+
+# ---------------------------------------------------------------------- observation
+@_njit
+def observe(
+    pos,
+    hdg,
+    exit_,
+    active,
+    outcome,
+    t,
+    centre,
+    s_v,
+    s_a,
+    s_b,
+    s_ang,
+    storm_dist,
+    probe_u,
+    probe_quad,
+    box,
+    fp,
+    ip,
+    obs,
+    state,
+):
+    """Fill ``obs`` [E, N, obs_dim] and ``state`` [E, state_dim] (float32, zeroed) as
+    :meth:`AirspaceSim.observe` (numpy) does, the action mask aside.
+
+    ``fp``: box width, box height, probe range, separation, storm buffer, step length,
+    episode steps. ``ip``: offsets of the probes, storms, aircraft, time and active blocks,
+    n_obs_storms, n_obs_aircraft.
+    """
+    E, N, S, B = pos.shape[0], pos.shape[1], centre.shape[1], probe_u.shape[0]
+    w, h, pr, sep, buf, V, ep = fp[0], fp[1], fp[2], fp[3], fp[4], fp[5], fp[6]
+    o_pr, o_st, o_ac, o_t, o_act, n_st, n_ac = ip[0], ip[1], ip[2], ip[3], ip[4], ip[5], ip[6]
+    L = max(w, h)
+    sc = 100.0
+    ks = min(n_st, S)
+    ka = min(n_ac, N - 1)
+    sn, cs = np.sin(s_ang), np.cos(s_ang)
+    prb = np.empty(B)
+    hx, hy = np.empty(N), np.empty(N)
+    sel = np.empty(max(ka, ks, 1), np.int64)
+    val = np.empty(max(ka, ks, 1))
+    table = np.empty((S, 6))
+    for e in range(E):
+        tt = t[e] / ep
+        for s in range(S):  # the per-storm features, shared by every aircraft
+            table[s, 0] = s_v[e, s, 0] / V * 4.0
+            table[s, 1] = s_v[e, s, 1] / V * 4.0
+            table[s, 2] = s_a[e, s] / pr
+            table[s, 3] = s_b[e, s] / pr
+            table[s, 4] = math.sin(2 * s_ang[e, s])
+            table[s, 5] = math.cos(2 * s_ang[e, s])
+        for i in range(N):
+            hx[i] = math.sin(hdg[e, i])
+            hy[i] = math.cos(hdg[e, i])
+        for i in range(N):
+            o = obs[e, i]
+            x, y = pos[e, i, 0], pos[e, i, 1]
+            px, py = (x / w) * 2 - 1, (y / h) * 2 - 1
+            o[0], o[1] = px, py
+            o[2], o[3] = hx[i], hy[i]
+            o[4] = 1.0
+            tx, ty = exit_[e, i, 0] - x, exit_[e, i, 1] - y
+            o[5], o[6] = tx / L, ty / L
+            o[7] = math.sqrt(tx * tx + ty * ty) / L
+            rel = math.atan2(tx, ty) - hdg[e, i]
+            o[8], o[9] = math.sin(rel), math.cos(rel)
+            _probe_row(
+                e,
+                i,
+                pos,
+                active,
+                centre,
+                s_a,
+                s_b,
+                sn,
+                cs,
+                probe_u,
+                probe_quad,
+                box,
+                pr,
+                sep,
+                buf,
+                w,
+                h,
+                prb,
+            )
+            for b in range(B):
+                o[o_pr + b] = prb[b] / pr
+            # nearest storms by distance to the ellipse, first index among ties (numpy's
+            # argsort of these short rows is stable)
+            n = _smallest(storm_dist[e, i], ks, -1, sel, val)
+            for k in range(n):
+                s = sel[k]
+                f = o_st + 10 * k
+                o[f + 0] = min(max((centre[e, s, 0] - x) / sc, -3.0), 3.0)
+                o[f + 1] = min(max((centre[e, s, 1] - y) / sc, -3.0), 3.0)
+                for m in range(6):
+                    o[f + 2 + m] = table[s, m]
+                o[f + 8] = min(max((storm_dist[e, i, s] - buf) / pr, -1.0), 3.0)
+                o[f + 9] = 1.0
+            # nearest other active aircraft (squared distance, first index among ties)
+            for k in range(ka):
+                val[k] = np.inf
+            n = 0
+            for j in range(N):
+                if j == i or not active[e, j]:
+                    continue
+                dx, dy = pos[e, j, 0] - x, pos[e, j, 1] - y
+                d2 = dx * dx + dy * dy
+                if n < ka or d2 < val[ka - 1]:  # most are farther than the k-th: no call
+                    n = _insert(d2, j, ka, n, sel, val)
+            for k in range(ka):
+                f = o_ac + 6 * k
+                if k < n:
+                    j = sel[k]
+                    o[f + 0] = min(max((pos[e, j, 0] - x) / sc, -3.0), 3.0)
+                    o[f + 1] = min(max((pos[e, j, 1] - y) / sc, -3.0), 3.0)
+                    o[f + 2] = hx[j] - hx[i]
+                    o[f + 3] = hy[j] - hy[i]
+                    o[f + 4] = min(max(math.sqrt(val[k]) / pr, 0.0), 3.0)
+                    o[f + 5] = 1.0
+                else:
+                    o[f + 4] = 3.0  # absent: numpy's clip of an infinite distance
+            o[o_t] = tt
+            o[o_act] = 1.0 if active[e, i] else 0.0
+            st = state[e]
+            f = 8 * i
+            st[f + 0], st[f + 1], st[f + 2], st[f + 3] = px, py, hx[i], hy[i]
+            st[f + 4], st[f + 5] = tx / L, ty / L
+            st[f + 6] = 1.0 if active[e, i] else 0.0
+            st[f + 7] = 1.0 if (outcome[e, i] == 0 and not active[e, i]) else 0.0
+        st = state[e]
+        for s in range(S):
+            f = 8 * N + 8 * s
+            st[f + 0] = (centre[e, s, 0] / w) * 2 - 1
+            st[f + 1] = (centre[e, s, 1] / h) * 2 - 1
+            for m in range(6):
+                st[f + 2 + m] = table[s, m]
+        st[st.shape[0] - 1] = tt
+
+
+@_njit
+def _insert(v, j, k, n, sel, val):
+    """Insert value ``v`` of index ``j`` into the sorted ``k`` smallest ``val[:n]`` (ties
+    keep the earlier index); returns the new count."""
+    if k == 0 or (n == k and not v < val[n - 1]):
+        return n
+    p = n if n < k else k - 1
+    while p > 0 and v < val[p - 1]:
+        val[p] = val[p - 1]
+        sel[p] = sel[p - 1]
+        p -= 1
+    val[p] = v
+    sel[p] = j
+    return min(n + 1, k)
+
+
+@_njit
+def _smallest(row, k, skip, sel, val):
+    """The ``k`` smallest entries of ``row`` into ``sel``/``val`` in increasing order, first
+    index among ties, index ``skip`` left out; returns how many."""
+    n = 0
+    for j in range(row.shape[0]):
+        if j != skip:
+            n = _insert(row[j], j, k, n, sel, val)
+    return n
