@@ -10,6 +10,7 @@ import torch
 from conftest import TINY_TRAIN
 from hydra import compose, initialize_config_dir
 from tensordict.nn import TensorDictSequential
+from torchrl.modules import AdditiveGaussianModule
 from torchrl_maf_recipes.train import CONF, run
 
 from torchrl_maf import keys
@@ -50,6 +51,28 @@ def test_two_workers_give_the_single_collector_batch_shape_and_follow_weight_upd
         assert raw.numel() > 0 and torch.all(raw == 0)
     finally:
         col.shutdown()
+
+
+def test_two_worker_batches_repeat_for_the_same_seed():
+    """Scenarios and exploration noise of each worker come from the run's seed."""
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
+    torch.manual_seed(0)
+    actor = make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8)
+    noise = AdditiveGaussianModule(
+        spec=env.full_action_spec_unbatched[keys.ACTION], sigma_init=0.5, sigma_end=0.5,
+        annealing_num_steps=1, action_key=keys.ACTION,
+    )  # fmt: skip
+    policy = TensorDictSequential(actor, noise, make_filter("identity"))
+    T = env.config.episode_steps
+    batches = []
+    for _ in range(2):
+        col = make_collector(env=env, policy=policy, frames_per_batch=4 * T,
+                             total_frames=4 * T, workers=2, seed=3)  # fmt: skip
+        batches.append(next(iter(col)))
+        col.shutdown()
+    a, b = (d[keys.ACTION] for d in batches)
+    assert torch.equal(a, b) and torch.equal(batches[0][keys.STATE], batches[1][keys.STATE])
+    assert not torch.equal(a[:2], a[2:])  # the workers' noise differs
 
 
 def test_workers_must_divide_the_scenarios():

@@ -9,8 +9,9 @@ concatenated along the scenario axis (``cat_results=0``), so the recipe sees the
 weights to the workers (:func:`sync_policy`), which TorchRL's collector does for the
 parameters and buffers of the policy (the exploration noise's annealed sigma included).
 
-Each worker draws its own scenarios (seed :func:`worker_seed`), so a run with ``W`` workers
-trains on other scenarios than the same run with one; W fixed, a run is reproducible.
+Each worker draws its own scenarios and exploration noise (seed :func:`worker_seed`), so a
+run with ``W`` workers trains on other scenarios than the same run with one; with W and the
+seed fixed, the collected batches repeat (tested).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 
+import torch
 from storm_airspace import AirspaceConfig
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
@@ -36,6 +38,13 @@ def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
         (104729, 209458, 104730)
     """
     return int(seed) + 104729 * (int(worker) + 1) + 7919 * int(start_iteration)
+
+
+def _worker_env(config: dict, *, num_envs: int, seed: int) -> StormAirspaceEnv:
+    """A worker's env; it also seeds the worker's torch generator (the exploration noise),
+    which a fresh worker process would otherwise draw at random."""
+    torch.manual_seed(seed)
+    return StormAirspaceEnv(config, num_envs=num_envs, seed=seed)
 
 
 def make_collector(
@@ -92,7 +101,7 @@ def make_collector(
     config: AirspaceConfig = env.config
     fns = [
         functools.partial(
-            StormAirspaceEnv,
+            _worker_env,
             config.to_dict(),
             num_envs=n_envs // workers,
             seed=worker_seed(seed, w, start_iteration),
