@@ -473,7 +473,11 @@ class FMTPolicy(PlannerPolicy):
         self._ok = np.zeros((E, N), bool)
         self._t_plan = np.zeros((E, N), np.int64)
         self._t_entry = np.full((E, N), np.iinfo(np.int64).max)
-        self._forecast: list[StormForecast | None] = [None] * E
+        # the storm forecast each scenario's plans were made with (centres, velocities, step)
+        self._fc_set = np.zeros(E, bool)
+        self._fc_center: np.ndarray | None = None
+        self._fc_v: np.ndarray | None = None
+        self._fc_t = np.zeros(E, np.int64)
         self._last_t = np.full(E, -1, np.int64)
 
     def _reset_env(self, e: int) -> None:
@@ -482,7 +486,7 @@ class FMTPolicy(PlannerPolicy):
         self._has[e] = False
         self._ok[e] = False
         self._t_entry[e] = np.iinfo(np.int64).max
-        self._forecast[e] = None
+        self._fc_set[e] = False
 
     def _forecast_of(self, pic: TrafficPicture, e: int) -> StormForecast:
         return StormForecast(
@@ -496,33 +500,55 @@ class FMTPolicy(PlannerPolicy):
         )
 
     # ------------------------------------------------------------------ planning
-    def _replan(self, pic: TrafficPicture, e: int) -> None:
+    #: replan reasons by priority (a later one overrides an earlier one for the same aircraft)
+    _REASONS = ("", "forecast", "periodic", "retry", "deviation", "entry")
+
+    def _reasons(self, pic: TrafficPicture, live: np.ndarray) -> np.ndarray:
+        """[E, N] replan reason (index into ``_REASONS``, 0: none) of every aircraft, for the
+        scenarios ``live`` (those with an aircraft flying); updates the entry steps and the
+        kept forecasts. Vectorised over the scenarios: per-scenario Python here cost more
+        than the compiled planning itself."""
+        E, N = pic.pos.shape[:2]
+        t = pic.t.astype(np.int64)
+        act = pic.active & live[:, None]
+        self._t_entry = np.where(act & (self._t_entry > t[:, None]), t[:, None], self._t_entry)
+        code = np.zeros((E, N), np.int8)
+        has = act & self._has
+        # the forecast the plans were made with is kept until the cells leave it
+        if self._fc_center is None or self._fc_center.shape != pic.storm_center.shape:
+            self._fc_center = np.zeros(pic.storm_center.shape)
+            self._fc_v = np.zeros(pic.storm_v.shape)
+        new_fc = live & ~self._fc_set
+        if pic.storm_center.shape[1]:
+            u = self.config.storm_update_steps
+            dt = (t - t % u) - (self._fc_t - self._fc_t % u)
+            at = self._fc_center + self._fc_v * np.asarray(dt, np.float64)[:, None, None]
+            err = np.hypot(*(at - pic.storm_center).transpose(2, 0, 1)).max(-1)
+            moved = live & self._fc_set & (err > self.forecast_tol_nm)
+            code[has & moved[:, None]] = 1
+            new_fc |= moved
+        self._fc_center[new_fc] = pic.storm_center[new_fc]
+        self._fc_v[new_fc] = pic.storm_v[new_fc]
+        self._fc_t[new_fc] = t[new_fc]
+        self._fc_set |= new_fc
+        idx = np.clip(t, 0, self._T - 1)
+        here = self._pos[np.arange(E), :, idx]  # [E, N, 2]: where the plans have them now
+        dev = np.hypot(*(pic.pos - here).transpose(2, 0, 1))
+        dev = np.where(np.isnan(dev), 0.0, dev)
+        since = t[:, None] - self._t_plan
+        if self.replan_every_steps is not None:
+            code[has & (since >= self.replan_every_steps)] = 2
+        code[has & ~self._ok & (since >= self.retry_steps)] = 3
+        code[has & (dev > self.replan_tol_nm)] = 4
+        code[act & ~self._has] = 5
+        return code
+
+    def _replan(self, pic: TrafficPicture, e: int, code: np.ndarray) -> None:
+        """Plan scenario ``e``'s aircraft with a reason (``code`` [N]) in priority order."""
         t = int(pic.t[e])
         act = pic.active[e]
-        self._t_entry[e] = np.where(act & (self._t_entry[e] > t), t, self._t_entry[e])
         fc = self._forecast_of(pic, e)
-        reason = np.full(self._N, "", dtype=object)
-        # the forecast the plans were made with: kept until the cells leave it
-        old = self._forecast[e]
-        if old is None:
-            self._forecast[e] = fc
-        elif fc.center.shape[0]:
-            err = np.hypot(*(old.at(np.array(t)) - fc.center).T).max()
-            if err > self.forecast_tol_nm:
-                reason[act & self._has[e]] = "forecast"
-                self._forecast[e] = fc
-        idx = np.clip(t, 0, self._T - 1)
-        dev = np.hypot(*(pic.pos[e] - self._pos[e, :, idx]).T)
-        dev = np.where(np.isnan(dev), 0.0, dev)
-        since = t - self._t_plan[e]
-        if self.replan_every_steps is not None:
-            reason[act & self._has[e] & (since >= self.replan_every_steps)] = "periodic"
-        reason[act & self._has[e] & ~self._ok[e] & (since >= self.retry_steps)] = "retry"
-        reason[act & self._has[e] & (dev > self.replan_tol_nm)] = "deviation"
-        reason[act & ~self._has[e]] = "entry"
-        todo = np.flatnonzero(reason != "")
-        if todo.size == 0:
-            return
+        todo = np.flatnonzero(code)
         order = todo[np.lexsort((todo, self._t_entry[e, todo]))]
         for i in order:
             others = act.copy()
@@ -531,7 +557,7 @@ class FMTPolicy(PlannerPolicy):
             kw = dict(t0=t, storms=fc, others=self._pos[e, others], t_others0=0)
             plan = self.planner.plan(*args, **kw)
             self.plan_times_s.append(plan.plan_time_s)
-            self.replans[reason[i]] += 1
+            self.replans[self._REASONS[code[i]]] += 1
             self.n_failed += int(not plan.success)
             k = min(plan.positions.shape[0], self._T - t)
             self._pos[e, i] = np.nan
@@ -546,13 +572,14 @@ class FMTPolicy(PlannerPolicy):
         E, N = pic.pos.shape[:2]
         if self._E != E or self._N != N:
             self._alloc(E, N)
-        for e in range(E):
-            t = int(pic.t[e])
-            if t < self._last_t[e]:  # the step count went back: that scenario was reset
-                self._reset_env(e)
-            self._last_t[e] = t
-            if pic.active[e].any():
-                self._replan(pic, e)
+        # the step count went back: that scenario was reset
+        for e in np.flatnonzero(pic.t < self._last_t):
+            self._reset_env(e)
+        self._last_t = pic.t.astype(np.int64)
+        live = pic.active.any(-1)
+        code = self._reasons(pic, live)
+        for e in np.flatnonzero(code.any(-1)):
+            self._replan(pic, e, code[e])
         # pure pursuit along the plan
         T = self._T
         offs = np.arange(-2, 7)
