@@ -61,28 +61,31 @@ F32 = np.float32
 
 # ---------------------------------------------------------------------- storm distances
 @_njit
-def _ellipse_block(px, py, a, b, iters, tx, ty, out):
+def _ellipse_block(px, py, a, b, iters, buf, out):
     """geometry.ellipse_distance of the points ``(px, py)`` (|q| in the ellipse frame) to
     ellipses of semi-axes ``a >= b``: Chatfield's trig-free iteration, the same operations
     in the same order. The iteration is the outer loop and the points the inner, branch-free
-    one, so that LLVM vectorises it; ``tx``, ``ty`` are scratch buffers."""
+    one, so that LLVM vectorises it; ``buf`` is a [6, P] scratch array."""
     P = px.shape[0]
+    tx, ty, ca, cb, ia, ib = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
     for p in range(P):
         tx[p] = 0.70710678
         ty[p] = 0.70710678
+        a2b2 = a[p] * a[p] - b[p] * b[p]
+        ca[p], cb[p] = a2b2 / a[p], a2b2 / b[p]
+        ia[p], ib[p] = 1.0 / a[p], 1.0 / b[p]
     for _ in range(iters):
         for p in range(P):
-            ap, bp, x, y = a[p], b[p], px[p], py[p]
-            a2b2 = ap * ap - bp * bp
-            ex = tx[p] * tx[p] * tx[p] * (a2b2 / ap)
-            ey = ty[p] * ty[p] * ty[p] * -(a2b2 / bp)
-            rx = tx[p] * ap - ex
-            ry = ty[p] * bp - ey
+            ap, bp, x, y, u, v = a[p], b[p], px[p], py[p], tx[p], ty[p]
+            ex = u * u * u * ca[p]
+            ey = v * v * v * -cb[p]
+            rx = u * ap - ex
+            ry = v * bp - ey
             qx = x - ex
             qy = y - ey
             r = math.sqrt(rx * rx + ry * ry) / max(math.sqrt(qx * qx + qy * qy), 1e-12)
-            u = min(max((qx * r + ex) * (1.0 / ap), 0.0), 1.0)
-            v = min(max((qy * r + ey) * (1.0 / bp), 0.0), 1.0)
+            u = min(max((qx * r + ex) * ia[p], 0.0), 1.0)
+            v = min(max((qy * r + ey) * ib[p], 0.0), 1.0)
             n = max(math.sqrt(u * u + v * v), 1e-12)
             tx[p] = u / n
             ty[p] = v / n
@@ -98,9 +101,9 @@ def _ellipse_block(px, py, a, b, iters, tx, ty, out):
 @_njit
 def _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, buf, out):
     """out[e] = distance of every aircraft of env ``e`` to every storm ellipse; ``buf`` is a
-    [7, N * S] scratch array."""
+    [11, N * S] scratch array."""
     N, S = pos.shape[1], centre.shape[1]
-    px, py, a, b, tx, ty, d = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6]
+    px, py, a, b, d = buf[0], buf[1], buf[2], buf[3], buf[4]
     for i in range(N):
         x, y = pos[e, i, 0], pos[e, i, 1]
         for s in range(S):
@@ -111,7 +114,7 @@ def _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, buf, out):
             py[p] = abs(ry * sn[e, s] - rx * cs[e, s])
             a[p] = s_a[e, s]
             b[p] = s_b[e, s]
-    _ellipse_block(px, py, a, b, iters, tx, ty, d)
+    _ellipse_block(px, py, a, b, iters, buf[5:], d)
     for i in range(N):
         for s in range(S):
             out[e, i, s] = d[i * S + s]
@@ -132,7 +135,7 @@ def storm_distance(pos, centre, s_ang, s_a, s_b, iters):
     E, N, S = pos.shape[0], pos.shape[1], centre.shape[1]
     out = np.empty((E, N, S))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
-    scratch = np.empty((7, N * S))
+    scratch = np.empty((11, N * S))
     for e in range(E):
         _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, scratch, out)
     return out
@@ -192,7 +195,7 @@ def step(
     los_ac = np.empty(N, np.bool_)
     centre = np.empty((E, S, 2))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
-    scratch = np.empty((7, N * S))
+    scratch = np.empty((11, N * S))
     for e in range(E):
         for i in range(N):
             f = active[e, i]
@@ -285,67 +288,75 @@ def step(
 
 # ---------------------------------------------------------------------- probes
 @_njit
-def _probe_row(
-    e, i, pos, active, centre, s_a, s_b, sn, cs, probe_u, probe_quad, box, pr, sep, g, w, h, out
+def _probe_env(
+    e, pos, active, centre, s_a, s_b, sn, cs, probe_u, probe_quad, box, pr, sep, g, w, h, out, eo
 ):
-    """out[:] = probe distances (NM) of aircraft (e, i), as AirspaceSim.probes (numpy)."""
+    """out[eo] = probe distances (NM) [N, B] of the aircraft of env ``e``, as
+    AirspaceSim.probes (numpy).
+
+    One call per env, whole arrays and indices: a call or an array view per aircraft would
+    cost atomic reference-count updates of every array argument, more than the work at
+    small N.
+    """
     B = probe_u.shape[0]
-    x, y = pos[e, i, 0], pos[e, i, 1]
-    wx_, wy_ = w - x, h - y
-    for b in range(B):
-        # the box probe as the numpy path's product (wall, x, 1) . (1/u+, 1/u-, never)
-        tx = fma(1.0, box[0, 2, b], fma(x, box[0, 1, b], wx_ * box[0, 0, b]))
-        ty = fma(1.0, box[1, 2, b], fma(y, box[1, 1, b], wy_ * box[1, 0, b]))
-        out[b] = min(max(min(tx, ty), 0.0), pr)
     r2 = sep * sep
     lim = (pr + sep) ** 2
-    for j in range(pos.shape[1]):
-        if j == i or not active[e, j]:
-            continue
-        Dx = pos[e, j, 0] - x
-        Dy = pos[e, j, 1] - y
-        d2 = Dx * Dx + Dy * Dy
-        if not d2 < lim:
-            continue
-        for b in range(B):  # branch-free: vectorised
-            proj = fma(Dy, probe_u[b, 1], Dx * probe_u[b, 0])
-            miss2 = d2 - proj * proj
-            half = math.sqrt(max(r2 - miss2, 0.0))
-            hit = (miss2 <= r2) & (proj + half >= 0.0)
-            out[b] = min(out[b], max(proj - half, 0.0) if hit else np.inf)
-    for s in range(centre.shape[1]):
-        rx = x - centre[e, s, 0]
-        ry = y - centre[e, s, 1]
-        reach = pr + s_a[e, s] + g
-        if not rx * rx + ry * ry < reach * reach:
-            continue
-        sne, cse = sn[e, s], cs[e, s]
-        qx = rx * sne + ry * cse
-        qy = ry * sne - rx * cse
-        isa, isb = 1.0 / (s_a[e, s] + g), 1.0 / (s_b[e, s] + g)
-        Q0, Q1 = qx * isa, qy * isb
-        qa, qb = Q0 * isa, Q1 * isb
-        L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
-        g0, g1 = isa * isa, isb * isb
-        G0 = g0 * sne * sne + g1 * cse * cse
-        G1 = 2.0 * (g0 - g1) * sne * cse
-        G2 = g0 * cse * cse + g1 * sne * sne
-        c = Q0 * Q0 + Q1 * Q1 - 1.0
-        if c <= 0.0:  # inside the grown ellipse: every probe is 0
-            for b in range(B):
-                out[b] = 0.0
-            continue
+    for i in range(pos.shape[1]):
+        x, y = pos[e, i, 0], pos[e, i, 1]
+        wx_, wy_ = w - x, h - y
         for b in range(B):
-            # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
-            aa = max(
-                fma(G2, probe_quad[2, b], fma(G1, probe_quad[1, b], G0 * probe_quad[0, b])), 1e-12
-            )
-            bb = fma(L1, probe_u[b, 1], L0 * probe_u[b, 0])
-            disc = bb * bb - aa * c
-            v = -(math.sqrt(max(disc, 0.0)) + bb) / aa
-            out[b] = min(out[b], v if (disc >= 0.0) & (v >= 0.0) else np.inf)
-    for b in range(B):
-        out[b] = min(out[b], pr)
+            # the box probe as the numpy path's product (wall, x, 1) . (1/u+, 1/u-, never)
+            tx = fma(1.0, box[0, 2, b], fma(x, box[0, 1, b], wx_ * box[0, 0, b]))
+            ty = fma(1.0, box[1, 2, b], fma(y, box[1, 1, b], wy_ * box[1, 0, b]))
+            out[eo, i, b] = min(max(min(tx, ty), 0.0), pr)
+        for j in range(pos.shape[1]):
+            if j == i or not active[e, j]:
+                continue
+            Dx = pos[e, j, 0] - x
+            Dy = pos[e, j, 1] - y
+            d2 = Dx * Dx + Dy * Dy
+            if not d2 < lim:
+                continue
+            for b in range(B):  # branch-free: vectorised
+                proj = fma(Dy, probe_u[b, 1], Dx * probe_u[b, 0])
+                miss2 = d2 - proj * proj
+                half = math.sqrt(max(r2 - miss2, 0.0))
+                hit = (miss2 <= r2) & (proj + half >= 0.0)
+                out[eo, i, b] = min(out[eo, i, b], max(proj - half, 0.0) if hit else np.inf)
+        for s in range(centre.shape[1]):
+            rx = x - centre[e, s, 0]
+            ry = y - centre[e, s, 1]
+            reach = pr + s_a[e, s] + g
+            if not rx * rx + ry * ry < reach * reach:
+                continue
+            sne, cse = sn[e, s], cs[e, s]
+            qx = rx * sne + ry * cse
+            qy = ry * sne - rx * cse
+            isa, isb = 1.0 / (s_a[e, s] + g), 1.0 / (s_b[e, s] + g)
+            Q0, Q1 = qx * isa, qy * isb
+            qa, qb = Q0 * isa, Q1 * isb
+            L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
+            g0, g1 = isa * isa, isb * isb
+            G0 = g0 * sne * sne + g1 * cse * cse
+            G1 = 2.0 * (g0 - g1) * sne * cse
+            G2 = g0 * cse * cse + g1 * sne * sne
+            c = Q0 * Q0 + Q1 * Q1 - 1.0
+            if c <= 0.0:  # inside the grown ellipse: every probe is 0
+                for b in range(B):
+                    out[eo, i, b] = 0.0
+                continue
+            for b in range(B):
+                # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
+                aa = max(
+                    fma(G2, probe_quad[2, b], fma(G1, probe_quad[1, b], G0 * probe_quad[0, b])),
+                    1e-12,
+                )
+                bb = fma(L1, probe_u[b, 1], L0 * probe_u[b, 0])
+                disc = bb * bb - aa * c
+                v = -(math.sqrt(max(disc, 0.0)) + bb) / aa
+                out[eo, i, b] = min(out[eo, i, b], v if (disc >= 0.0) & (v >= 0.0) else np.inf)
+        for b in range(B):
+            out[eo, i, b] = min(out[eo, i, b], pr)
 
 
 @_njit
@@ -355,27 +366,26 @@ def probes(pos, active, centre, s_a, s_b, s_ang, probe_u, probe_quad, box, pr, s
     out = np.empty((E, N, B))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     for e in range(E):
-        for i in range(N):
-            _probe_row(
-                e,
-                i,
-                pos,
-                active,
-                centre,
-                s_a,
-                s_b,
-                sn,
-                cs,
-                probe_u,
-                probe_quad,
-                box,
-                pr,
-                sep,
-                g,
-                w,
-                h,
-                out[e, i],
-            )
+        _probe_env(
+            e,
+            pos,
+            active,
+            centre,
+            s_a,
+            s_b,
+            sn,
+            cs,
+            probe_u,
+            probe_quad,
+            box,
+            pr,
+            sep,
+            g,
+            w,
+            h,
+            out,
+            e,
+        )
     return out
 
 
@@ -391,148 +401,6 @@ def _closest_below(dd, dv, vr2, thr2, t_max):
     f = f * ts
     f = f + dd
     return f < thr2
-
-
-@_njit
-def _ray_box(x, y, ux, uy, w, h):
-    """geometry.ray_box of one point and direction."""
-    if ux > 1e-12:
-        tx = (w - x) / ux
-    elif ux < -1e-12:
-        tx = -x / ux
-    else:
-        tx = np.inf
-    if uy > 1e-12:
-        ty = (h - y) / uy
-    elif uy < -1e-12:
-        ty = -y / uy
-    else:
-        ty = np.inf
-    return max(min(tx, ty), 0.0)
-
-
-@_njit
-def _unsafe_row(
-    e,
-    i,
-    pos,
-    active,
-    exit_,
-    centre,
-    s_v,
-    s_a,
-    s_b,
-    sn,
-    cs,
-    vxs,
-    vys,
-    mask_u,
-    lin,
-    poly,
-    hz,
-    T,
-    scale,
-    fp,
-    bad,
-    unsafe,
-):
-    """unsafe[:] = AirspaceSim._unsafe_bins of aircraft (e, i) with look-ahead ``hz`` [K]
-    (float32 steps), pruning horizon ``T`` and boundary look-ahead scaled by ``scale``.
-
-    ``fp`` holds V, probe range, R (separation + margin), grow (buffer + margin), box width,
-    box height, boundary on (0/1) and boundary look-ahead (NM).
-    """
-    V, pr, R, grow = fp[0], fp[1], fp[2], fp[3]
-    w, h, boundary, boundary_nm = fp[4], fp[5], fp[6] != 0.0, fp[7]
-    K = mask_u.shape[0]
-    B = unsafe.shape[0]
-    M = K // B
-    for k in range(K):
-        bad[k] = False
-    x, y = pos[e, i, 0], pos[e, i, 1]
-    # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
-    lim = (pr + R + V * T) ** 2
-    thr2 = F32(R * R)
-    skip2 = R * R + 1.0 + 1e-5 * lim
-    VV = V * V
-    for j in range(pos.shape[1]):
-        if j == i or not active[e, j]:
-            continue
-        Dx = pos[e, j, 0] - x
-        Dy = pos[e, j, 1] - y
-        d2 = Dx * Dx + Dy * Dy
-        if not d2 < lim:
-            continue
-        vx, vy = vxs[j], vys[j]
-        # a skip that cannot change the result: the distance at step t is at least
-        # g(t) = |D + t v_j| - t V, non-increasing in t (both fly at V), so g(T) bounds it on
-        # [1, T] for every heading; skip when g(T)^2 clears R^2 by more than the float32
-        # test's rounding (a few 1e-7 of its terms, each below ``lim``)
-        gx, gy = Dx + T * vx, Dy + T * vy
-        g = math.sqrt(gx * gx + gy * gy) - T * V
-        if g > 0.0 and g * g >= skip2:
-            continue
-        F0, F1, F2 = F32(Dx * vx + Dy * vy), F32(Dx), F32(Dy)
-        G0, G1, G2 = F32(vx * vx + vy * vy + VV), F32(vx), F32(vy)
-        dd = F32(d2)
-        # branch-free over the headings, so that LLVM vectorises the loop
-        for k in range(K):
-            dv = fma(F2, lin[2, k], fma(F1, lin[1, k], F0 * lin[0, k]))
-            vr2 = fma(G2, lin[5, k], fma(G1, lin[4, k], G0 * lin[3, k]))
-            bad[k] |= _closest_below(dd, dv, vr2, thr2, hz[k])
-    # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
-    one = F32(1.0)
-    for s in range(centre.shape[1]):
-        vsx, vsy = s_v[e, s, 0], s_v[e, s, 1]
-        reach = pr + s_a[e, s] + grow + math.sqrt(vsx * vsx + vsy * vsy) * T
-        rx = x - centre[e, s, 0]
-        ry = y - centre[e, s, 1]
-        if not rx * rx + ry * ry < reach * reach:
-            continue
-        sne, cse = sn[e, s], cs[e, s]
-        qx = rx * sne + ry * cse
-        qy = ry * sne - rx * cse
-        isa, isb = 1.0 / (s_a[e, s] + grow), 1.0 / (s_b[e, s] + grow)
-        Q0, Q1 = qx * isa, qy * isb
-        qa, qb = Q0 * isa, Q1 * isb
-        L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
-        g0, g1 = isa * isa, isb * isb
-        G0 = g0 * sne * sne + g1 * cse * cse
-        G1 = 2.0 * (g0 - g1) * sne * cse
-        G2 = g0 * cse * cse + g1 * sne * sne
-        vfx = vsx * sne + vsy * cse
-        vfy = vsy * sne - vsx * cse
-        Vs0, Vs1 = vfx * isa, vfy * isb
-        va, vb = Vs0 * isa, Vs1 * isb
-        Lv0, Lv1 = va * sne - vb * cse, va * cse + vb * sne
-        A0, A1, A2 = F32(-(Q0 * Vs0 + Q1 * Vs1)), F32(V * L0), F32(V * L1)
-        W0 = F32(Vs0 * Vs0 + Vs1 * Vs1)
-        W1, W2 = F32((-2 * V) * Lv0), F32((-2 * V) * Lv1)
-        W3, W4, W5 = F32(VV * G0), F32(VV * G1), F32(VV * G2)
-        dd = F32(Q0 * Q0 + Q1 * Q1)
-        for k in range(K):
-            qw = fma(A2, poly[2, k], fma(A1, poly[1, k], A0 * poly[0, k]))
-            ww = fma(W2, poly[2, k], fma(W1, poly[1, k], W0 * poly[0, k]))
-            ww = fma(W5, poly[5, k], fma(W4, poly[4, k], fma(W3, poly[3, k], ww)))
-            bad[k] |= _closest_below(dd, qw, ww, one, hz[k])
-    if boundary:
-        look = scale * boundary_nm
-        edge = min(min(x, w - x), min(y, h - y))
-        if edge < look:
-            ex, ey = exit_[e, i, 0], exit_[e, i, 1]
-            far2 = (0.5 * pr) ** 2
-            for k in range(K):
-                ux, uy = mask_u[k, 0], mask_u[k, 1]
-                d = _ray_box(x, y, ux, uy, w, h)
-                fx = x + d * ux - ex
-                fy = y + d * uy - ey
-                if d < look and fx * fx + fy * fy > far2:
-                    bad[k] = True
-    for b in range(B):
-        u = False
-        for m in range(M):
-            u |= bad[b * M + m]
-        unsafe[b] = u
 
 
 @_njit
@@ -580,14 +448,23 @@ def action_mask(
 ):
     """[E, N, B] float32 action mask, as :meth:`AirspaceSim.action_mask` (numpy).
 
-    ``fp`` holds the floats of :func:`_unsafe_row` followed by T0 (probe range / step),
-    the exit radius and the desired-bin buffer (deg); ``ip`` the bins B, whether the
-    look-ahead stops at the exit (0/1) and the fallback levels.
+    ``fp`` holds V, probe range, R (separation + margin), grow (buffer + margin), box width,
+    box height, boundary on (0/1), boundary look-ahead (NM), T0 (probe range / step), the
+    exit radius and the desired-bin buffer (deg); ``ip`` the bins B, whether the look-ahead
+    stops at the exit (0/1) and the fallback levels.
+
+    Per aircraft and level, the tests of AirspaceSim._unsafe_bins with look-ahead
+    ``min(horizon[e, i], cap)`` (float32 steps per sample heading), pruning horizon ``T``
+    and boundary look-ahead scaled by ``scale``. The row code sits in the loop itself, and
+    arrays are indexed, never sliced: a call or a view per aircraft costs atomic
+    reference-count updates of its array arguments, more than the work at small N.
     """
     E, N, K = pos.shape[0], pos.shape[1], mask_u.shape[0]
     B, stop_at_exit, levels = ip[0], ip[1] != 0, ip[2]
-    V = fp[0]
+    V, pr, R, grow = fp[0], fp[1], fp[2], fp[3]
+    w, h, boundary, boundary_nm = fp[4], fp[5], fp[6] != 0.0, fp[7]
     T0, exit_r, desired = fp[8], fp[9], fp[10]
+    M = K // B
     horizon = np.empty((E, N, K), np.float32)
     if stop_at_exit:
         top = _exit_horizon(pos, exit_, mask_u, V, exit_r, T0, horizon)
@@ -599,80 +476,119 @@ def action_mask(
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     vxs, vys = np.empty(N), np.empty(N)
     bad = np.empty(K, np.bool_)
-    hz = np.empty(K, np.float32)
     unsafe = np.empty(B, np.bool_)
+    thr2 = F32(R * R)
+    one = F32(1.0)
+    VV = V * V
+    far2 = (0.5 * pr) ** 2
     for e in range(E):
         for j in range(N):
             vxs[j] = V * math.sin(hdg[e, j])
             vys[j] = V * math.cos(hdg[e, j])
         for i in range(N):
-            if outcome[e, i] != 0:
-                unsafe[:] = False
-            else:
-                _unsafe_row(
-                    e,
-                    i,
-                    pos,
-                    active,
-                    exit_,
-                    centre,
-                    s_v,
-                    s_a,
-                    s_b,
-                    sn,
-                    cs,
-                    vxs,
-                    vys,
-                    mask_u,
-                    lin,
-                    poly,
-                    horizon[e, i],
-                    T_all,
-                    1.0,
-                    fp,
-                    bad,
-                    unsafe,
-                )
-                # every bin unsafe: halve the look-ahead, up to ``levels`` times
-                scale = 1.0
-                for _ in range(levels):
-                    trapped = True
-                    for b in range(B):
-                        if not unsafe[b]:
-                            trapped = False
-                            break
-                    if not trapped:
-                        break
-                    scale *= 0.5
-                    cap = F32(max(1.0, T0 * scale))
+            for b in range(B):
+                unsafe[b] = False
+            x, y = pos[e, i, 0], pos[e, i, 1]
+            level, cap, T, scale = 0, F32(np.inf), T_all, 1.0
+            while outcome[e, i] == 0:  # alive: flying or waiting for its entry step
+                for k in range(K):
+                    bad[k] = False
+                # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
+                lim = (pr + R + V * T) ** 2
+                skip2 = R * R + 1.0 + 1e-5 * lim
+                for j in range(pos.shape[1]):
+                    if j == i or not active[e, j]:
+                        continue
+                    Dx = pos[e, j, 0] - x
+                    Dy = pos[e, j, 1] - y
+                    d2 = Dx * Dx + Dy * Dy
+                    if not d2 < lim:
+                        continue
+                    vx, vy = vxs[j], vys[j]
+                    # a skip that cannot change the result: the distance at step t is at least
+                    # g(t) = |D + t v_j| - t V, non-increasing in t (both fly at V), so g(T) bounds it on
+                    # [1, T] for every heading; skip when g(T)^2 clears R^2 by more than the float32
+                    # test's rounding (a few 1e-7 of its terms, each below ``lim``)
+                    gx, gy = Dx + T * vx, Dy + T * vy
+                    g = math.sqrt(gx * gx + gy * gy) - T * V
+                    if g > 0.0 and g * g >= skip2:
+                        continue
+                    F0, F1, F2 = F32(Dx * vx + Dy * vy), F32(Dx), F32(Dy)
+                    G0, G1, G2 = F32(vx * vx + vy * vy + VV), F32(vx), F32(vy)
+                    dd = F32(d2)
+                    # branch-free over the headings, so that LLVM vectorises the loop
                     for k in range(K):
-                        hz[k] = min(horizon[e, i, k], cap)
-                    _unsafe_row(
-                        e,
-                        i,
-                        pos,
-                        active,
-                        exit_,
-                        centre,
-                        s_v,
-                        s_a,
-                        s_b,
-                        sn,
-                        cs,
-                        vxs,
-                        vys,
-                        mask_u,
-                        lin,
-                        poly,
-                        hz,
-                        np.float64(min(top, cap)),
-                        scale,
-                        fp,
-                        bad,
-                        unsafe,
-                    )
-            tx = exit_[e, i, 0] - pos[e, i, 0]
-            ty = exit_[e, i, 1] - pos[e, i, 1]
+                        dv = fma(F2, lin[2, k], fma(F1, lin[1, k], F0 * lin[0, k]))
+                        vr2 = fma(G2, lin[5, k], fma(G1, lin[4, k], G0 * lin[3, k]))
+                        bad[k] |= _closest_below(dd, dv, vr2, thr2, min(horizon[e, i, k], cap))
+                # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
+                for s in range(centre.shape[1]):
+                    vsx, vsy = s_v[e, s, 0], s_v[e, s, 1]
+                    reach = pr + s_a[e, s] + grow + math.sqrt(vsx * vsx + vsy * vsy) * T
+                    rx = x - centre[e, s, 0]
+                    ry = y - centre[e, s, 1]
+                    if not rx * rx + ry * ry < reach * reach:
+                        continue
+                    sne, cse = sn[e, s], cs[e, s]
+                    qx = rx * sne + ry * cse
+                    qy = ry * sne - rx * cse
+                    isa, isb = 1.0 / (s_a[e, s] + grow), 1.0 / (s_b[e, s] + grow)
+                    Q0, Q1 = qx * isa, qy * isb
+                    qa, qb = Q0 * isa, Q1 * isb
+                    L0, L1 = qa * sne - qb * cse, qa * cse + qb * sne
+                    g0, g1 = isa * isa, isb * isb
+                    G0 = g0 * sne * sne + g1 * cse * cse
+                    G1 = 2.0 * (g0 - g1) * sne * cse
+                    G2 = g0 * cse * cse + g1 * sne * sne
+                    vfx = vsx * sne + vsy * cse
+                    vfy = vsy * sne - vsx * cse
+                    Vs0, Vs1 = vfx * isa, vfy * isb
+                    va, vb = Vs0 * isa, Vs1 * isb
+                    Lv0, Lv1 = va * sne - vb * cse, va * cse + vb * sne
+                    A0, A1, A2 = F32(-(Q0 * Vs0 + Q1 * Vs1)), F32(V * L0), F32(V * L1)
+                    W0 = F32(Vs0 * Vs0 + Vs1 * Vs1)
+                    W1, W2 = F32((-2 * V) * Lv0), F32((-2 * V) * Lv1)
+                    W3, W4, W5 = F32(VV * G0), F32(VV * G1), F32(VV * G2)
+                    dd = F32(Q0 * Q0 + Q1 * Q1)
+                    for k in range(K):
+                        qw = fma(A2, poly[2, k], fma(A1, poly[1, k], A0 * poly[0, k]))
+                        ww = fma(W2, poly[2, k], fma(W1, poly[1, k], W0 * poly[0, k]))
+                        ww = fma(W5, poly[5, k], fma(W4, poly[4, k], fma(W3, poly[3, k], ww)))
+                        bad[k] |= _closest_below(dd, qw, ww, one, min(horizon[e, i, k], cap))
+                if boundary:
+                    look = scale * boundary_nm
+                    edge = min(min(x, w - x), min(y, h - y))
+                    if edge < look:
+                        ex, ey = exit_[e, i, 0], exit_[e, i, 1]
+                        for k in range(
+                            K
+                        ):  # ray_box, branch-free (vectorised): selects, not branches
+                            ux, uy = mask_u[k, 0], mask_u[k, 1]
+                            tx = (w - x if ux > 0.0 else -x) / ux
+                            tx = tx if abs(ux) > 1e-12 else np.inf
+                            ty = (h - y if uy > 0.0 else -y) / uy
+                            ty = ty if abs(uy) > 1e-12 else np.inf
+                            d = max(min(tx, ty), 0.0)
+                            fx = x + d * ux - ex
+                            fy = y + d * uy - ey
+                            bad[k] |= (d < look) & (fx * fx + fy * fy > far2)
+                for b in range(B):
+                    u = False
+                    for m in range(M):
+                        u |= bad[b * M + m]
+                    unsafe[b] = u
+                # every bin unsafe: halve the look-ahead, up to ``levels`` times
+                trapped = True
+                for b in range(B):
+                    trapped &= unsafe[b]
+                if not trapped or level == levels:
+                    break
+                level += 1
+                scale *= 0.5
+                cap = F32(max(1.0, T0 * scale))
+                T = np.float64(min(top, cap))
+            tx = exit_[e, i, 0] - x
+            ty = exit_[e, i, 1] - y
             bearing = math.atan2(tx, ty) * (180.0 / np.pi)
             if bearing < 0:
                 bearing += 360.0
@@ -724,7 +640,7 @@ def observe(
     ks = min(n_st, S)
     ka = min(n_ac, N - 1)
     sn, cs = np.sin(s_ang), np.cos(s_ang)
-    prb = np.empty(B)
+    prb = np.empty((1, N, B))
     hx, hy = np.empty(N), np.empty(N)
     sel = np.empty(max(ka, ks, 1), np.int64)
     val = np.empty(max(ka, ks, 1))
@@ -741,52 +657,63 @@ def observe(
         for i in range(N):
             hx[i] = math.sin(hdg[e, i])
             hy[i] = math.cos(hdg[e, i])
+        _probe_env(
+            e,
+            pos,
+            active,
+            centre,
+            s_a,
+            s_b,
+            sn,
+            cs,
+            probe_u,
+            probe_quad,
+            box,
+            pr,
+            sep,
+            buf,
+            w,
+            h,
+            prb,
+            0,
+        )
+        # obs and state are indexed, never sliced: a view per aircraft costs atomic
+        # reference-count updates
         for i in range(N):
-            o = obs[e, i]
             x, y = pos[e, i, 0], pos[e, i, 1]
             px, py = (x / w) * 2 - 1, (y / h) * 2 - 1
-            o[0], o[1] = px, py
-            o[2], o[3] = hx[i], hy[i]
-            o[4] = 1.0
+            obs[e, i, 0] = px
+            obs[e, i, 1] = py
+            obs[e, i, 2], obs[e, i, 3] = hx[i], hy[i]
+            obs[e, i, 4] = 1.0
             tx, ty = exit_[e, i, 0] - x, exit_[e, i, 1] - y
-            o[5], o[6] = tx / L, ty / L
-            o[7] = math.sqrt(tx * tx + ty * ty) / L
-            rel = math.atan2(tx, ty) - hdg[e, i]
-            o[8], o[9] = math.sin(rel), math.cos(rel)
-            _probe_row(
-                e,
-                i,
-                pos,
-                active,
-                centre,
-                s_a,
-                s_b,
-                sn,
-                cs,
-                probe_u,
-                probe_quad,
-                box,
-                pr,
-                sep,
-                buf,
-                w,
-                h,
-                prb,
-            )
+            obs[e, i, 5], obs[e, i, 6] = tx / L, ty / L
+            obs[e, i, 7] = math.sqrt(tx * tx + ty * ty) / L
+            # sin and cos of (bearing to the exit - heading) by the angle-difference identities:
+            # three libm calls fewer than numpy's arctan2, sin, cos, equal after rounding to
+            # float32 but for a rare last unit
+            d = math.sqrt(tx * tx + ty * ty)
+            if d > 0.0:
+                sb, cb = tx / d, ty / d
+            else:
+                rel = math.atan2(tx, ty)
+                sb, cb = math.sin(rel), math.cos(rel)
+            obs[e, i, 8] = sb * hy[i] - cb * hx[i]
+            obs[e, i, 9] = cb * hy[i] + sb * hx[i]
             for b in range(B):
-                o[o_pr + b] = prb[b] / pr
+                obs[e, i, o_pr + b] = prb[0, i, b] / pr
             # nearest storms by distance to the ellipse, first index among ties (numpy's
             # argsort of these short rows is stable)
-            n = _smallest(storm_dist[e, i], ks, -1, sel, val)
+            n = _smallest(storm_dist, e, i, ks, sel, val)
             for k in range(n):
                 s = sel[k]
                 f = o_st + 10 * k
-                o[f + 0] = min(max((centre[e, s, 0] - x) / sc, -3.0), 3.0)
-                o[f + 1] = min(max((centre[e, s, 1] - y) / sc, -3.0), 3.0)
+                obs[e, i, f + 0] = min(max((centre[e, s, 0] - x) / sc, -3.0), 3.0)
+                obs[e, i, f + 1] = min(max((centre[e, s, 1] - y) / sc, -3.0), 3.0)
                 for m in range(6):
-                    o[f + 2 + m] = table[s, m]
-                o[f + 8] = min(max((storm_dist[e, i, s] - buf) / pr, -1.0), 3.0)
-                o[f + 9] = 1.0
+                    obs[e, i, f + 2 + m] = table[s, m]
+                obs[e, i, f + 8] = min(max((storm_dist[e, i, s] - buf) / pr, -1.0), 3.0)
+                obs[e, i, f + 9] = 1.0
             # nearest other active aircraft (squared distance, first index among ties)
             for k in range(ka):
                 val[k] = np.inf
@@ -802,30 +729,33 @@ def observe(
                 f = o_ac + 6 * k
                 if k < n:
                     j = sel[k]
-                    o[f + 0] = min(max((pos[e, j, 0] - x) / sc, -3.0), 3.0)
-                    o[f + 1] = min(max((pos[e, j, 1] - y) / sc, -3.0), 3.0)
-                    o[f + 2] = hx[j] - hx[i]
-                    o[f + 3] = hy[j] - hy[i]
-                    o[f + 4] = min(max(math.sqrt(val[k]) / pr, 0.0), 3.0)
-                    o[f + 5] = 1.0
+                    obs[e, i, f + 0] = min(max((pos[e, j, 0] - x) / sc, -3.0), 3.0)
+                    obs[e, i, f + 1] = min(max((pos[e, j, 1] - y) / sc, -3.0), 3.0)
+                    obs[e, i, f + 2] = hx[j] - hx[i]
+                    obs[e, i, f + 3] = hy[j] - hy[i]
+                    obs[e, i, f + 4] = min(max(math.sqrt(val[k]) / pr, 0.0), 3.0)
+                    obs[e, i, f + 5] = 1.0
                 else:
-                    o[f + 4] = 3.0  # absent: numpy's clip of an infinite distance
-            o[o_t] = tt
-            o[o_act] = 1.0 if active[e, i] else 0.0
-            st = state[e]
+                    obs[e, i, f + 4] = 3.0  # absent: numpy's clip of an infinite distance
+            obs[e, i, o_t] = tt
+            obs[e, i, o_act] = 1.0 if active[e, i] else 0.0
             f = 8 * i
-            st[f + 0], st[f + 1], st[f + 2], st[f + 3] = px, py, hx[i], hy[i]
-            st[f + 4], st[f + 5] = tx / L, ty / L
-            st[f + 6] = 1.0 if active[e, i] else 0.0
-            st[f + 7] = 1.0 if (outcome[e, i] == 0 and not active[e, i]) else 0.0
-        st = state[e]
+            state[e, f + 0], state[e, f + 1], state[e, f + 2], state[e, f + 3] = (
+                px,
+                py,
+                hx[i],
+                hy[i],
+            )
+            state[e, f + 4], state[e, f + 5] = tx / L, ty / L
+            state[e, f + 6] = 1.0 if active[e, i] else 0.0
+            state[e, f + 7] = 1.0 if (outcome[e, i] == 0 and not active[e, i]) else 0.0
         for s in range(S):
             f = 8 * N + 8 * s
-            st[f + 0] = (centre[e, s, 0] / w) * 2 - 1
-            st[f + 1] = (centre[e, s, 1] / h) * 2 - 1
+            state[e, f + 0] = (centre[e, s, 0] / w) * 2 - 1
+            state[e, f + 1] = (centre[e, s, 1] / h) * 2 - 1
             for m in range(6):
-                st[f + 2 + m] = table[s, m]
-        st[st.shape[0] - 1] = tt
+                state[e, f + 2 + m] = table[s, m]
+        state[e, state.shape[1] - 1] = tt
 
 
 @_njit
@@ -845,11 +775,10 @@ def _insert(v, j, k, n, sel, val):
 
 
 @_njit
-def _smallest(row, k, skip, sel, val):
-    """The ``k`` smallest entries of ``row`` into ``sel``/``val`` in increasing order, first
-    index among ties, index ``skip`` left out; returns how many."""
+def _smallest(d, e, i, k, sel, val):
+    """The ``k`` smallest entries of ``d[e, i]`` into ``sel``/``val`` in increasing order,
+    first index among ties; returns how many."""
     n = 0
-    for j in range(row.shape[0]):
-        if j != skip:
-            n = _insert(row[j], j, k, n, sel, val)
+    for j in range(d.shape[2]):
+        n = _insert(d[e, i, j], j, k, n, sel, val)
     return n

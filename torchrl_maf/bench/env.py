@@ -6,16 +6,20 @@ For each ``num_envs`` E and aircraft count N it times, in one process and interl
 * ``step_and_maybe_reset``: the loop a collector runs (finished scenarios restart),
 * the same two loops on a *floor* env: an EnvBase with the same batch, specs and key layout
   whose ``_step`` returns zeros, i.e. what TorchRL itself costs per step,
-* the numpy simulator alone (``sim.step`` + ``sim.observe``) and, inside ``observe``, the
+* the simulator alone (``sim.step`` + ``sim.observe``) and, inside ``observe``, the
   action mask and the probes, so the report can say where the time goes.
 
-Every scenario is first flown for ``--warmup`` steps so that the aircraft are in the air.
-Numbers are medians over ``--repeats`` blocks of ``--steps`` steps (the fastest block is kept
-too, as a steadier estimate on a shared machine); agent-steps per second is ``E * N`` divided
-by the median time of one step. N = 8 uses the ``paper-n8`` preset, N = 45
-the ``scale-600`` preset (600 NM box); other N use the default 200 NM box.
+Each point runs with the simulator implementations of ``--kernels`` (``numba``: the compiled
+kernels, ``numpy``: the reference code; default: what ``STORM_AIRSPACE_KERNELS`` selects),
+one after the other in the same process. Every scenario is first flown for ``--warmup``
+steps so that the aircraft are in the air. Numbers are medians over ``--repeats`` blocks of
+``--steps`` steps (the fastest block is kept too, as a steadier estimate on a shared
+machine); agent-steps per second is ``E * N`` divided by the median time of one step, and
+microseconds per aircraft-step its inverse. N = 8 uses the ``paper-n8`` preset, N = 45 the
+``scale-600`` preset (600 NM box); other N use the default 200 NM box.
 
-    torchrl-maf bench env                                   # the full grid
+    torchrl-maf bench env                                   # the default points (--points)
+    torchrl-maf bench env --kernels numba,numpy             # both implementations
     torchrl-maf bench env --num-envs 256 --n-aircraft 8     # the target point only
     torchrl-maf bench env --profile                         # cProfile of one step, E=256 N=8
 """
@@ -23,9 +27,11 @@ the ``scale-600`` preset (600 NM box); other N use the default 200 NM box.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import io
 import json
+import os
 import pstats
 import statistics
 import sys
@@ -35,16 +41,22 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from storm_airspace.sim import KERNELS_ENV
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.envs.storm_airspace_env import GROUP, StormAirspaceEnv
 
-__all__ = ["FloorEnv", "make_env", "bench_point", "main"]
+__all__ = ["FloorEnv", "make_env", "bench_point", "main", "DEFAULT_POINTS"]
 
 #: aircraft count -> preset used for it
 PRESET_FOR_N = {4: "paper-n4", 6: "paper-n6", 8: "paper-n8", 45: "scale-600"}
+#: the default (E, N) points: issue 13's target point (E = 256, N = 8) and its growth series
+#: in N at E = 64
+DEFAULT_POINTS = ((256, 8), (64, 8), (64, 45), (64, 100), (64, 200))
+#: the simulator's implementations (storm_airspace.sim.KERNELS)
+KERNEL_NAMES = ("numba", "numpy")
 
 
 class FloorEnv(EnvBase):
@@ -108,11 +120,30 @@ class FloorEnv(EnvBase):
         pass
 
 
-def make_env(num_envs: int, n_aircraft: int, seed: int = 0) -> StormAirspaceEnv:
-    """The benchmarked env: the preset of ``PRESET_FOR_N`` or the default box with N aircraft."""
-    if n_aircraft in PRESET_FOR_N:
-        return StormAirspaceEnv(preset=PRESET_FOR_N[n_aircraft], num_envs=num_envs, seed=seed)
-    return StormAirspaceEnv(num_envs=num_envs, n_aircraft=n_aircraft, seed=seed)
+@contextlib.contextmanager
+def _kernels_env(kernels: str | None):
+    """``STORM_AIRSPACE_KERNELS`` set to ``kernels`` (None: left as it is) while inside."""
+    old = os.environ.get(KERNELS_ENV)
+    if kernels is not None:
+        os.environ[KERNELS_ENV] = kernels
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(KERNELS_ENV, None)
+        else:
+            os.environ[KERNELS_ENV] = old
+
+
+def make_env(
+    num_envs: int, n_aircraft: int, seed: int = 0, kernels: str | None = None
+) -> StormAirspaceEnv:
+    """The benchmarked env: the preset of ``PRESET_FOR_N`` or the default box with N aircraft,
+    its simulator on ``kernels`` (``"numba"``, ``"numpy"``; None: the default choice)."""
+    with _kernels_env(kernels):
+        if n_aircraft in PRESET_FOR_N:
+            return StormAirspaceEnv(preset=PRESET_FOR_N[n_aircraft], num_envs=num_envs, seed=seed)
+        return StormAirspaceEnv(num_envs=num_envs, n_aircraft=n_aircraft, seed=seed)
 
 
 def _median_step_s(fn: Callable[[], None], steps: int) -> float:
@@ -130,9 +161,11 @@ def bench_point(
     repeats: int = 5,
     warmup: int = 30,
     seed: int = 0,
+    kernels: str | None = None,
 ) -> dict:
-    """Time one (E, N) point; returns seconds per step of every loop and the ratios."""
-    env = make_env(num_envs, n_aircraft, seed)
+    """Time one (E, N) point on one simulator implementation; returns milliseconds per step
+    of every loop, the ratios to the floor and microseconds per aircraft-step."""
+    env = make_env(num_envs, n_aircraft, seed, kernels)
     floor = FloorEnv(ref=env)
     gen = torch.Generator().manual_seed(seed)
     shape = env.action_spec[GROUP, "action"].shape
@@ -194,12 +227,18 @@ def bench_point(
     return {
         "num_envs": num_envs,
         "n_aircraft": n_aircraft,
+        "kernels": sim.kernels,
         "preset": PRESET_FOR_N.get(n_aircraft),
         "ms": {k: 1e3 * v for k, v in med.items()},
         "ms_best": {k: 1e3 * v for k, v in best.items()},
         "agent_steps_per_s": {
             "env_step": agents / med["env_step"],
             "env_step_and_maybe_reset": agents / med["env_step_and_maybe_reset"],
+        },
+        "us_per_aircraft_step": {
+            "env_step": 1e6 * med["env_step"] / agents,
+            "env_step_and_maybe_reset": 1e6 * med["env_step_and_maybe_reset"] / agents,
+            "sim_step_observe": 1e6 * (med["sim_step"] + med["sim_observe"]) / agents,
         },
         "ratio_to_floor": {
             "step": med["env_step"] / med["floor_step"],
@@ -216,9 +255,15 @@ def bench_point(
     }
 
 
-def profile_step(num_envs: int = 256, n_aircraft: int = 8, steps: int = 30, top: int = 25) -> str:
+def profile_step(
+    num_envs: int = 256,
+    n_aircraft: int = 8,
+    steps: int = 30,
+    top: int = 25,
+    kernels: str | None = None,
+) -> str:
     """cProfile of ``steps`` ``env.step`` calls, sorted by internal time."""
-    env = make_env(num_envs, n_aircraft)
+    env = make_env(num_envs, n_aircraft, kernels=kernels)
     td = env.reset()
     td[GROUP, "action"] = torch.zeros(env.action_spec[GROUP, "action"].shape)
     for _ in range(30):
@@ -235,18 +280,19 @@ def profile_step(num_envs: int = 256, n_aircraft: int = 8, steps: int = 30, top:
 
 def _table(results: Sequence[dict]) -> str:
     head = (
-        "| E | N | env.step ms | floor ms | ratio | ratio (best blocks) | step+reset ratio | "
-        "sim.step ms | observe ms (mask, probes) | agent-steps/s (step) | "
-        "agent-steps/s (step+reset) |"
+        "| E | N | kernels | env.step ms | floor ms | ratio | ratio (best blocks) | "
+        "step+reset ratio | us per aircraft-step | sim.step ms | observe ms (mask, probes) | "
+        "agent-steps/s (step) | agent-steps/s (step+reset) |"
     )
-    rows = [head, "|" + "---|" * 11]
+    rows = [head, "|" + "---|" * 13]
     for r in results:
         ms = r["ms"]
         rows.append(
-            f"| {r['num_envs']} | {r['n_aircraft']} | {ms['env_step']:.2f} | "
+            f"| {r['num_envs']} | {r['n_aircraft']} | {r['kernels']} | {ms['env_step']:.2f} | "
             f"{ms['floor_step']:.2f} | {r['ratio_to_floor']['step']:.1f} | "
             f"{r['ratio_to_floor_best']['step']:.1f} | "
-            f"{r['ratio_to_floor']['step_and_maybe_reset']:.1f} | {ms['sim_step']:.2f} | "
+            f"{r['ratio_to_floor']['step_and_maybe_reset']:.1f} | "
+            f"{r['us_per_aircraft_step']['env_step']:.2f} | {ms['sim_step']:.2f} | "
             f"{ms['sim_observe']:.2f} ({ms['sim_action_mask']:.2f}, {ms['sim_probes']:.2f}) | "
             f"{r['agent_steps_per_s']['env_step']:,.0f} | "
             f"{r['agent_steps_per_s']['env_step_and_maybe_reset']:,.0f} |"
@@ -264,19 +310,60 @@ def _positive_ints(text: str) -> list[int]:
     return vals
 
 
+def _points(text: str) -> list[tuple[int, int]]:
+    out = []
+    for item in text.split(","):
+        e, sep, n = item.partition(":")
+        try:
+            pt = (int(e), int(n))
+        except ValueError:
+            pt = None
+        if not sep or pt is None or min(pt) < 1:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected comma-separated E:N pairs of integers >= 1, e.g. 256:8,64:45"
+            )
+        out.append(pt)
+    return out
+
+
+def _kernel_names(text: str) -> list[str]:
+    names = [v.strip().lower() for v in text.split(",")]
+    bad = [v for v in names if v not in KERNEL_NAMES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected comma-separated names among {', '.join(KERNEL_NAMES)}"
+        )
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     p = ArgumentParser(prog="torchrl-maf bench env", description=plain(__doc__, first_line=True))
     p.add_argument(
+        "--points",
+        type=_points,
+        default=list(DEFAULT_POINTS),
+        help="comma-separated E:N points (default "
+        + ",".join(f"{e}:{n}" for e, n in DEFAULT_POINTS)
+        + "); --num-envs / --n-aircraft replace them by their grid",
+    )
+    p.add_argument(
         "--num-envs",
         type=_positive_ints,
-        default=[1, 64, 256, 1024],
-        help="comma-separated batch sizes (default 1,64,256,1024)",
+        default=None,
+        help="comma-separated batch sizes, crossed with --n-aircraft (default 64)",
     )
     p.add_argument(
         "--n-aircraft",
         type=_positive_ints,
-        default=[8, 45],
-        help="comma-separated aircraft counts (default 8,45)",
+        default=None,
+        help="comma-separated aircraft counts, crossed with --num-envs (default 8)",
+    )
+    p.add_argument(
+        "--kernels",
+        type=_kernel_names,
+        default=None,
+        help="comma-separated simulator implementations to time, among numba, numpy "
+        "(default: the one STORM_AIRSPACE_KERNELS selects, numba where it imports)",
     )
     p.add_argument("--steps", type=int, default=20, help="steps per timed block")
     p.add_argument("--repeats", type=int, default=5, help="timed blocks; medians are quoted")
@@ -297,19 +384,32 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--warmup={args.warmup}: expected an integer >= 0")
     torch.set_num_threads(args.threads)
     np.random.seed(args.seed)
+    if args.num_envs is None and args.n_aircraft is None:
+        points = args.points
+    else:
+        points = [(e, n) for n in args.n_aircraft or [8] for e in args.num_envs or [64]]
+    kernels = args.kernels or [None]
     if args.profile:
-        print(profile_step(args.num_envs[0], args.n_aircraft[0]))
+        e, n = points[0]
+        print(profile_step(e, n, kernels=kernels[0]))
         return 0
     results = []
-    for n in args.n_aircraft:
-        for e in args.num_envs:
+    for e, n in points:
+        for k in kernels:
             r = bench_point(
-                e, n, steps=args.steps, repeats=args.repeats, warmup=args.warmup, seed=args.seed
+                e,
+                n,
+                steps=args.steps,
+                repeats=args.repeats,
+                warmup=args.warmup,
+                seed=args.seed,
+                kernels=k,
             )
             results.append(r)
             print(
-                f"E={e:5d} N={n:3d}: env.step {r['ms']['env_step']:8.2f} ms, floor "
-                f"{r['ms']['floor_step']:.2f} ms, ratio {r['ratio_to_floor']['step']:.1f}",
+                f"E={e:5d} N={n:3d} {r['kernels']}: env.step {r['ms']['env_step']:8.2f} ms, "
+                f"floor {r['ms']['floor_step']:.2f} ms, ratio {r['ratio_to_floor']['step']:.1f}, "
+                f"{r['us_per_aircraft_step']['env_step']:.2f} us per aircraft-step",
                 file=sys.stderr,
                 flush=True,
             )
