@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         default="mlp,straight,mvp,fmt",
         help="comma-separated: mlp and any evaluate method name",
     )
-    p.add_argument("--repeats", type=int, default=3, help="repeats (FMT* runs once)")
+    p.add_argument("--repeats", type=int, default=3, help="repeats per method")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     args = p.parse_args(argv)
@@ -84,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{'p95':>8}  repeats"
     )
     for m in methods:
-        reps = 1 if m == "fmt" else max(1, args.repeats)
+        # FMT* used to run once (a minute per 100 runs); compiled, it repeats like the rest
+        reps = args.repeats
         res = [
             evaluate(
                 factories[m], preset=args.preset, n_runs=args.runs, seed=0, method=m, record_runs=()
