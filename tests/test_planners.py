@@ -358,3 +358,44 @@ def test_fmt_kernel_reproduces_the_numpy_loop_on_fixed_queries(variant):
         plan = planner.plan(start, heading, goal, **kw)
         got.append((plan.success, plan.expanded, _path_ids(planner, plan, start, goal)))
     assert got == _FMT_EXPECTED[variant]
+
+
+def _fmt_policy_trace(policy_cls, steps=160):
+    """Drive an FMT policy through resets, position noise and perturbed storm forecasts;
+    returns its plan counts and the sums of its actions and of their magnitudes."""
+    env = StormAirspaceEnv(preset="stress-n8", num_envs=3, seed=5, sigma=0.3)
+    policy = policy_cls(config=env.config, n_samples=400, replan_every_steps=25)
+    rng = np.random.default_rng(5)
+    n, s = 8 * env.config.n_aircraft, env.config.n_storms
+    td, total, total_abs = env.reset(), 0.0, 0.0
+    for _ in range(steps):
+        if rng.random() < 0.15:  # storms off the forecast in some scenarios
+            state = td["state"].clone()
+            rows = torch.as_tensor(rng.random(3) < 0.5)
+            jump = rng.normal(0, 0.007, (int(rows.sum()), s))  # about 0.7 NM
+            state[rows, n : n + 8 * s : 8] += torch.as_tensor(jump, dtype=state.dtype)
+            td.set("state", state)
+        td = policy(td)
+        a = td["agents", "action"].double()
+        total, total_abs = total + float(a.sum()), total_abs + float(a.abs().sum())
+        _, td = env.step_and_maybe_reset(td)
+    stats = policy.evaluation_stats()
+    return stats["plans_by_reason"], stats["failed_plans"], total, total_abs
+
+
+# _fmt_policy_trace(FMTPolicy) computed with FMTPolicy before its replan triggers were
+# vectorised and its search compiled (commit 4c27710's fmt.py)
+_FMT_POLICY_EXPECTED = (
+    {"entry": 37, "deviation": 19, "forecast": 274, "retry": 10, "periodic": 18},
+    39,
+    1.5170327313749454,
+    140.52202312370085,
+)
+
+
+def test_fmt_policy_replans_as_before_through_resets_noise_and_forecast_changes():
+    reasons, failed, total, total_abs = _fmt_policy_trace(FMTPolicy)
+    assert (reasons, failed) == _FMT_POLICY_EXPECTED[:2]
+    assert min(reasons.values()) > 0  # every trigger was exercised
+    assert total == pytest.approx(_FMT_POLICY_EXPECTED[2], abs=1e-9)
+    assert total_abs == pytest.approx(_FMT_POLICY_EXPECTED[3], abs=1e-9)
