@@ -47,10 +47,13 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     # the policy file format: training writes it, evaluation reads it
     ("policies", ("torchrl_maf.policies",)),
     # evaluation owns the rollouts; training's periodic and final evaluations call it
-    ("evaluation", ("torchrl_maf.evaluation",)),
+    # BlueSky interop flies policies in another simulator: an evaluation of its own
+    ("evaluation", ("torchrl_maf.evaluation", "torchrl_maf.bluesky_driver",
+                    "torchrl_maf.bluesky_crosscheck")),
     ("training", ("torchrl_maf.training", "torchrl_maf.algorithms")),
     ("commands", ("torchrl_maf.cli", "torchrl_maf.bench", "torchrl_maf.demo",
-                  "torchrl_maf.plotting", "torchrl_maf_recipes")),
+                  "torchrl_maf.plotting", "torchrl_maf.bluesky_export",
+                  "torchrl_maf.bluesky_import", "torchrl_maf_recipes")),
 ]  # fmt: skip
 RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
 #: modules that must load no torch at all (the simulator, and ``import torchrl_maf`` stays light)
