@@ -59,6 +59,19 @@ def fma(typingctx, a, b, c):
 F32 = np.float32
 
 
+@_njit
+def _active_list(active, e, idx):
+    """idx[:n] = the active aircraft of env ``e`` in increasing order; returns n. Pair loops
+    run over this list: at large N most aircraft wait or are done, and testing each one's
+    flag in the inner loop is an unpredictable branch."""
+    n = 0
+    for j in range(active.shape[1]):
+        if active[e, j]:
+            idx[n] = j
+            n += 1
+    return n
+
+
 # ---------------------------------------------------------------------- storm distances
 @_njit
 def _ellipse_block(px, py, a, b, iters, buf, out):
@@ -196,6 +209,7 @@ def step(
     centre = np.empty((E, S, 2))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     scratch = np.empty((11, N * S))
+    aidx = np.empty(N, np.int64)
     for e in range(E):
         for i in range(N):
             f = active[e, i]
@@ -221,11 +235,13 @@ def step(
             if entry_step[e, i] == te and outcome_old[e, i] == 0 and not active[e, i]:
                 active[e, i] = True
         # losses of separation among the active aircraft
+        na = _active_list(active, e, aidx)
         for i in range(N):
             hit = False
             if active[e, i]:
-                for j in range(N):
-                    if j != i and active[e, j]:
+                for m in range(na):
+                    j = aidx[m]
+                    if j != i:
                         dx = pos[e, j, 0] - pos[e, i, 0]
                         dy = pos[e, j, 1] - pos[e, i, 1]
                         if dx * dx + dy * dy < sep2:
@@ -298,10 +314,12 @@ def _probe_env(
     cost atomic reference-count updates of every array argument, more than the work at
     small N.
     """
-    B = probe_u.shape[0]
+    N, B = pos.shape[1], probe_u.shape[0]
     r2 = sep * sep
     lim = (pr + sep) ** 2
-    for i in range(pos.shape[1]):
+    aidx = np.empty(N, np.int64)
+    na = _active_list(active, e, aidx)
+    for i in range(N):
         x, y = pos[e, i, 0], pos[e, i, 1]
         wx_, wy_ = w - x, h - y
         for b in range(B):
@@ -309,8 +327,9 @@ def _probe_env(
             tx = fma(1.0, box[0, 2, b], fma(x, box[0, 1, b], wx_ * box[0, 0, b]))
             ty = fma(1.0, box[1, 2, b], fma(y, box[1, 1, b], wy_ * box[1, 0, b]))
             out[eo, i, b] = min(max(min(tx, ty), 0.0), pr)
-        for j in range(pos.shape[1]):
-            if j == i or not active[e, j]:
+        for m in range(na):
+            j = aidx[m]
+            if j == i:
                 continue
             Dx = pos[e, j, 0] - x
             Dy = pos[e, j, 1] - y
@@ -481,8 +500,11 @@ def action_mask(
     one = F32(1.0)
     VV = V * V
     far2 = (0.5 * pr) ** 2
+    aidx = np.empty(N, np.int64)
     for e in range(E):
-        for j in range(N):
+        na = _active_list(active, e, aidx)
+        for m in range(na):
+            j = aidx[m]
             vxs[j] = V * math.sin(hdg[e, j])
             vys[j] = V * math.cos(hdg[e, j])
         for i in range(N):
@@ -496,8 +518,9 @@ def action_mask(
                 # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
                 lim = (pr + R + V * T) ** 2
                 skip2 = R * R + 1.0 + 1e-5 * lim
-                for j in range(pos.shape[1]):
-                    if j == i or not active[e, j]:
+                for m in range(na):
+                    j = aidx[m]
+                    if j == i:
                         continue
                     Dx = pos[e, j, 0] - x
                     Dy = pos[e, j, 1] - y
@@ -642,6 +665,7 @@ def observe(
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     prb = np.empty((1, N, B))
     hx, hy = np.empty(N), np.empty(N)
+    aidx = np.empty(N, np.int64)
     sel = np.empty(max(ka, ks, 1), np.int64)
     val = np.empty(max(ka, ks, 1))
     table = np.empty((S, 6))
@@ -654,6 +678,7 @@ def observe(
             table[s, 3] = s_b[e, s] / pr
             table[s, 4] = math.sin(2 * s_ang[e, s])
             table[s, 5] = math.cos(2 * s_ang[e, s])
+        na = _active_list(active, e, aidx)
         for i in range(N):
             hx[i] = math.sin(hdg[e, i])
             hy[i] = math.cos(hdg[e, i])
@@ -718,8 +743,9 @@ def observe(
             for k in range(ka):
                 val[k] = np.inf
             n = 0
-            for j in range(N):
-                if j == i or not active[e, j]:
+            for m in range(na):  # in increasing j: ties keep the first index
+                j = aidx[m]
+                if j == i:
                     continue
                 dx, dy = pos[e, j, 0] - x, pos[e, j, 1] - y
                 d2 = dx * dx + dy * dy
