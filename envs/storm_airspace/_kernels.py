@@ -112,25 +112,32 @@ def _ellipse_block(px, py, a, b, iters, buf, out):
 
 
 @_njit
-def _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, buf, out):
-    """out[e] = distance of every aircraft of env ``e`` to every storm ellipse; ``buf`` is a
-    [11, N * S] scratch array."""
-    N, S = pos.shape[1], centre.shape[1]
+def _storm_distances(pos, centre, sn, cs, s_a, s_b, iters, out):
+    """out [E, N, S] = distance of every aircraft to every storm ellipse: the points of all
+    scenarios in one flat block, so that the vectorised iteration runs over long loops."""
+    E, N, S = pos.shape[0], pos.shape[1], centre.shape[1]
+    P = E * N * S
+    buf = np.empty((11, P))
     px, py, a, b, d = buf[0], buf[1], buf[2], buf[3], buf[4]
-    for i in range(N):
-        x, y = pos[e, i, 0], pos[e, i, 1]
-        for s in range(S):
-            rx = x - centre[e, s, 0]
-            ry = y - centre[e, s, 1]
-            p = i * S + s
-            px[p] = abs(rx * sn[e, s] + ry * cs[e, s])
-            py[p] = abs(ry * sn[e, s] - rx * cs[e, s])
-            a[p] = s_a[e, s]
-            b[p] = s_b[e, s]
+    p = 0
+    for e in range(E):
+        for i in range(N):
+            x, y = pos[e, i, 0], pos[e, i, 1]
+            for s in range(S):
+                rx = x - centre[e, s, 0]
+                ry = y - centre[e, s, 1]
+                px[p] = abs(rx * sn[e, s] + ry * cs[e, s])
+                py[p] = abs(ry * sn[e, s] - rx * cs[e, s])
+                a[p] = s_a[e, s]
+                b[p] = s_b[e, s]
+                p += 1
     _ellipse_block(px, py, a, b, iters, buf[5:], d)
-    for i in range(N):
-        for s in range(S):
-            out[e, i, s] = d[i * S + s]
+    p = 0
+    for e in range(E):
+        for i in range(N):
+            for s in range(S):
+                out[e, i, s] = d[p]
+                p += 1
 
 
 @_njit
@@ -145,12 +152,8 @@ def storm_distance(pos, centre, s_ang, s_a, s_b, iters):
         s_b: semi-minor axes [E, S].
         iters: Chatfield iterations (4 in the simulator).
     """
-    E, N, S = pos.shape[0], pos.shape[1], centre.shape[1]
-    out = np.empty((E, N, S))
-    sn, cs = np.sin(s_ang), np.cos(s_ang)
-    scratch = np.empty((11, N * S))
-    for e in range(E):
-        _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, scratch, out)
+    out = np.empty((pos.shape[0], pos.shape[1], centre.shape[1]))
+    _storm_distances(pos, centre, np.sin(s_ang), np.cos(s_ang), s_a, s_b, iters, out)
     return out
 
 
@@ -203,19 +206,20 @@ def step(
     iters = np.int64(params[17])
     E, N, S = pos.shape[0], pos.shape[1], s_c0.shape[1]
     two_pi = 2 * np.pi
-    flew = np.empty(N, np.bool_)
-    d_prev = np.empty(N)
-    los_ac = np.empty(N, np.bool_)
+    flew = np.empty((E, N), np.bool_)
+    d_prev = np.empty((E, N))
+    los_ac = np.empty((E, N), np.bool_)
     centre = np.empty((E, S, 2))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
-    scratch = np.empty((11, N * S))
     aidx = np.empty(N, np.int64)
+    # in three passes (motion and aircraft LOS, storm distances of all scenarios at once,
+    # outcomes): the storm distances then run as one long vectorised block
     for e in range(E):
         for i in range(N):
             f = active[e, i]
-            flew[i] = f
+            flew[e, i] = f
             dx, dy = exit_[e, i, 0] - pos[e, i, 0], exit_[e, i, 1] - pos[e, i, 1]
-            d_prev[i] = math.sqrt(dx * dx + dy * dy)
+            d_prev[e, i] = math.sqrt(dx * dx + dy * dy)
             dh = a[e, i] * turn if f else 0.0
             hd = (hdg_old[e, i] + dh) % two_pi
             hdg[e, i] = hd
@@ -247,16 +251,17 @@ def step(
                         if dx * dx + dy * dy < sep2:
                             hit = True
                             break
-            los_ac[i] = hit
+            los_ac[e, i] = hit
         t_upd = np.float64(te - te % upd)
         for s in range(S):
             centre[e, s, 0] = s_c0[e, s, 0] + s_v[e, s, 0] * t_upd
             centre[e, s, 1] = s_c0[e, s, 1] + s_v[e, s, 1] * t_upd
-        _env_storm_distance(e, pos, centre, sn, cs, s_a, s_b, iters, scratch, storm_dist)
-        at_cap = te >= ep_steps
+    _storm_distances(pos, centre, sn, cs, s_a, s_b, iters, storm_dist)
+    for e in range(E):
+        at_cap = t[e] >= ep_steps
         for i in range(N):
             act = active[e, i]
-            lac = los_ac[i]
+            lac = los_ac[e, i]
             lst = False
             if act and not lac:
                 for s in range(S):
@@ -269,8 +274,8 @@ def step(
             reached = act and d_now < exit_r and not lac and not lst
             outside = x < 0 or x > w or y < 0 or y > h
             left = act and outside and not reached and not lac and not lst
-            if flew[i]:
-                progress = d_prev[i] - d_now
+            if flew[e, i]:
+                progress = d_prev[e, i] - d_now
                 r_dist = min(max(0.5 * (1.0 - progress / V), 0.0), 1.0)
                 r = wd * r_dist + wh * abs(a[e, i])
                 r = r + ws * (1.0 if lac else 0.0)
