@@ -670,11 +670,7 @@ class AirspaceSim:
         exit, otherwise undesired (0.5).
         """
         if self._fast:
-            return _nb.action_mask(
-                self.pos, self.hdg, self.exit, self.active, self.outcome, self.storm_center,
-                self.s_v, self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin,
-                self._mask_poly, self._probe_deg, self._nb_mask_f, self._nb_mask_i,
-            )  # fmt: skip
+            return self._mask_kernel(self.storm_center)
         cfg = self.cfg
         E, N, B = self.E, self.N, self.B
         T = cfg.probe_range_nm / cfg.step_nm
@@ -1061,18 +1057,27 @@ class AirspaceSim:
             "active": self.active.copy(),
         }
 
+    def _mask_kernel(self, centre: np.ndarray) -> np.ndarray:
+        """:meth:`action_mask` by the compiled kernel, with the storm centres ``centre``."""
+        return _nb.action_mask(
+            self.pos, self.hdg, self.exit, self.active, self.outcome, centre, self.s_v,
+            self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin, self._mask_poly,
+            self._probe_deg, self._nb_mask_f, self._nb_mask_i,
+        )  # fmt: skip
+
     def _observe_kernel(self) -> dict[str, np.ndarray]:
         """:meth:`observe` by the compiled kernels."""
         obs = np.zeros((self.E, self.N, self.obs_dim), np.float32)
         state = np.zeros((self.E, self.state_dim), np.float32)
+        centre = self.storm_center
         _nb.observe(
-            self.pos, self.hdg, self.exit, self.active, self.outcome, self.t, self.storm_center,
+            self.pos, self.hdg, self.exit, self.active, self.outcome, self.t, centre,
             self.s_v, self.s_a, self.s_b, self.s_ang, self.storm_dist, self._probe_u,
             self._probe_quad, self._nb_box, self._nb_obs_f, self._nb_obs_i, obs, state,
         )  # fmt: skip
         return {
             "observation": obs,
-            "action_mask": self.action_mask(),
+            "action_mask": self._mask_kernel(centre),
             "state": state,
             "active": self.active.copy(),
         }
