@@ -1,5 +1,6 @@
-"""Per-aircraft n-step targets (algorithm.n_steps): the transform against a brute-force loop on
-a real collected batch, the loss's targets, and the recipe option."""
+"""Per-aircraft n-step targets (algorithm.n_steps) and detour loss weights
+(algorithm.detour_weight): the transform against a brute-force loop on a real collected batch,
+the loss's targets and weighted means, and the recipe option."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from torchrl_maf_recipes.train import CONF, run
 
 from torchrl_maf import keys
 from torchrl_maf.envs import StormAirspaceEnv
+from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.objectives import STEPS_TO_NEXT_OBS, DDPGLagrangianLoss, NStepReturns
 from torchrl_maf.training import check_train_config as check_config
@@ -140,3 +142,37 @@ def test_recipe_trains_with_n_step_targets(tmp_path):
     rows = read_progress(tmp_path)
     assert res["counters"]["updates"] > 0
     assert all(math.isfinite(r["loss_value"]) for r in rows[1:])
+
+
+def test_detour_weight_weighs_the_aircraft_without_a_desired_heading(batch):
+    """algorithm.detour_weight: replay data carries per-aircraft loss weights (w where the
+    mask of the first state has no desired bin, 1 elsewhere), and the loss terms are the
+    weighted means over the active aircraft."""
+    from torchrl_maf.algorithms import DDPGLagrangian, DDPGLagrangianConfig, ScheduleConfig
+
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=2, seed=0)
+    kw = dict(env=env, filter=make_filter("identity"), schedule=ScheduleConfig(),
+              network={"num_cells": 8, "depth": 1})  # fmt: skip
+    plain = DDPGLagrangian(DDPGLagrangianConfig(name="a", cost_critic=True), **kw)
+    algo = DDPGLagrangian(DDPGLagrangianConfig(name="b", cost_critic=True, detour_weight=4.0),
+                          **kw)  # fmt: skip
+    assert plain.replay_data(batch) is batch  # the default adds nothing
+    out = algo.replay_data(batch)
+    w = out[keys.agents("loss_weight")]
+    detour = ~(batch[keys.ACTION_MASK] == 1).any(-1, keepdim=True)
+    assert detour.any() and (~detour).any()
+    assert torch.equal(w, torch.where(detour, 4.0, 1.0))
+    # weighted means: the critic loss with weights equals the hand-weighted squared error
+    loss = algo.loss
+    flat = out.reshape(-1)
+    y_r, _ = loss._targets(flat)
+    td = flat.select(*loss.value_network.in_keys, strict=False).copy()
+    with loss.value_network_params.to_module(loss.value_network):
+        pred = loss.value_network(td).get(keys.STATE_ACTION_VALUE)
+    m = flat[keys.ACTIVE].float() * flat[keys.agents("loss_weight")]
+    expected = ((pred - y_r) ** 2 * m).sum() / m.sum()
+    torch.testing.assert_close(loss.loss_value(flat)["loss_value"], expected)
+    unweighted = loss.loss_value(flat.exclude(keys.agents("loss_weight")))["loss_value"]
+    assert not torch.isclose(unweighted, expected)
+    with pytest.raises(ValueError, match="detour_weight=0"):
+        DDPGLagrangianConfig(name="c", detour_weight=0)

@@ -44,7 +44,7 @@ from .base import Algorithm, AlgorithmConfig, ScheduleConfig, _err
 
 __all__ = ["DDPGLagrangian", "DDPGLagrangianConfig", "LagrangeConfig", "make_lagrange"]
 
-from torchrl_maf.keys import ACTION, STATE, STATE_ACTION_COST_VALUE
+from torchrl_maf.keys import ACTION, ACTION_MASK, STATE, STATE_ACTION_COST_VALUE
 from torchrl_maf.keys import OBSERVATION as OBS
 
 LAGRANGE_TYPES = ("dual", "pid")
@@ -118,6 +118,9 @@ class DDPGLagrangianConfig(AlgorithmConfig):
         lagrange: the multiplier (used with ``cost_critic`` only).
         n_steps: the critics' targets over this many steps per aircraft
             (:class:`~torchrl_maf.objectives.NStepReturns`; 1: TD(0), the paper's).
+        detour_weight: weight in every loss term of the aircraft-steps whose mask offers no
+            desired heading (the detour decisions that decide the timeouts; 1: the paper's
+            plain mean over the active aircraft).
 
     Example:
         >>> DDPGLagrangianConfig(name="iddpg_lag", cost_critic=True).lagrange.type
@@ -130,9 +133,13 @@ class DDPGLagrangianConfig(AlgorithmConfig):
     cost_critic: bool = False
     lagrange: LagrangeConfig = field(default_factory=LagrangeConfig)
     n_steps: int = 1
+    detour_weight: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        w = self.detour_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w < float("inf"):
+            raise _err("algorithm.detour_weight", w, "a number > 0")
         if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int) or self.n_steps < 1:
             raise _err("algorithm.n_steps", self.n_steps, "an integer >= 1")
         for key in ("share_params", "centralised_critic", "cost_critic"):
@@ -283,15 +290,22 @@ class DDPGLagrangian(Algorithm):
 
     def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
         """The batch as n-step transitions when ``n_steps > 1`` (the rewards the loss reads,
-        now: call after ``loss.set_keys``)."""
-        if self.config.n_steps == 1:
-            return batch
+        now: call after ``loss.set_keys``), with per-aircraft loss weights when
+        ``detour_weight != 1``."""
         k = self.loss.tensor_keys
-        return NStepReturns(
-            n_steps=self.config.n_steps,
-            gamma=float(self.schedule.gamma),
-            reward_keys=[k.reward, k.cost] if self.loss.use_cost else [k.reward],
-        )(batch)
+        if self.config.n_steps > 1:
+            batch = NStepReturns(
+                n_steps=self.config.n_steps,
+                gamma=float(self.schedule.gamma),
+                reward_keys=[k.reward, k.cost] if self.loss.use_cost else [k.reward],
+            )(batch)
+        if self.config.detour_weight != 1.0:
+            # no desired bin (value 1) in the mask of the transition's first state
+            detour = ~(batch.get(ACTION_MASK) == 1.0).any(-1, keepdim=True)
+            w = 1.0 + (float(self.config.detour_weight) - 1.0) * detour.to(torch.float32)
+            batch = batch.clone(False)
+            batch.set(k.loss_weight, w)
+        return batch
 
     def on_batch(self, stats: Mapping[str, float], frames: int) -> None:
         if self.loss.use_cost and stats["aircraft_done"]:

@@ -43,9 +43,10 @@ __all__ = ["DDPGLagrangianLoss"]
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    # mean over the active entries; an all-inactive batch gives 0 rather than NaN
+    # mean over the active entries; an all-inactive batch gives 0 rather than NaN. A float
+    # mask is a weighted mask (see _weights)
     m = mask.to(x.dtype)
-    return (x * m).sum() / m.sum().clamp(min=1.0)
+    return (x * m).sum() / m.sum().clamp(min=1e-8 if mask.is_floating_point() else 1.0)
 
 
 class DDPGLagrangianLoss(LossModule):
@@ -66,7 +67,7 @@ class DDPGLagrangianLoss(LossModule):
         delay_value: use target critics.
 
     Keys (``set_keys``): ``state_action_value``, ``cost_value``, ``reward``, ``cost``,
-    ``done``, ``terminated``, ``active``, ``steps_to_next_obs``; defaults are the ``("agents", ...)`` keys of
+    ``done``, ``terminated``, ``active``, ``steps_to_next_obs``, ``loss_weight``; defaults are the ``("agents", ...)`` keys of
     :class:`~torchrl_maf.envs.StormAirspaceEnv`.
 
     Example:
@@ -104,6 +105,8 @@ class DDPGLagrangianLoss(LossModule):
             done: per-aircraft done flag, read under ``"next"``.
             terminated: per-aircraft terminated flag, read under ``"next"`` (no bootstrap).
             active: per-aircraft active flag of the transition's first state (loss mask).
+            loss_weight: optional per-aircraft weight of every loss term (a weighted mean
+                over the active aircraft; absent: the plain mean).
             steps_to_next_obs: per-aircraft window length ``k`` of n-step transitions
                 (:class:`~torchrl_maf.objectives.NStepReturns`): the bootstrap is discounted
                 by ``gamma ** k``; absent, by ``gamma`` (TD(0)).
@@ -117,6 +120,7 @@ class DDPGLagrangianLoss(LossModule):
         terminated: NestedKey = keys.AGENT_TERMINATED
         active: NestedKey = keys.ACTIVE
         steps_to_next_obs: NestedKey = STEPS_TO_NEXT_OBS
+        loss_weight: NestedKey = keys.agents("loss_weight")
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -187,7 +191,7 @@ class DDPGLagrangianLoss(LossModule):
             nets = [self.actor_network, self.value_network]
             if self.use_cost:
                 nets.append(self.cost_network)
-            keys = {k.active, k.steps_to_next_obs}
+            keys = {k.active, k.steps_to_next_obs, k.loss_weight}
             for net in nets:
                 keys.update(net.in_keys)
                 keys.update(
@@ -267,10 +271,17 @@ class DDPGLagrangianLoss(LossModule):
         err = distance_loss(pred, target, loss_function=self.loss_function)
         return _masked_mean(err, mask), pred
 
+    def _weights(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The loss mask: the active flags, times ``loss_weight`` when the batch has one."""
+        k = self.tensor_keys
+        mask = tensordict.get(k.active)
+        w = tensordict.get(k.loss_weight, None)
+        return mask if w is None else mask.to(w.dtype) * w
+
     def loss_value(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """The reward-critic loss (and the cost-critic loss when enabled)."""
         k = self.tensor_keys
-        mask = tensordict.get(k.active)
+        mask = self._weights(tensordict)
         y_r, y_c = self._targets(tensordict)
         loss_r, pred_r = self._critic_loss(
             self.value_network,
@@ -300,7 +311,7 @@ class DDPGLagrangianLoss(LossModule):
         """The actor loss (``loss_actor``): -Q_r, or the normalised Lagrangian with the cost
         critic (then also ``actor_cost_value``, Q_c of the policy's action)."""
         k = self.tensor_keys
-        mask = tensordict.get(k.active)
+        mask = self._weights(tensordict)
         keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
         if self.use_cost:
             keys |= set(self.cost_network.in_keys)

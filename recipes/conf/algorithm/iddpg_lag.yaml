@@ -13,6 +13,7 @@ share_params: true          # one actor/critic for all aircraft
 centralised_critic: true    # critics see the global state and all actions (CTDE)
 cost_critic: true           # cost critic + Lagrange multiplier in the actor loss
 n_steps: 1                  # critic targets over n steps per aircraft (1: TD(0), the paper's)
+detour_weight: 1.0           # loss weight of aircraft-steps with no desired heading (1: plain mean)
 lagrange:
   type: dual              # dual (projected dual ascent) | pid (Stooke et al. 2020)
   lr: 0.5                 # dual: step per collected batch, on the LOS-rate error
