@@ -108,7 +108,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     collector = make_collector(
         env=env, policy=algo.exploration_policy, frames_per_batch=frames_per_batch,
         total_frames=total_frames, postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),
-        workers=int(cfg.collector.workers), seed=int(cfg.seed),
+        workers=int(cfg.collector.workers), backend=str(cfg.collector.backend),
+        ray_init=OmegaConf.to_container(cfg.collector.ray_init), seed=int(cfg.seed),
         start_iteration=ckpt["counters"]["iteration"] if ckpt is not None else 0,
     )  # fmt: skip
     buffer = TensorDictReplayBuffer(
@@ -230,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         argv,
         config_dir=CONF,
         config_name="train",
-        open_keys=("env.overrides",),  # AirspaceConfig fields, validated by make_config
+        # AirspaceConfig fields (validated by make_config); ray.init keyword arguments
+        open_keys=("env.overrides", "collector.ray_init"),
         check=check_train_config,
     )
 

@@ -1,5 +1,6 @@
-"""Multi-process collection (collector.workers): TorchRL's MultiSyncCollector behind the same
-batch shape, weights that reach the workers, and the recipe option."""
+"""Multi-process collection (collector.workers, collector.backend): TorchRL's MultiSyncCollector
+and RayCollector behind the same batch shape, weights that reach the workers, and the recipe
+option."""
 
 from __future__ import annotations
 
@@ -75,11 +76,41 @@ def test_two_worker_batches_repeat_for_the_same_seed():
     assert not torch.equal(a[:2], a[2:])  # the workers' noise differs
 
 
+def test_ray_backend_gives_the_same_batch_and_follows_weight_updates():
+    """collector.backend=ray: two Ray actors on a local Ray instance."""
+    ray = pytest.importorskip("ray", reason="collector.backend=ray needs Ray (the ray extra)")
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
+    actor = make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8)
+    policy = TensorDictSequential(actor, make_filter("identity"))
+    T = env.config.episode_steps
+    col = make_collector(
+        env=env, policy=policy, frames_per_batch=4 * T, total_frames=3 * 4 * T, workers=2,
+        seed=0, backend="ray", ray_init={"num_cpus": 2, "include_dashboard": False},
+    )  # fmt: skip
+    try:
+        it = iter(col)
+        first = next(it)
+        assert first.batch_size == (4, T)
+        assert not torch.equal(first[keys.STATE][:2, 0], first[keys.STATE][2:, 0])
+        with torch.no_grad():
+            for p in actor.parameters():
+                p.zero_()
+        sync_policy(col)
+        second = next(it)
+        raw = second[keys.ACTION_RAW][second[keys.ACTIVE].squeeze(-1)]
+        assert raw.numel() > 0 and torch.all(raw == 0)
+    finally:
+        col.shutdown()
+        ray.shutdown()
+
+
 def test_workers_must_divide_the_scenarios():
     with pytest.raises(ValueError, match="collector.workers=3"):
         check_config(_cfg("schedule.n_envs=4", "collector.workers=3"))
     with pytest.raises(ValueError, match="collector.workers=0"):
         check_config(_cfg("collector.workers=0"))
+    with pytest.raises(ValueError, match="collector.backend='slurm'"):
+        check_config(_cfg("collector.backend=slurm"))
 
 
 def test_recipe_trains_with_two_collecting_workers(tmp_path):

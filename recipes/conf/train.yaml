@@ -28,6 +28,9 @@ torch_threads: 1          # 2-core CPU shared with the simulator: one thread eac
 collector:
   workers: 1              # collecting processes (TorchRL's MultiSyncCollector when > 1; each
                           # flies schedule.n_envs / workers scenarios with its own seed)
+  backend: local          # local (this machine) | ray (TorchRL's RayCollector: the workers are
+                          # Ray actors, on a local Ray instance or a cluster; the ray extra)
+  ray_init: {}            # ray.init keyword arguments, e.g. +collector.ray_init.address=auto
 
 eval:
   every: 20               # iterations between deterministic evaluations (0: only at the end)

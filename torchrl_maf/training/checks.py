@@ -16,6 +16,7 @@ from storm_airspace import AirspaceConfig
 from torchrl_maf.algorithms import algorithm_config, filter_options
 from torchrl_maf.envs import make_config
 
+from .collectors import COLLECTOR_BACKENDS
 from .logging import LOGGER_BACKENDS
 
 __all__ = ["COST_MEASURES", "check_train_config", "env_config"]
@@ -80,8 +81,17 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
 
-    col = cfg.get("collector") or {"workers": 1}
+    col = {"workers": 1, "backend": "local", "ray_init": {}} | dict(cfg.get("collector") or {})
     _int(col, "collector", "workers", lo=1)
+    if col["backend"] not in COLLECTOR_BACKENDS:
+        raise ValueError(
+            f"collector.backend={col['backend']!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
+        )
+    if not isinstance(col["ray_init"], Mapping):
+        raise ValueError(
+            f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "
+            "ray.init keyword arguments"
+        )
     if s["n_envs"] % col["workers"]:
         raise ValueError(
             f"collector.workers={col['workers']} is invalid: schedule.n_envs={s['n_envs']} "

@@ -1,4 +1,5 @@
-"""The training collector: one TorchRL Collector, or a MultiSyncCollector over worker processes.
+"""The training collector: one TorchRL Collector, a MultiSyncCollector over worker processes, or
+a RayCollector over the actors of a Ray cluster.
 
 With ``workers = 1`` the recipe's env is stepped in the trainer's process (TorchRL's
 :class:`~torchrl.collectors.Collector`), as before. With ``workers = W > 1`` TorchRL's
@@ -8,6 +9,9 @@ concatenated along the scenario axis (``cat_results=0``), so the recipe sees the
 ``[n_envs, T]`` batch either way. After each round of updates the trainer sends the new policy
 weights to the workers (:func:`sync_policy`), which TorchRL's collector does for the
 parameters and buffers of the policy (the exploration noise's annealed sigma included).
+
+``backend="ray"`` runs the same workers as Ray actors (TorchRL's ``RayCollector``, synchronous),
+on a local Ray instance or on a cluster's nodes (docs/training.md has the commands).
 
 Each worker draws its own scenarios and exploration noise (seed :func:`worker_seed`), so a
 run with ``W`` workers trains on other scenarios than the same run with one; with W and the
@@ -26,7 +30,10 @@ from torchrl.collectors import Collector, MultiSyncCollector
 
 from torchrl_maf.envs import StormAirspaceEnv
 
-__all__ = ["make_collector", "sync_policy", "worker_seed"]
+__all__ = ["COLLECTOR_BACKENDS", "make_collector", "sync_policy", "worker_seed"]
+
+#: where the collecting workers run (the recipe's ``collector.backend``)
+COLLECTOR_BACKENDS = ("local", "ray")
 
 
 def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
@@ -55,9 +62,11 @@ def make_collector(
     total_frames: int,
     postproc: Callable[[TensorDictBase], TensorDictBase] | None = None,
     workers: int = 1,
+    backend: str = "local",
+    ray_init: dict | None = None,
     seed: int = 0,
     start_iteration: int = 0,
-) -> Collector | MultiSyncCollector:
+):
     """A collector whose every batch is ``env.num_envs`` fresh scenarios flown for one cap.
 
     Args:
@@ -67,7 +76,15 @@ def make_collector(
         frames_per_batch: frames per batch, all workers together (``num_envs * cap``).
         total_frames: frames of the whole run.
         postproc: applied to each batch (e.g. :class:`~torchrl_maf.training.LeavePenalty`).
-        workers: collecting processes; ``env.num_envs`` must be a multiple of it.
+        workers: collecting processes (Ray actors with ``backend="ray"``);
+            ``env.num_envs`` must be a multiple of it.
+        backend: ``local`` (this machine: :class:`~torchrl.collectors.Collector`, or
+            :class:`~torchrl.collectors.MultiSyncCollector` when ``workers > 1``) or ``ray``
+            (TorchRL's :class:`~torchrl.collectors.distributed.RayCollector`, synchronous:
+            one rollout per actor per batch; needs the ``ray`` extra).
+        ray_init: keyword arguments of ``ray.init`` (``{}``: join the cluster of
+            ``RAY_ADDRESS`` if set, else start a local Ray instance; ``{"address": "auto"}``:
+            the running cluster).
         seed: the run's seed (the workers' scenario seeds derive from it).
         start_iteration: the iteration this collector starts at (a resumed run's workers draw
             other scenarios than the interrupted run's first ones).
@@ -96,7 +113,11 @@ def make_collector(
         postproc=postproc,
         auto_register_policy_transforms=False,
     )
-    if workers == 1:
+    if backend not in COLLECTOR_BACKENDS:
+        raise ValueError(
+            f"collector.backend={backend!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
+        )
+    if workers == 1 and backend == "local":
         return Collector(env, policy, **common)
     config: AirspaceConfig = env.config
     fns = [
@@ -108,11 +129,47 @@ def make_collector(
         )
         for w in range(workers)
     ]
-    return MultiSyncCollector(fns, policy, cat_results=0, **common)
+    if backend == "local":
+        return MultiSyncCollector(fns, policy, cat_results=0, **common)
+    try:
+        import ray  # noqa: F401 - RayCollector imports it lazily; fail here with the fix
+        from torchrl.collectors.distributed import RayCollector
+    except ImportError:
+        raise ValueError(
+            "collector.backend='ray' needs Ray: pip install 'ray>=2.40' (the ray extra)"
+        ) from None
+    # sync: every batch holds one [n_envs / W, T] rollout per Ray actor, stacked; the
+    # postproc flattens them to the recipe's [n_envs, T] before the user's postproc
+    user_postproc = common.pop("postproc")
+    return RayCollector(
+        fns,
+        policy,
+        sync=True,
+        num_collectors=workers,
+        ray_init_config=dict(ray_init or {}),
+        remote_configs={"num_cpus": 1, "num_gpus": 0, "memory": 2 * 1024**3},
+        postproc=_FlattenWorkers(user_postproc),
+        collector_kwargs={"auto_register_policy_transforms": False},
+        frames_per_batch=common["frames_per_batch"],
+        total_frames=common["total_frames"],
+        reset_at_each_iter=True,
+    )
 
 
-def sync_policy(collector: Collector | MultiSyncCollector) -> None:
+class _FlattenWorkers:
+    """``[W, n_envs / W, T]`` -> ``[n_envs, T]``, then an optional further postproc."""
+
+    def __init__(self, then=None) -> None:
+        self.then = then
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        if batch.ndim == 3:
+            batch = batch.reshape(-1, batch.shape[-1])
+        return self.then(batch) if self.then is not None else batch
+
+
+def sync_policy(collector) -> None:
     """Send the trainer's policy weights to the collector's workers (nothing to do in-process:
     the single collector steps the trainer's own policy object)."""
-    if isinstance(collector, MultiSyncCollector):
+    if not isinstance(collector, Collector):
         collector.update_policy_weights_()
