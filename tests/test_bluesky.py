@@ -341,3 +341,11 @@ def test_los_pairs_follow_our_rules():
     assert los_pairs(pos, fly, 5.0) == {(0, 1): 1, (0, 2): 2}
     _, (sc,) = preset_scenarios("paper-n4", 0, 1)
     assert sc.n_storms and without_storms(sc).n_storms == 0
+
+
+def test_fly_bluesky_refuses_an_unknown_method_in_one_line(capsys):
+    from torchrl_maf.cli import main
+
+    assert main(["fly-bluesky", "--methods", "bogus", "--runs", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown method 'bogus'" in err and len(err.splitlines()) == 1

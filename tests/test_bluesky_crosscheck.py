@@ -154,3 +154,17 @@ def test_the_shipped_policy_flies_in_bluesky(paper_n8):
     flat = fly_in_bluesky(policy, scs[:5], cfg, traffic=FlatTraffic(scs[:5], cfg))
     assert flat.sync_error_nm < 1e-9 and math.isclose(flat.turn_error_deg, 0.0, abs_tol=1e-6)
     assert (o == flat.metrics["outcome"]).mean() >= 0.9
+
+
+def test_fly_bluesky_command_writes_both_simulators_rates(tmp_path, capsys):
+    from torchrl_maf.cli import main
+
+    out = tmp_path / "fly.json"
+    rc = main(["fly-bluesky", "--methods", "straight", "--runs", "2", "--out", str(out)])
+    assert rc == 0
+    import json
+
+    r = json.loads(out.read_text())["methods"]["straight"]
+    assert r["aircraft_runs"] == 16 and r["same_outcome"] >= 15
+    assert r["ours"]["aircraft_los"]["count"] > 0  # straight flight loses separation
+    assert "straight" in capsys.readouterr().out

@@ -53,7 +53,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("training", ("torchrl_maf.training", "torchrl_maf.algorithms")),
     ("commands", ("torchrl_maf.cli", "torchrl_maf.bench", "torchrl_maf.demo",
                   "torchrl_maf.plotting", "torchrl_maf.bluesky_export",
-                  "torchrl_maf.bluesky_import", "torchrl_maf_recipes")),
+                  "torchrl_maf.bluesky_import", "torchrl_maf.bluesky_fly",
+                  "torchrl_maf_recipes")),
 ]  # fmt: skip
 RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
 #: modules that must load no torch at all (the simulator, and ``import torchrl_maf`` stays light)

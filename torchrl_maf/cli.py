@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plot-curves": ("torchrl_maf.plotting", "learning curves of a training run"),
     "export-bluesky": ("torchrl_maf.bluesky_export", "preset scenarios as BlueSky .scn"),
     "import-bluesky": ("torchrl_maf.bluesky_import", "a BlueSky .scn as a scenario file"),
+    "fly-bluesky": ("torchrl_maf.bluesky_fly", "fly methods in BlueSky beside our simulator"),
 }
 
 
