@@ -23,7 +23,7 @@ from storm_airspace.bluesky import preset_scenarios
 
 import torchrl_maf
 from torchrl_maf._text import ArgumentParser
-from torchrl_maf.bluesky_crosscheck import HEAD_ON_M, mvp_crosscheck, straight_crosscheck
+from torchrl_maf.bluesky_crosscheck import mvp_crosscheck, straight_crosscheck
 from torchrl_maf.bluesky_driver import start_bluesky
 from torchrl_maf.planners import MVPPolicy, mvp
 from torchrl_maf.planners._common import decode_state
@@ -37,15 +37,16 @@ class _TargetMVP(MVPPolicy):
         return super().heading_action(pic, heading)
 
 
-def our_mvp_heading(state, cfg):
+def our_mvp_heading(state, cfg, head_on_guard_nm=1e-3):
     """Our MVP with BlueSky's zone (no margin), look-ahead (300 s), factor (1.05), no
-    boundary guard (BlueSky has none)."""
+    boundary guard (BlueSky has none); our default head-on guard unless given."""
     policy = _TargetMVP(
         config=cfg,
         separation_margin_nm=0.0,
         boundary_guard_nm=0.0,
         lookahead_s=300.0,
         resolution_factor=1.05,
+        head_on_guard_nm=head_on_guard_nm,
     )
     policy.act(decode_state(state, cfg))
     return policy.target[0]
@@ -88,12 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         print(name, "mvp", {k: m[k] for k in ("aircraft", "within_0_5_deg", "diff_deg_max",
               "head_on_guard_aircraft")})  # fmt: skip
     # our MVP with BlueSky's head-on guard (10 m): the one difference left
-    guarded = functools.partial(mvp.mvp_dv, eps=HEAD_ON_M / 1852.0)
-    original, mvp.mvp_dv = mvp.mvp_dv, guarded
-    try:
-        check = mvp_crosscheck(scs, cfg, our_mvp_heading)
-    finally:
-        mvp.mvp_dv = original
+    guarded = functools.partial(our_mvp_heading, head_on_guard_nm=mvp.BLUESKY_HEAD_ON_NM)
+    check = mvp_crosscheck(scs, cfg, guarded)
     m = check.summary()
     m["over_0_5_deg"] = [r for r in check.rows if abs(r["diff_deg"]) > 0.5]
     out["mvp"]["ref_0N_0E_bluesky_head_on_guard"] = m

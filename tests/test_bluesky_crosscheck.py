@@ -96,9 +96,9 @@ def test_straight_flight_loses_separation_in_the_same_pairs(paper_n8):
     assert s["max_position_gap_nm"] < 0.1
 
 
-def _our_mvp_heading(state, cfg):
-    """Our MVP with BlueSky's zone (no margin), look-ahead and factor, no boundary guard; the
-    heading it turns to, before the turn limit."""
+def _our_mvp_heading(state, cfg, head_on_guard_nm=mvp.BLUESKY_HEAD_ON_NM):
+    """Our MVP with BlueSky's zone (no margin), look-ahead, factor and head-on guard, no
+    boundary guard; the heading it turns to, before the turn limit."""
 
     class Target(MVPPolicy):
         def heading_action(self, pic, heading):
@@ -111,6 +111,7 @@ def _our_mvp_heading(state, cfg):
         boundary_guard_nm=0.0,
         lookahead_s=300.0,
         resolution_factor=1.05,
+        head_on_guard_nm=head_on_guard_nm,
     )
     policy.act(decode_state(state, cfg))
     return policy.target[0]
@@ -122,23 +123,24 @@ def test_mvp_at_first_detection_commands_the_same_track(paper_n8):
     s = check.summary()
     assert s["detections"] >= 15 and s["aircraft"] >= 30, s
     assert s["bluesky_turn_deg_max"] > 2.0  # real resolutions, not straight flight
-    for r in check.rows:
-        if r["dcpa_m"] > HEAD_ON_M:  # BlueSky's head-on guard: see the next test
-            assert abs(r["diff_deg"]) <= 0.5, r
+    for r in check.rows:  # every aircraft, with BlueSky's 10 m head-on guard
+        assert abs(r["diff_deg"]) <= 0.5, r
 
 
-def test_mvp_head_on_guard_is_the_one_difference(paper_n8, monkeypatch):
+def test_mvp_head_on_guard_is_the_one_difference(paper_n8):
     # run 23 of paper-n8 seed 0 (issue 14's measurement): a near head-on pair whose predicted
-    # miss distance (9.7 m) lies between our guard (1.85 m) and BlueSky's (10 m)
+    # miss distance (9.7 m) lies between our default guard (1e-3 NM, 1.85 m) and BlueSky's
+    assert mvp.BLUESKY_HEAD_ON_NM == pytest.approx(HEAD_ON_M / 1852.0)
     cfg, _ = paper_n8
     _, scs = preset_scenarios("paper-n8", 0, 24)
     check = mvp_crosscheck(scs[23:], cfg, _our_mvp_heading)
     guard = [r for r in check.rows if r["dcpa_m"] <= HEAD_ON_M]
+    assert guard and max(abs(r["diff_deg"]) for r in check.rows) <= 0.5, check.rows
+    # with our default guard our MVP turns that aircraft to the other side
+    ours = functools.partial(_our_mvp_heading, head_on_guard_nm=1e-3)
+    check = mvp_crosscheck(scs[23:], cfg, ours)
+    guard = [r for r in check.rows if r["dcpa_m"] <= HEAD_ON_M]
     assert guard and max(abs(r["diff_deg"]) for r in guard) > 0.5
-    # with BlueSky's 10 m guard our MVP commands BlueSky's track
-    monkeypatch.setattr(mvp, "mvp_dv", functools.partial(mvp.mvp_dv, eps=HEAD_ON_M / 1852.0))
-    check = mvp_crosscheck(scs[23:], cfg, _our_mvp_heading)
-    assert max(abs(r["diff_deg"]) for r in check.rows) <= 0.5, check.rows
 
 
 def test_the_shipped_policy_flies_in_bluesky(paper_n8):

@@ -46,6 +46,12 @@ def _from_ellipse_frame(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
+#: BlueSky's head-on guard, 10 m in NM (its MVP replaces a predicted miss vector shorter than
+#: this by a perpendicular one); ours defaults to 1e-3 NM (1.85 m), with which every published
+#: MVP result was made. Issue 14's cross-check flies ours with BlueSky's.
+BLUESKY_HEAD_ON_NM = 10.0 / 1852.0
+
+
 def mvp_dv(d, v_rel, radius, lookahead, resolution_factor, eps=1e-3):
     """MVP resolution velocity of the ownship for intruders at relative positions ``d``.
 
@@ -126,6 +132,9 @@ class MVPPolicy(PlannerPolicy):
             is larger than for aircraft).
         boundary_guard_nm: near a side of the box the resolution may not push the aircraft
             out (0 disables the guard).
+        head_on_guard_nm: a predicted miss distance below this is replaced by a miss vector
+            perpendicular to the line of sight, so both aircraft of a head-on pair turn the
+            same way (BlueSky: :data:`BLUESKY_HEAD_ON_NM`, 10 m).
         state_key, action_key: keys read and written.
 
     Example:
@@ -146,6 +155,7 @@ class MVPPolicy(PlannerPolicy):
         separation_margin_nm: float = 1.0,
         storm_margin_nm: float = 5.0,
         boundary_guard_nm: float = 5.0,
+        head_on_guard_nm: float = 1e-3,
         state_key: str | tuple = keys.STATE,
         action_key: tuple = keys.ACTION,
     ) -> None:
@@ -160,6 +170,7 @@ class MVPPolicy(PlannerPolicy):
             ("separation_margin_nm", separation_margin_nm),
             ("storm_margin_nm", storm_margin_nm),
             ("boundary_guard_nm", boundary_guard_nm),
+            ("head_on_guard_nm", head_on_guard_nm),
         ):
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"MVPPolicy {name}={v!r} is invalid: expected a number >= 0")
@@ -168,6 +179,7 @@ class MVPPolicy(PlannerPolicy):
         self.separation_margin_nm = float(separation_margin_nm)
         self.storm_margin_nm = float(storm_margin_nm)
         self.boundary_guard_nm = float(boundary_guard_nm)
+        self.head_on_guard_nm = float(head_on_guard_nm)
 
     def _boundary_guard(self, pos, v_new, v_pref):
         """Within ``boundary_guard_nm`` of a side of the box, the resolution may not push the
@@ -203,9 +215,8 @@ class MVPPolicy(PlannerPolicy):
         # aircraft intruders: d[e, i, j] = p_j - p_i
         d = pic.pos[:, None, :, :] - pic.pos[:, :, None, :]
         v_rel = v_cur[:, None, :, :] - v_own[:, :, None, :]
-        dv, conf = mvp_dv(
-            d, v_rel, cfg.separation_nm + self.separation_margin_nm, look, self.resolution_factor
-        )
+        R = cfg.separation_nm + self.separation_margin_nm
+        dv, conf = mvp_dv(d, v_rel, R, look, self.resolution_factor, eps=self.head_on_guard_nm)
         pair = pic.active[:, :, None] & pic.active[:, None, :] & ~np.eye(N, dtype=bool)
         total = (dv * pair[..., None]).sum(2)
         # storm intruders at the nearest boundary point of each ellipse
@@ -218,9 +229,8 @@ class MVPPolicy(PlannerPolicy):
             point = pic.storm_center[:, None, :, :] + _from_ellipse_frame(q, ang)
             ds = point - pic.pos[:, :, None, :]
             vs = pic.storm_v[:, None, :, :] - v_own[:, :, None, :]
-            dvs, _ = mvp_dv(
-                ds, vs, cfg.storm_buffer_nm + self.storm_margin_nm, look, self.resolution_factor
-            )
+            R = cfg.storm_buffer_nm + self.storm_margin_nm
+            dvs, _ = mvp_dv(ds, vs, R, look, self.resolution_factor, eps=self.head_on_guard_nm)
             total = total + dvs.sum(2)
         v_new = self._boundary_guard(pic.pos, v_own - total, v_own)
         heading = np.arctan2(v_new[..., 0], v_new[..., 1])
