@@ -23,33 +23,9 @@ from storm_airspace.bluesky import preset_scenarios
 
 import torchrl_maf
 from torchrl_maf._text import ArgumentParser
-from torchrl_maf.bluesky_crosscheck import mvp_crosscheck, straight_crosscheck
+from torchrl_maf.bluesky_crosscheck import mvp_crosscheck, our_mvp_heading, straight_crosscheck
 from torchrl_maf.bluesky_driver import start_bluesky
-from torchrl_maf.planners import MVPPolicy, mvp
-from torchrl_maf.planners._common import decode_state
-
-
-class _TargetMVP(MVPPolicy):
-    """Our MVP, recording the heading it turns to (before the turn limit)."""
-
-    def heading_action(self, pic, heading):
-        self.target = heading
-        return super().heading_action(pic, heading)
-
-
-def our_mvp_heading(state, cfg, head_on_guard_nm=1e-3):
-    """Our MVP with BlueSky's zone (no margin), look-ahead (300 s), factor (1.05), no
-    boundary guard (BlueSky has none); our default head-on guard unless given."""
-    policy = _TargetMVP(
-        config=cfg,
-        separation_margin_nm=0.0,
-        boundary_guard_nm=0.0,
-        lookahead_s=300.0,
-        resolution_factor=1.05,
-        head_on_guard_nm=head_on_guard_nm,
-    )
-    policy.act(decode_state(state, cfg))
-    return policy.target[0]
+from torchrl_maf.planners import mvp
 
 
 def main(argv: list[str] | None = None) -> int:

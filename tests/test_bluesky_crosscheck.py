@@ -24,6 +24,7 @@ from storm_airspace.bluesky import preset_scenarios  # noqa: E402
 from torchrl_maf.bluesky_crosscheck import (  # noqa: E402
     HEAD_ON_M,
     mvp_crosscheck,
+    our_mvp_heading,
     straight_crosscheck,
 )
 from torchrl_maf.bluesky_driver import (  # noqa: E402
@@ -32,8 +33,7 @@ from torchrl_maf.bluesky_driver import (  # noqa: E402
     fly_in_bluesky,
     start_bluesky,
 )
-from torchrl_maf.planners import MVPPolicy, mvp  # noqa: E402
-from torchrl_maf.planners._common import decode_state  # noqa: E402
+from torchrl_maf.planners import mvp  # noqa: E402
 from torchrl_maf.policies import load_pretrained_policy  # noqa: E402
 
 # BlueSky's detector builds numpy matrices
@@ -96,25 +96,8 @@ def test_straight_flight_loses_separation_in_the_same_pairs(paper_n8):
     assert s["max_position_gap_nm"] < 0.1
 
 
-def _our_mvp_heading(state, cfg, head_on_guard_nm=mvp.BLUESKY_HEAD_ON_NM):
-    """Our MVP with BlueSky's zone (no margin), look-ahead, factor and head-on guard, no
-    boundary guard; the heading it turns to, before the turn limit."""
-
-    class Target(MVPPolicy):
-        def heading_action(self, pic, heading):
-            self.target = heading
-            return super().heading_action(pic, heading)
-
-    policy = Target(
-        config=cfg,
-        separation_margin_nm=0.0,
-        boundary_guard_nm=0.0,
-        lookahead_s=300.0,
-        resolution_factor=1.05,
-        head_on_guard_nm=head_on_guard_nm,
-    )
-    policy.act(decode_state(state, cfg))
-    return policy.target[0]
+#: our MVP as BlueSky's, head-on guard included
+_our_mvp_heading = functools.partial(our_mvp_heading, head_on_guard_nm=mvp.BLUESKY_HEAD_ON_NM)
 
 
 def test_mvp_at_first_detection_commands_the_same_track(paper_n8):
@@ -137,8 +120,7 @@ def test_mvp_head_on_guard_is_the_one_difference(paper_n8):
     guard = [r for r in check.rows if r["dcpa_m"] <= HEAD_ON_M]
     assert guard and max(abs(r["diff_deg"]) for r in check.rows) <= 0.5, check.rows
     # with our default guard our MVP turns that aircraft to the other side
-    ours = functools.partial(_our_mvp_heading, head_on_guard_nm=1e-3)
-    check = mvp_crosscheck(scs[23:], cfg, ours)
+    check = mvp_crosscheck(scs[23:], cfg, our_mvp_heading)  # our default guard
     guard = [r for r in check.rows if r["dcpa_m"] <= HEAD_ON_M]
     assert guard and max(abs(r["diff_deg"]) for r in guard) > 0.5
 

@@ -24,6 +24,8 @@ import numpy as np
 from storm_airspace import AirspaceConfig, AirspaceSim, Outcome, Scenario
 
 from torchrl_maf.bluesky_driver import BlueSkyTraffic
+from torchrl_maf.planners import MVPPolicy
+from torchrl_maf.planners._common import decode_state
 
 __all__ = [
     "without_storms",
@@ -34,6 +36,7 @@ __all__ = [
     "MVPCheck",
     "HEAD_ON_M",
     "mvp_crosscheck",
+    "our_mvp_heading",
 ]
 
 
@@ -270,6 +273,32 @@ class MVPCheck:
             "bluesky_turn_deg_median": float(np.median(turn)) if turn.size else 0.0,
             "bluesky_turn_deg_max": float(turn.max()) if turn.size else 0.0,
         }
+
+
+class _TargetMVP(MVPPolicy):
+    """Our MVP, recording the heading it turns to (before the turn limit)."""
+
+    def heading_action(self, pic, heading):
+        self.target = heading
+        return super().heading_action(pic, heading)
+
+
+def our_mvp_heading(state, cfg: AirspaceConfig, head_on_guard_nm: float = 1e-3) -> np.ndarray:
+    """The headings our MVP turns to on ``state`` (before the turn limit), set up as BlueSky's:
+    its zone (no margin), look-ahead (300 s) and factor (1.05), no boundary guard (BlueSky has
+    none), and ``head_on_guard_nm`` (ours by default; BlueSky's is
+    :data:`~torchrl_maf.planners.mvp.BLUESKY_HEAD_ON_NM`). The ``our_heading`` of
+    :func:`mvp_crosscheck`."""
+    policy = _TargetMVP(
+        config=cfg,
+        separation_margin_nm=0.0,
+        boundary_guard_nm=0.0,
+        lookahead_s=300.0,
+        resolution_factor=1.05,
+        head_on_guard_nm=head_on_guard_nm,
+    )
+    policy.act(decode_state(state, cfg))
+    return policy.target[0]
 
 
 def mvp_crosscheck(

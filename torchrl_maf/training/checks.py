@@ -16,7 +16,7 @@ from storm_airspace import AirspaceConfig
 from torchrl_maf.algorithms import algorithm_config, filter_options
 from torchrl_maf.envs import make_config
 
-from .collectors import COLLECTOR_BACKENDS
+from .collectors import check_collector
 from .logging import LOGGER_BACKENDS
 
 __all__ = ["COST_MEASURES", "check_train_config", "env_config"]
@@ -82,20 +82,11 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(cfg, "", "torch_threads", lo=1)
 
     col = {"workers": 1, "backend": "local", "ray_init": {}} | dict(cfg.get("collector") or {})
-    _int(col, "collector", "workers", lo=1)
-    if col["backend"] not in COLLECTOR_BACKENDS:
-        raise ValueError(
-            f"collector.backend={col['backend']!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
-        )
+    check_collector(workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"])
     if not isinstance(col["ray_init"], Mapping):
         raise ValueError(
             f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "
             "ray.init keyword arguments"
-        )
-    if s["n_envs"] % col["workers"]:
-        raise ValueError(
-            f"collector.workers={col['workers']} is invalid: schedule.n_envs={s['n_envs']} "
-            "must be a multiple of it (each worker flies n_envs / workers scenarios)"
         )
 
     ev = cfg["eval"]

@@ -30,7 +30,7 @@ from torchrl.collectors import Collector, MultiSyncCollector
 
 from torchrl_maf.envs import StormAirspaceEnv
 
-__all__ = ["COLLECTOR_BACKENDS", "make_collector", "sync_policy", "worker_seed"]
+__all__ = ["COLLECTOR_BACKENDS", "check_collector", "make_collector", "sync_policy", "worker_seed"]
 
 #: where the collecting workers run (the recipe's ``collector.backend``)
 COLLECTOR_BACKENDS = ("local", "ray")
@@ -52,6 +52,22 @@ def _worker_env(config: dict, *, num_envs: int, seed: int) -> StormAirspaceEnv:
     which a fresh worker process would otherwise draw at random."""
     torch.manual_seed(seed)
     return StormAirspaceEnv(config, num_envs=num_envs, seed=seed)
+
+
+def check_collector(*, workers, backend: str, n_envs: int) -> None:
+    """Raise a one-line ``ValueError`` naming a bad ``collector.*`` setting (the recipe's
+    config check and :func:`make_collector` share it)."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"collector.workers={workers!r} is invalid: expected an integer >= 1")
+    if backend not in COLLECTOR_BACKENDS:
+        raise ValueError(
+            f"collector.backend={backend!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
+        )
+    if n_envs % workers:
+        raise ValueError(
+            f"collector.workers={workers} is invalid: schedule.n_envs={n_envs} must be a "
+            "multiple of it (each worker flies n_envs / workers scenarios)"
+        )
 
 
 def make_collector(
@@ -98,14 +114,8 @@ def make_collector(
         torch.Size([2, 150])
         >>> col.shutdown()
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"collector.workers={workers!r} is invalid: expected an integer >= 1")
     n_envs = int(env.num_envs)
-    if n_envs % workers:
-        raise ValueError(
-            f"collector.workers={workers} is invalid: schedule.n_envs={n_envs} must be a "
-            "multiple of it (each worker flies n_envs / workers scenarios)"
-        )
+    check_collector(workers=workers, backend=backend, n_envs=n_envs)
     common = dict(
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
@@ -113,10 +123,6 @@ def make_collector(
         postproc=postproc,
         auto_register_policy_transforms=False,
     )
-    if backend not in COLLECTOR_BACKENDS:
-        raise ValueError(
-            f"collector.backend={backend!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
-        )
     if workers == 1 and backend == "local":
         return Collector(env, policy, **common)
     config: AirspaceConfig = env.config
