@@ -434,7 +434,29 @@ def _space_entries(entry, t_entry, latest, gap: int, near_nm: float) -> np.ndarr
     return out
 
 
-def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario:
+def _compiled(kernels: str | None):
+    """The scenario kernels module where ``kernels`` resolves to numba (the simulator's rule,
+    :func:`storm_airspace.sim.resolve_kernels`), else None (the numpy reference)."""
+    if kernels == "numpy":
+        return None
+    if kernels != "numba" or _KERNELS[0] is None:  # resolved once numba is known to work
+        from .sim import resolve_kernels
+
+        if resolve_kernels(kernels) != "numba":
+            return None
+        from . import _scenario_kernels
+
+        _KERNELS[0] = _scenario_kernels
+    return _KERNELS[0]
+
+
+#: the compiled scenario kernels module once imported
+_KERNELS: list = [None]
+
+
+def generate_scenario(
+    cfg: AirspaceConfig, rng: np.random.Generator, *, kernels: str | None = None
+) -> Scenario:
     """Draw one random scenario of ``cfg`` with built-in conflicts and storm encounters.
 
     Routes join two points on different sides of the box, with straight length in
@@ -446,7 +468,91 @@ def generate_scenario(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario
     straight route when it gets there; the others start anywhere. Entries and exits are kept
     clear of storms at the times they are used. The paper does not publish its generator:
     this is the project's, documented in docs/environment.md.
+
+    ``kernels`` picks the implementation the way the simulator picks its kernels
+    (``"numba"``, ``"numpy"``, ``"auto"``; None reads ``STORM_AIRSPACE_KERNELS``): the numpy
+    reference (:func:`_generate_reference`) or compiled kernels (:mod:`._scenario_kernels`),
+    about ten times faster. Both draw the same random numbers in the same order, give the
+    same scenario bit for bit and leave ``rng`` in the same state
+    (tests/test_scenario_generation.py holds fingerprints of the reference's scenarios).
     """
+    nb = _compiled(kernels)
+    if nb is None or type(rng.bit_generator) not in _RESTORABLE:
+        return _generate_reference(cfg, rng)
+    return _generate_compiled(cfg, rng, nb)
+
+
+#: bit generators whose ``state`` restores them exactly (numpy's own), which the compiled
+#: path needs; any other takes the reference path
+_RESTORABLE = (
+    np.random.PCG64,
+    np.random.PCG64DXSM,
+    np.random.MT19937,
+    np.random.Philox,
+    np.random.SFC64,
+)
+
+
+def _generate_compiled(cfg: AirspaceConfig, rng: np.random.Generator, nb) -> Scenario:
+    """:func:`_generate_reference` with its loops compiled: everything before the storm
+    tracks in one kernel that draws from ``rng`` itself (numba's Generator methods are
+    numpy's algorithms on the same bit generator), then the storm tracks by a kernel on a
+    block of uniforms drawn ahead (their headings go through numpy's sin and cos)."""
+    w, h = cfg.size_nm
+    n, n_s = cfg.n_aircraft, cfg.n_storms
+    big = max(w, h)
+    lo, hi = cfg.route_length_frac[0] * big, cfg.route_length_frac[1] * big
+    step = cfg.step_nm
+    f = np.array(
+        [w, h, lo, hi, step, cfg.entry_spread_steps, cfg.episode_steps, cfg.exit_radius_nm,
+         cfg.separation_nm, *cfg.storm_semi_major_nm, *cfg.storm_axis_ratio],
+        np.float64,
+    )  # fmt: skip
+    budget = np.nan if cfg.time_budget is None else float(cfg.time_budget)
+    failed, entry, exit_, length, t_entry, sa, sb, ang, targets = nb.plan(
+        rng, n, n_s, f, float(cfg.conflict_fraction), budget
+    )
+    if failed >= 0:  # pragma: no cover - only for extreme configs
+        raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
+    t_exit = t_entry + length / step
+    # the storm tries draw only uniforms: a block is drawn ahead, the kernel walks it try by
+    # try, and the generator is set back and advanced by exactly the uniforms used
+    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
+    g = np.array(
+        [*cfg.storm_speed_kt, cfg.storm_on_route_fraction, step, cfg.dt_s / 3600.0, w, h],
+        np.float64,
+    )
+    bg = rng.bit_generator
+    state = bg.state
+    size = nb.STORM_TRY_DRAWS * (3 * n_s + 8)
+    while True:
+        u = rng.random(size)
+        course = (2 * np.pi) * u  # rng.uniform(0, 2 * np.pi), with numpy's sin and cos
+        used, centers, vel = nb.storm_tracks(
+            u, np.sin(course), np.cos(course), g, targets, entry, exit_, length, t_entry,
+            t_exit, clear,
+        )  # fmt: skip
+        bg.state = state
+        if used >= 0:
+            break
+        size *= 4
+    rng.random(used)
+    return Scenario(
+        size_nm=(float(w), float(h)),
+        entry=entry,
+        exit=exit_,
+        entry_step=t_entry,
+        storm_center=centers,
+        storm_velocity_kt=vel,
+        storm_semi_major_nm=sa,
+        storm_semi_minor_nm=sb,
+        storm_angle_deg=ang,
+    )
+
+
+def _generate_reference(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenario:
+    """:func:`generate_scenario` in numpy: the reference, which fixed every published
+    scenario; the compiled path (:func:`_generate_compiled`) must match it bit for bit."""
     w, h = cfg.size_nm
     n, n_s = cfg.n_aircraft, cfg.n_storms
     big = max(w, h)

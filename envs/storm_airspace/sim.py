@@ -334,13 +334,14 @@ class AirspaceSim:
         # handed out as zero-copy views (torch.from_numpy) and must keep their values
         for name in ("outcome", "active", "first_violation", "t"):
             setattr(self, name, getattr(self, name).copy())
-        for e in idx:
-            sc = (
-                self.scenario
-                if self.scenario is not None
-                else generate_scenario(self.cfg, self.rng)
-            )
-            self._load(e, sc)
+        if self.scenario is not None:
+            scenarios = [self.scenario] * idx.size
+        else:  # drawn in env order, by the implementation of the simulator's kernels
+            scenarios = [generate_scenario(self.cfg, self.rng, kernels=self.kernels) for _ in idx]
+        if idx.size == 1:
+            self._load(idx[0], scenarios[0])
+        elif idx.size:
+            self._load_many(idx, scenarios)
         self.t[idx] = 0
         self._enter(idx)
         if self.S and idx.size:
@@ -370,6 +371,35 @@ class AirspaceSim:
         circle = self.cfg.storm_test == "circle"
         self.s_b[e] = sc.storm_semi_major_nm if circle else sc.storm_semi_minor_nm
         self.s_ang[e] = np.deg2rad(sc.storm_angle_deg)
+
+    def _load_many(self, idx: np.ndarray, scenarios: list[Scenario]) -> None:
+        """:meth:`_load` of ``scenarios[k]`` into env ``idx[k]`` for every k, as one
+        assignment per array (the same values: elementwise the same operations)."""
+        entry = np.stack([sc.entry for sc in scenarios])
+        exit_ = np.stack([sc.exit for sc in scenarios])
+        self.entry[idx] = entry
+        self.exit[idx] = exit_
+        self.entry_step[idx] = np.stack([sc.entry_step for sc in scenarios])
+        self.pos[idx] = entry
+        d = exit_ - entry
+        self.hdg[idx] = np.arctan2(d[..., 0], d[..., 1])
+        self.outcome[idx] = Outcome.FLYING
+        self.active[idx] = False
+        self.first_violation[idx] = Outcome.FLYING
+        self.flown_nm[idx] = 0.0
+        self.heading_changes[idx] = 0
+        if not self.S:
+            return
+        self.s_c0[idx] = np.stack([sc.storm_center for sc in scenarios])
+        self.s_v[idx] = (
+            np.stack([sc.storm_velocity_kt for sc in scenarios]) * self.cfg.dt_s / 3600.0
+        )
+        sa = np.stack([sc.storm_semi_major_nm for sc in scenarios])
+        self.s_a[idx] = sa
+        # paper Eq. 4 tests the disc of the major-axis radius: a circle cell everywhere
+        circle = self.cfg.storm_test == "circle"
+        self.s_b[idx] = sa if circle else np.stack([sc.storm_semi_minor_nm for sc in scenarios])
+        self.s_ang[idx] = np.deg2rad(np.stack([sc.storm_angle_deg for sc in scenarios]))
 
     def _enter(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Activate aircraft whose entry step is now; returns the [E, N] newly entered."""
