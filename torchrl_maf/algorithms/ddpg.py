@@ -14,7 +14,7 @@ iddpg_maf     true          true                 true         maf
 ============  ============  ===================  ===========  =================
 
 All use :class:`~torchrl_maf.objectives.DDPGLagrangianLoss` (the cost term off without a
-cost critic), TorchRL's :class:`~torchrl.objectives.SoftUpdate` and
+cost critic), TorchRL's :class:`~torchrl.objectives.SoftUpdate` (as :class:`~torchrl_maf.objectives.ForeachSoftUpdate`) and
 :class:`~torchrl.modules.AdditiveGaussianModule`.
 """
 
@@ -30,11 +30,12 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import AdditiveGaussianModule
-from torchrl.objectives import SoftUpdate, ValueEstimators
+from torchrl.objectives import ValueEstimators
 
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.objectives import (
     DDPGLagrangianLoss,
+    ForeachSoftUpdate,
     LagrangeMultiplier,
     NStepReturns,
     PIDLagrangeMultiplier,
@@ -277,7 +278,7 @@ class DDPGLagrangian(Algorithm):
         # it was collected (RANDOM), so a filter with explore_escape off learns without its
         # escape turn, as it flew (the noise module is not part of the loss's actor)
         self.loss.deterministic_sampling_mode = ExplorationType.RANDOM
-        self.target_updater = SoftUpdate(self.loss, tau=float(schedule.tau))
+        self.target_updater = ForeachSoftUpdate(self.loss, tau=float(schedule.tau))
         loss = self.loss
         self.actor_params = [
             p for p in loss.actor_network_params.values(True, True) if p.requires_grad
@@ -285,8 +286,13 @@ class DDPGLagrangian(Algorithm):
         self.critic_params = list(loss.value_network_params.values(True, True))
         if loss.use_cost:
             self.critic_params += list(loss.cost_network_params.values(True, True))
-        self.opt_actor = torch.optim.Adam(self.actor_params, lr=float(schedule.lr_actor))
-        self.opt_critic = torch.optim.Adam(self.critic_params, lr=float(schedule.lr_critic))
+        # foreach: one kernel per step for all tensors (CPU defaults to a Python loop)
+        self.opt_actor = torch.optim.Adam(
+            self.actor_params, lr=float(schedule.lr_actor), foreach=True
+        )
+        self.opt_critic = torch.optim.Adam(
+            self.critic_params, lr=float(schedule.lr_critic), foreach=True
+        )
 
     def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
         """The batch as n-step transitions when ``n_steps > 1`` (the rewards the loss reads,
@@ -320,8 +326,8 @@ class DDPGLagrangian(Algorithm):
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         total.backward()
-        torch.nn.utils.clip_grad_norm_(self.actor_params, self.schedule.grad_clip)
-        torch.nn.utils.clip_grad_norm_(self.critic_params, self.schedule.grad_clip)
+        torch.nn.utils.clip_grad_norm_(self.actor_params, self.schedule.grad_clip, foreach=True)
+        torch.nn.utils.clip_grad_norm_(self.critic_params, self.schedule.grad_clip, foreach=True)
         self.opt_actor.step()
         self.opt_critic.step()
         self.target_updater.step()

@@ -83,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     frames = n_envs * steps
     f_opts = {k: v for k, v in cfg.filter.items() if k != "name"}
     filt = make_filter(cfg.filter.name, config=env.config, **f_opts)
+    if hasattr(filt, "explore_escape"):  # as the recipe: no escape turn while learning
+        filt.explore_escape = bool(cfg.train_escape)
     algo = make_algorithm(
         OmegaConf.to_container(cfg.algorithm, resolve=True),
         env=env,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MultiAgentMLP
@@ -25,6 +26,7 @@ from torchrl.modules import MultiAgentMLP
 __all__ = [
     "make_actor",
     "make_critic",
+    "AgentMLP",
     "AnyAgentCountMLP",
     "ExitPriorHead",
     "CentralCriticInput",
@@ -40,7 +42,69 @@ def _check_positive(name: str, value: int) -> None:
         raise ValueError(f"{name}={value!r} is invalid: expected an integer >= 1")
 
 
-class AnyAgentCountMLP(MultiAgentMLP):
+class AgentMLP(MultiAgentMLP):
+    """TorchRL's MultiAgentMLP, with a direct forward when the parameters are shared.
+
+    MultiAgentMLP's shared-parameter forward swaps its parameters into a stateless copy of
+    the network on every call (``to_module``); at the sizes trained here that costs about as
+    much as the layers. This subclass runs the same layers on the same parameters directly
+    (``F.linear``, then each parameter-free layer), so outputs are bit for bit those of
+    MultiAgentMLP and the state dict is the same. Independent parameters
+    (``share_params=False``), ``centralized=True`` and networks with layers other than
+    linear ones and activations use MultiAgentMLP's own forward.
+
+    Example:
+        >>> mlp = AgentMLP(n_agent_inputs=5, n_agent_outputs=1, n_agents=3,
+        ...                centralized=False, share_params=True, num_cells=8, depth=1)
+        >>> x = torch.randn(2, 3, 5)
+        >>> bool((mlp(x) == MultiAgentMLP.forward(mlp, x)).all())
+        True
+    """
+
+    def _direct_layers(self) -> list[tuple[int, bool]] | None:
+        # [(index, is_linear)] of the stateless net when a direct forward reproduces it
+        layers = self.__dict__.get("_direct")
+        if layers is None:
+            net = self._empty_net
+            names = {key for key in self.params.keys(True, True)}
+            linear = {str(i) for i, m in enumerate(net) if isinstance(m, nn.Linear)}
+            ok = (
+                isinstance(net, nn.Sequential)
+                and self.share_params
+                and not self.centralized
+                and self.agent_dim == -2
+                and all(
+                    len(k) == 2 and k[0] in linear and k[1] in ("weight", "bias") for k in names
+                )
+                and all(isinstance(m, nn.Linear) or not m._modules for m in net)
+            )
+            layers = [(i, isinstance(m, nn.Linear)) for i, m in enumerate(net)] if ok else []
+            self.__dict__["_direct"] = layers
+        return layers or None
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        layers = self._direct_layers()
+        if layers is None:
+            return super().forward(*inputs)
+        x = torch.cat(inputs, -1) if len(inputs) > 1 else inputs[0]
+        self._pre_forward_check(x)  # MultiAgentMLP's shape error
+        return self.run_layers(x, layers)
+
+    def run_layers(self, x: torch.Tensor, layers: list[tuple[int, bool]]) -> torch.Tensor:
+        """The stateless net's ``layers`` (from :meth:`_direct_layers`, or a tail of them)
+        applied to ``x`` with the current parameters."""
+        # read at call time: a loss may have swapped other (target) parameters in
+        params, net = self.params, self._empty_net
+        for i, is_linear in layers:
+            if is_linear:
+                key = str(i)
+                x = F.linear(x, params.get((key, "weight")), params.get((key, "bias"), None))
+            else:
+                x = net[i](x)
+        return x
+
+
+class AnyAgentCountMLP(AgentMLP):
     """A shared-parameter, decentralised MultiAgentMLP that takes any number of agents.
 
     With ``share_params=True`` and ``centralized=False`` the network is one per-agent MLP
@@ -165,9 +229,7 @@ def make_actor(
             )
         mlp = AnyAgentCountMLP(**kwargs)
     else:
-        mlp = MultiAgentMLP(
-            n_agents=n_agents, centralized=False, share_params=share_params, **kwargs
-        )
+        mlp = AgentMLP(n_agents=n_agents, centralized=False, share_params=share_params, **kwargs)
     if exit_prior_index is not None:
         if not isinstance(exit_prior_index, int) or not 0 <= exit_prior_index <= obs_dim - 2:
             raise ValueError(
@@ -267,7 +329,7 @@ def make_critic(
     else:
         n_in = obs_dim + 1
         prep, in_keys = LocalCriticInput(), [OBS, ACTION]
-    mlp = MultiAgentMLP(
+    mlp = AgentMLP(
         n_agent_inputs=n_in,
         n_agent_outputs=1,
         n_agents=n_agents,

@@ -24,6 +24,7 @@ algorithm shares one masking and target code path.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -231,6 +232,37 @@ class DDPGLagrangianLoss(LossModule):
             self._cost_estimator = TD0Estimator(gamma=gamma, value_network=None)
         self._forward_value_estimator_keys()
 
+    # ------------------------------------------------------------------ bound networks
+    def _net(self, name: str, which: str = "online") -> TensorDictModule:
+        """The module ``name`` bound to its ``online``, ``target`` or ``frozen`` parameters
+        (frozen: the online ones, detached: the actor loss reads the critics so).
+
+        TorchRL's losses swap each parameter set into one module per call (``to_module``),
+        eight swaps per update here, which cost about as much as the networks' forward
+        passes at the trained sizes. This loss keeps one copy of the module per parameter
+        set instead, bound once to those tensors: the optimisers, the soft update and
+        ``load_state_dict`` write into them in place, so the copies stay current. ``to``,
+        ``cuda`` or ``double`` replace the tensors (``_apply``) and drop the copies.
+        """
+        cache = self.__dict__.setdefault("_bound_nets", {})
+        net = cache.get((name, which))
+        if net is None:
+            module = getattr(self, name)
+            params = getattr(self, f"{name}_params")
+            if which == "online":
+                params.to_module(module)  # the module's own tensors: a no-op unless moved
+                net = module
+            else:
+                net = copy.deepcopy(module)
+                bound = getattr(self, f"target_{name}_params") if which == "target" else None
+                (params.detach() if bound is None else bound).to_module(net)
+            cache[(name, which)] = net
+        return net
+
+    def _apply(self, fn, *args, **kwargs):
+        self.__dict__.pop("_bound_nets", None)
+        return super()._apply(fn, *args, **kwargs)
+
     # ------------------------------------------------------------------ loss terms
     @property
     def lagrangian(self) -> torch.Tensor:
@@ -251,23 +283,18 @@ class DDPGLagrangianLoss(LossModule):
             keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
             if self.use_cost:
                 keys |= set(self.cost_network.in_keys)
-            td = nxt.select(*keys, strict=False).copy()
-            with self.target_actor_network_params.to_module(self.actor_network):
-                td = self.actor_network(td)
-            with self.target_value_network_params.to_module(self.value_network):
-                q_r = self.value_network(td).get(k.state_action_value)
+            td = self._net("actor_network", "target")(nxt.select(*keys, strict=False).copy())
+            q_r = self._net("value_network", "target")(td).get(k.state_action_value)
             y_r = self._value_estimator.value_estimate(tensordict, next_value=q_r)
             y_c = None
             if self.use_cost:
-                with self.target_cost_network_params.to_module(self.cost_network):
-                    q_c = self.cost_network(td).get(k.cost_value)
+                q_c = self._net("cost_network", "target")(td).get(k.cost_value)
                 y_c = self._cost_estimator.value_estimate(tensordict, next_value=q_c)
         return y_r, y_c
 
-    def _critic_loss(self, net, params, key, tensordict, target, mask):
-        td = tensordict.select(*net.in_keys, strict=False).copy()
-        with params.to_module(net):
-            pred = net(td).get(key)
+    def _critic_loss(self, name, key, tensordict, target, mask):
+        net = self._net(name)
+        pred = net(tensordict.select(*net.in_keys, strict=False).copy()).get(key)
         err = distance_loss(pred, target, loss_function=self.loss_function)
         return _masked_mean(err, mask), pred
 
@@ -284,12 +311,7 @@ class DDPGLagrangianLoss(LossModule):
         mask = self._weights(tensordict)
         y_r, y_c = self._targets(tensordict)
         loss_r, pred_r = self._critic_loss(
-            self.value_network,
-            self.value_network_params,
-            k.state_action_value,
-            tensordict,
-            y_r,
-            mask,
+            "value_network", k.state_action_value, tensordict, y_r, mask
         )
         out = {
             "loss_value": loss_r,
@@ -297,9 +319,7 @@ class DDPGLagrangianLoss(LossModule):
             "target_value": _masked_mean(y_r, mask),
         }
         if self.use_cost:
-            loss_c, pred_c = self._critic_loss(
-                self.cost_network, self.cost_network_params, k.cost_value, tensordict, y_c, mask
-            )
+            loss_c, pred_c = self._critic_loss("cost_network", k.cost_value, tensordict, y_c, mask)
             out.update(
                 loss_cost_value=loss_c,
                 pred_cost_value=_masked_mean(pred_c.detach(), mask),
@@ -315,16 +335,12 @@ class DDPGLagrangianLoss(LossModule):
         keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
         if self.use_cost:
             keys |= set(self.cost_network.in_keys)
-        td = tensordict.select(*keys, strict=False).detach().copy()
-        with self.actor_network_params.to_module(self.actor_network):
-            td = self.actor_network(td)
+        td = self._net("actor_network")(tensordict.select(*keys, strict=False).detach().copy())
         # critics are read with detached parameters: the actor loss trains the actor only
-        with self.value_network_params.detach().to_module(self.value_network):
-            q_r = self.value_network(td).get(k.state_action_value)
+        q_r = self._net("value_network", "frozen")(td).get(k.state_action_value)
         if not self.use_cost:
             return {"loss_actor": _masked_mean(-q_r, mask)}
-        with self.cost_network_params.detach().to_module(self.cost_network):
-            q_c = self.cost_network(td).get(k.cost_value)
+        q_c = self._net("cost_network", "frozen")(td).get(k.cost_value)
         lam = self.lagrangian.to(q_r.dtype)
         loss = _masked_mean((-q_r + lam * q_c) / (1.0 + lam), mask)
         return {"loss_actor": loss, "actor_cost_value": _masked_mean(q_c.detach(), mask)}
