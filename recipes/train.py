@@ -110,6 +110,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         total_frames=total_frames, postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),
         workers=int(cfg.collector.workers), backend=str(cfg.collector.backend),
         ray_init=OmegaConf.to_container(cfg.collector.ray_init), seed=int(cfg.seed),
+        sync=bool(cfg.collector.sync),
         start_iteration=ckpt["counters"]["iteration"] if ckpt is not None else 0,
     )  # fmt: skip
     buffer = TensorDictReplayBuffer(

@@ -1,6 +1,6 @@
-"""Multi-process collection (collector.workers, collector.backend): TorchRL's MultiSyncCollector
-and RayCollector behind the same batch shape, weights that reach the workers, and the recipe
-option."""
+"""Multi-process collection (collector.workers, collector.backend, collector.sync): TorchRL's
+MultiSyncCollector, MultiAsyncCollector and RayCollector behind the same batch shape, weights
+that reach the workers, and the recipe option."""
 
 from __future__ import annotations
 
@@ -104,6 +104,33 @@ def test_ray_backend_gives_the_same_batch_and_follows_weight_updates():
         ray.shutdown()
 
 
+def test_async_worker_flies_whole_batches_and_follows_weight_updates():
+    """collector.sync=false: one background worker, batches of all n_envs scenarios; the
+    batch in flight when the weights change may fly the old ones, the one after does not."""
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=3, seed=0)
+    actor = make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8)
+    policy = TensorDictSequential(actor, make_filter("identity"))
+    T = env.config.episode_steps
+    col = make_collector(env=env, policy=policy, frames_per_batch=3 * T, total_frames=4 * 3 * T,
+                         workers=1, seed=0, sync=False)  # fmt: skip
+    try:
+        it = iter(col)
+        first = next(it)
+        assert first.batch_size == (3, T)
+        assert first[keys.ACTION_RAW][first[keys.ACTIVE].squeeze(-1)].abs().max() > 0.01
+        with torch.no_grad():
+            for p in actor.parameters():
+                p.zero_()
+        sync_policy(col)
+        next(it)  # in flight while the weights changed
+        third = next(it)
+        raw = third[keys.ACTION_RAW][third[keys.ACTIVE].squeeze(-1)]
+        assert raw.numel() > 0 and torch.all(raw == 0)
+        assert not torch.equal(first[keys.STATE], third[keys.STATE])  # fresh scenarios
+    finally:
+        col.shutdown()
+
+
 def test_workers_must_divide_the_scenarios():
     with pytest.raises(ValueError, match="collector.workers=3"):
         check_config(_cfg("schedule.n_envs=4", "collector.workers=3"))
@@ -111,10 +138,18 @@ def test_workers_must_divide_the_scenarios():
         check_config(_cfg("collector.workers=0"))
     with pytest.raises(ValueError, match="collector.backend='slurm'"):
         check_config(_cfg("collector.backend=slurm"))
+    # asynchronous workers fly whole batches: any count, local only
+    check_config(_cfg("schedule.n_envs=4", "collector.workers=3", "collector.sync=false"))
+    with pytest.raises(ValueError, match="collector.sync=false is invalid with"):
+        check_config(_cfg("collector.sync=false", "collector.backend=ray"))
+    with pytest.raises(ValueError, match="collector.sync='often'"):
+        check_config(_cfg("collector.sync=often"))
 
 
-def test_recipe_trains_with_two_collecting_workers(tmp_path):
-    res = run(_cfg("algorithm=iddpg", "collector.workers=2"), run_dir=tmp_path)
+@pytest.mark.parametrize("collector", [["collector.workers=2"], ["collector.sync=false"]])
+def test_recipe_trains_with_collecting_workers(tmp_path, collector):
+    res = run(_cfg("algorithm=iddpg", *collector), run_dir=tmp_path)
     rows = read_progress(tmp_path)
     assert res["counters"]["iteration"] == 2 and res["counters"]["updates"] > 0
+    assert res["counters"]["frames"] == 2 * rows[0]["frames"]  # whole batches each time
     assert all(math.isfinite(r["loss_value"]) for r in rows[1:])

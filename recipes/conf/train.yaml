@@ -31,6 +31,9 @@ collector:
   backend: local          # local (this machine) | ray (TorchRL's RayCollector: the workers are
                           # Ray actors, on a local Ray instance or a cluster; the ray extra)
   ray_init: {}            # ray.init keyword arguments, e.g. +collector.ray_init.address=auto
+  sync: true              # false: TorchRL's MultiAsyncCollector, workers in the background each
+                          # flying whole batches while the trainer updates (local only; the
+                          # batches fly one round of updates older weights; not bit-reproducible)
 
 eval:
   every: 20               # iterations between deterministic evaluations (0: only at the end)

@@ -81,8 +81,11 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
 
-    col = {"workers": 1, "backend": "local", "ray_init": {}} | dict(cfg.get("collector") or {})
-    check_collector(workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"])
+    col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True}
+    col |= dict(cfg.get("collector") or {})
+    check_collector(
+        workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"], sync=col["sync"]
+    )
     if not isinstance(col["ray_init"], Mapping):
         raise ValueError(
             f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "

@@ -10,6 +10,14 @@ concatenated along the scenario axis (``cat_results=0``), so the recipe sees the
 weights to the workers (:func:`sync_policy`), which TorchRL's collector does for the
 parameters and buffers of the policy (the exploration noise's annealed sigma included).
 
+``sync=False`` (``collector.sync=false``) uses TorchRL's
+:class:`~torchrl.collectors.MultiAsyncCollector` instead: each of the ``W`` workers (one is
+allowed) flies whole batches of ``n_envs`` scenarios and starts its next batch as soon as it
+has handed one over, so collection overlaps the trainer's updates on a free core. The policy
+a batch flies is then one round of updates older (it starts before the trainer has sent the
+weights of the batch before), and when the new weights reach a worker depends on timing, so
+asynchronous runs do not repeat bit for bit.
+
 ``backend="ray"`` runs the same workers as Ray actors (TorchRL's ``RayCollector``, synchronous),
 on a local Ray instance or on a cluster's nodes (docs/training.md has the commands).
 
@@ -26,7 +34,7 @@ from collections.abc import Callable
 import torch
 from storm_airspace import AirspaceConfig
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 
 from torchrl_maf.envs import StormAirspaceEnv
 
@@ -54,7 +62,7 @@ def _worker_env(config: dict, *, num_envs: int, seed: int) -> StormAirspaceEnv:
     return StormAirspaceEnv(config, num_envs=num_envs, seed=seed)
 
 
-def check_collector(*, workers, backend: str, n_envs: int) -> None:
+def check_collector(*, workers, backend: str, n_envs: int, sync=True) -> None:
     """Raise a one-line ``ValueError`` naming a bad ``collector.*`` setting (the recipe's
     config check and :func:`make_collector` share it)."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -63,6 +71,15 @@ def check_collector(*, workers, backend: str, n_envs: int) -> None:
         raise ValueError(
             f"collector.backend={backend!r} is invalid; allowed: {list(COLLECTOR_BACKENDS)}"
         )
+    if not isinstance(sync, bool):
+        raise ValueError(f"collector.sync={sync!r} is invalid: expected true or false")
+    if not sync:
+        if backend != "local":
+            raise ValueError(
+                f"collector.sync=false is invalid with collector.backend={backend!r}: "
+                "asynchronous collection runs on local worker processes only (backend=local)"
+            )
+        return  # each asynchronous worker flies whole batches of n_envs scenarios
     if n_envs % workers:
         raise ValueError(
             f"collector.workers={workers} is invalid: schedule.n_envs={n_envs} must be a "
@@ -82,6 +99,7 @@ def make_collector(
     ray_init: dict | None = None,
     seed: int = 0,
     start_iteration: int = 0,
+    sync: bool = True,
 ):
     """A collector whose every batch is ``env.num_envs`` fresh scenarios flown for one cap.
 
@@ -104,6 +122,10 @@ def make_collector(
         seed: the run's seed (the workers' scenario seeds derive from it).
         start_iteration: the iteration this collector starts at (a resumed run's workers draw
             other scenarios than the interrupted run's first ones).
+        sync: ``False``: :class:`~torchrl.collectors.MultiAsyncCollector`, ``workers``
+            background processes that each fly whole batches of ``env.num_envs`` scenarios
+            and collect the next batch while the trainer updates (``workers = 1`` allowed;
+            local backend only; runs do not repeat bit for bit).
 
     Example:
         >>> from torchrl_maf.envs import StormAirspaceEnv
@@ -115,7 +137,7 @@ def make_collector(
         >>> col.shutdown()
     """
     n_envs = int(env.num_envs)
-    check_collector(workers=workers, backend=backend, n_envs=n_envs)
+    check_collector(workers=workers, backend=backend, n_envs=n_envs, sync=sync)
     common = dict(
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
@@ -123,18 +145,20 @@ def make_collector(
         postproc=postproc,
         auto_register_policy_transforms=False,
     )
-    if workers == 1 and backend == "local":
+    if workers == 1 and backend == "local" and sync:
         return Collector(env, policy, **common)
     config: AirspaceConfig = env.config
     fns = [
         functools.partial(
             _worker_env,
             config.to_dict(),
-            num_envs=n_envs // workers,
+            num_envs=n_envs // workers if sync else n_envs,
             seed=worker_seed(seed, w, start_iteration),
         )
         for w in range(workers)
     ]
+    if not sync:
+        return MultiAsyncCollector(fns, policy, **common)
     if backend == "local":
         return MultiSyncCollector(fns, policy, cat_results=0, **common)
     try:
