@@ -17,8 +17,14 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from storm_airspace import PRESETS, AirspaceConfig, AirspaceSim, preset_config
-from storm_airspace.scenario import generate_scenario
+from storm_airspace import scenario as scenario_module
+from storm_airspace.scenario import generate_arrays, generate_scenario, stack_scenarios
+from tensordict import TensorDict
+
+from torchrl_maf import keys
+from torchrl_maf.envs import StormAirspaceEnv
 
 FIELDS = (
     "entry",
@@ -174,6 +180,31 @@ def test_simulator_resets_match(name, kernels):
     assert sim_fingerprint(configs()[name], kernels=kernels) == SIMS[name]
 
 
+FALLBACK = ("paper-n8", "stress-n8", "scale-300", "paper-n8-all-conflicts", "stress-n12-dense")
+
+
+@pytest.mark.parametrize("name", FALLBACK)
+def test_the_compiled_fallback_matches(name, monkeypatch):
+    """Where libm's sine or cosine of a storm course is not numpy's, the compiled path
+    redraws the batch with numpy's, scenario by scenario: forced here, for every batch."""
+    monkeypatch.setattr(scenario_module, "_numpy_trig_agrees", lambda *a: False)
+    assert fingerprint(configs()[name], kernels="numba") == SCENARIOS[name]
+    if name in SIMS:
+        assert sim_fingerprint(configs()[name], kernels="numba") == SIMS[name]
+
+
+def test_batches_are_successive_scenarios():
+    """generate_arrays(count) is count calls of generate_scenario, on both paths."""
+    cfg = preset_config("paper-n8")
+    for kernels in KERNELS:
+        a, b = np.random.default_rng(9), np.random.default_rng(9)
+        batch = generate_arrays(cfg, a, 7, kernels=kernels)
+        singles = stack_scenarios([generate_scenario(cfg, b, kernels=kernels) for _ in range(7)])
+        for f in FIELDS:
+            assert batch[f].dtype == singles[f].dtype and batch[f].tobytes() == singles[f].tobytes()
+        assert _state(a) == _state(b)
+
+
 def test_fingerprint_sees_one_ulp():
     """The fingerprint changes when one drawn value moves by one unit in the last place."""
     cfg = preset_config("paper-n8")
@@ -210,3 +241,86 @@ def test_paths_agree_with_a_foreign_bit_generator():
 def test_unknown_kernels_name_raises():
     with pytest.raises(ValueError, match="kernels"):
         generate_scenario(preset_config("paper-n4"), np.random.default_rng(0), kernels="fast")
+
+
+# ---------------------------------------------------------------------------- the TorchRL side
+def _public_output(env, reward=None, cost=None, envs=None):
+    """StormAirspaceEnv._output as it was at commit 250925e (TensorDict's public constructor,
+    every array through np.ascontiguousarray): the lean one must build the same thing."""
+    sim = env.sim
+    E, N = env.num_envs, sim.N
+    if envs is None or envs.all():
+        o = sim.observe()
+    else:
+        rows = np.flatnonzero(envs)
+        o = {}
+        for k, v in sim.observe(envs=rows).items():
+            o[k] = np.zeros((E,) + v.shape[1:], v.dtype)
+            o[k][rows] = v
+    t = lambda x: torch.from_numpy(np.ascontiguousarray(x))  # noqa: E731
+    oc = sim.outcome.copy()
+    a_done, a_trunc = oc != 0, oc == 5
+    cost = np.zeros((E, N), np.float32) if cost is None else cost
+    agents = {
+        "observation": t(o["observation"]),
+        "action_mask": t(o["action_mask"]),
+        "active": t(o["active"][..., None]),
+        "cost": t(cost.astype(np.float32)[..., None]),
+        "outcome": t(oc[..., None]),
+        "done": t(a_done[..., None]),
+        "terminated": t((a_done & ~a_trunc)[..., None]),
+        "truncated": t(a_trunc[..., None]),
+    }
+    if reward is not None:
+        agents["reward"] = t(reward.astype(np.float32)[..., None])
+    done = a_done.all(-1)
+    trunc = done & (sim.t >= sim.cfg.episode_steps)
+    return TensorDict(
+        {
+            keys.GROUP: TensorDict(agents, batch_size=(E, N), device=env.device),
+            keys.STATE: t(o["state"]),
+            keys.DONE: t(done[:, None]),
+            keys.TERMINATED: t((done & ~trunc)[:, None]),
+            keys.TRUNCATED: t(trunc[:, None]),
+        },
+        batch_size=(E,),
+        device=env.device,
+    )
+
+
+def _assert_same_td(a, b):
+    assert a.batch_size == b.batch_size and a.device == b.device
+    assert list(a.keys(True, True)) == list(b.keys(True, True))
+    for k in a.keys(True, True):
+        x, y = a.get(k), b.get(k)
+        assert x.dtype == y.dtype and x.shape == y.shape, k
+        assert torch.equal(x, y), k
+    assert a.get("agents").batch_size == b.get("agents").batch_size
+
+
+def test_env_outputs_are_the_public_constructions_and_own_their_memory():
+    """Steps and partial resets: the lean TensorDicts hold what the public constructor
+    built, and no tensor shares memory with an array of the simulator (which it updates
+    in place while TorchRL keeps references to past outputs)."""
+    env = StormAirspaceEnv(preset="paper-n8", num_envs=12, seed=4)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    kept = []
+    for step in range(120):
+        a = torch.rand(env.action_spec["agents", "action"].shape, generator=gen) * 2 - 1
+        reward, cost = env.sim.step(a[..., 0].double().numpy())
+        out = env._output(reward, cost)
+        _assert_same_td(out, _public_output(env, reward, cost))
+        mask = env.sim.done.copy()
+        if step % 7 == 0:
+            mask[step % 12] = True
+        if mask.any():
+            env.sim.reset(mask)
+            _assert_same_td(env._output(envs=mask), _public_output(env, envs=mask))
+        arrays = [v for v in vars(env.sim).values() if isinstance(v, np.ndarray)]
+        for k, v in out.items(True, True):
+            assert not any(np.shares_memory(v.numpy(), x) for x in arrays), k
+        kept.append((out, out.clone()))
+    for out, copy in kept:  # later steps and resets left every past output as it was
+        _assert_same_td(out, copy)
+    del td

@@ -1,11 +1,14 @@
-"""Compiled (numba) kernels of scenario generation: the deterministic checks between draws.
+"""Compiled (numba) kernels of scenario generation, bit for bit the numpy reference's.
 
-:func:`storm_airspace.scenario.generate_scenario` draws its random numbers in Python, in the
-order the reference code draws them, and hands the checks on what it drew (route candidates,
-crossings, entry spacing, storms clear of entries and exits) to these kernels. Each kernel
-repeats the reference's floating-point operations one by one (no fused multiply-adds, the
-same libm ``hypot``), so the decisions and the kept values are the reference's bit for bit;
-tests/test_scenario_generation.py checks it against stored fingerprints of the reference.
+:func:`batch` draws scenarios one after the other from the numpy Generator itself: numba's
+Generator methods are numpy's algorithms on the same bit generator, so the draws, their
+order and the generator's final state are the reference's. Each kernel repeats the
+reference's floating-point operations one by one (no fused multiply-adds, the same libm
+``hypot``), so every decision and every kept value is the reference's. The one exception,
+the sines and cosines of the storm courses (libm's here, numpy's in the reference), is
+checked by the caller (:func:`storm_airspace.scenario._generate_compiled`), which redraws
+with numpy's where one differs. tests/test_scenario_generation.py checks the whole against
+stored fingerprints of the reference.
 
 Compiled on first use and cached next to this file, like :mod:`._kernels`.
 """
@@ -18,7 +21,7 @@ import numpy as np
 
 from ._kernels import _njit
 
-__all__ = ["plan", "crossings", "stress_spacing", "space_entries", "storm_clear"]
+__all__ = ["batch", "plan", "crossings", "stress_spacing", "space_entries", "storm_clear"]
 
 
 @_njit
@@ -276,51 +279,87 @@ def storm_clear(c0, v, t_entry, t_exit, entry, exit_, hours_per_step, clear):
     return True
 
 
-#: uniforms one storm try may use: speed, course, on-route draw, then the fraction along the
-#: route (on-route) or two box coordinates
-STORM_TRY_DRAWS = 5
-
-
 @_njit
-def storm_tracks(u, sin_c, cos_c, f, targets, entry, exit_, length, t_entry, t_exit, clear):
-    """The reference's storm loop on a block of uniforms ``u`` (the tries draw nothing
-    else): per try a speed, a course (``sin_c``, ``cos_c``: numpy's sine and cosine of
-    ``2 pi u``, precomputed for every uniform of the block), the on-route draw, then the
-    fraction along the route or two box coordinates; kept when :func:`storm_clear`.
+def batch(rng, k, n, n_s, f, g, conflict_fraction, time_budget):
+    """``k`` scenarios drawn one after the other from ``rng``, as ``k`` calls of the
+    reference: :func:`plan`, then the storm tracks (per try a speed, a course, the on-route
+    draw, then the fraction along the route or the two box coordinates; kept when
+    :func:`storm_clear`).
 
-    ``f``: (speed low, speed high, on-route fraction, step, hours per step, w, h).
-    Returns (uniforms used, or -1 when ``u`` ran out first; centres [S, 2]; velocities).
+    The courses' sines and cosines are libm's here, where the reference takes numpy's: every
+    course used is returned with them, for the caller to check against numpy (and to redo
+    the batch the reference's way where one differs). ``f`` as :func:`plan`'s; ``g``:
+    (speed low, speed high, on-route fraction, storm buffer, separation, hours per step).
+
+    Returns (the first scenario without routes or -1, entry [k, n, 2], exit, entry steps
+    [k, n], storm centres [k, n_s, 2], velocities, semi-major [k, n_s], semi-minor, angles,
+    courses, their sines and cosines [number of storm tries], that number).
     """
-    n_s = clear.shape[0]
-    n = entry.shape[0]
-    s_lo, s_hi, on_route, step, hps, w, h = f[0], f[1], f[2], f[3], f[4], f[5], f[6]
-    centers = np.empty((n_s, 2))
-    vel = np.empty((n_s, 2))
+    entry = np.empty((k, n, 2))
+    exit_ = np.empty((k, n, 2))
+    steps = np.empty((k, n), np.int64)
+    centers = np.empty((k, n_s, 2))
+    vel = np.empty((k, n_s, 2))
+    semi_a = np.empty((k, n_s))
+    semi_b = np.empty((k, n_s))
+    angle = np.empty((k, n_s))
+    courses = np.empty(k * n_s * 50)
+    sines = np.empty(k * n_s * 50)
+    cosines = np.empty(k * n_s * 50)
+    m = 0
+    step = f[4]
+    s_lo, s_hi, on_route, buffer, sep, hps = g[0], g[1], g[2], g[3], g[4], g[5]
+    w, h = f[0], f[1]
     c0 = np.empty(2)
     v = np.empty(2)
-    p = 0
-    for k in range(n_s):
-        for _ in range(50):
-            if p + STORM_TRY_DRAWS > u.shape[0]:
-                return -1, centers, vel
-            # rng.uniform(lo, hi) is lo + (hi - lo) * u
-            speed = s_lo + (s_hi - s_lo) * u[p]
-            v[0] = speed * sin_c[p + 1]
-            v[1] = speed * cos_c[p + 1]
-            if u[p + 2] < on_route:
-                a = targets[k % n]
-                fr = 0.35 + (0.65 - 0.35) * u[p + 3]
-                t_meet = t_entry[a] + fr * length[a] / step
-                for d in range(2):
-                    meet = entry[a, d] + fr * (exit_[a, d] - entry[a, d])
-                    c0[d] = meet - v[d] * t_meet * hps
-                p += 4
-            else:
-                c0[0] = w * u[p + 3]
-                c0[1] = h * u[p + 4]
-                p += 5
-            if storm_clear(c0, v, t_entry, t_exit, entry, exit_, hps, clear[k]):
-                break
-        centers[k, 0], centers[k, 1] = c0[0], c0[1]
-        vel[k, 0], vel[k, 1] = v[0], v[1]
-    return p, centers, vel
+    for e in range(k):
+        failed, en, ex, length, t_entry, sa, sb, ang, targets = plan(
+            rng, n, n_s, f, conflict_fraction, time_budget
+        )
+        if failed >= 0:
+            return (
+                e,
+                entry,
+                exit_,
+                steps,
+                centers,
+                vel,
+                semi_a,
+                semi_b,
+                angle,
+                courses,
+                sines,
+                cosines,
+                m,
+            )
+        t_exit = t_entry + length / step
+        for s in range(n_s):
+            clear = sa[s] + buffer + sep  # the reference's order of additions
+            for _ in range(50):
+                speed = rng.uniform(s_lo, s_hi)
+                course = rng.uniform(0, 2 * np.pi)
+                sn, cs = math.sin(course), math.cos(course)
+                courses[m], sines[m], cosines[m] = course, sn, cs
+                m += 1
+                v[0], v[1] = speed * sn, speed * cs
+                if rng.random() < on_route:
+                    a = targets[s % n]
+                    fr = rng.uniform(0.35, 0.65)
+                    t_meet = t_entry[a] + fr * length[a] / step
+                    for d in range(2):
+                        meet = en[a, d] + fr * (ex[a, d] - en[a, d])
+                        c0[d] = meet - v[d] * t_meet * hps
+                else:  # rng.uniform([0, 0], [w, h])
+                    c0[0] = rng.uniform(0.0, w)
+                    c0[1] = rng.uniform(0.0, h)
+                if storm_clear(c0, v, t_entry, t_exit, en, ex, hps, clear):
+                    break
+            centers[e, s, 0], centers[e, s, 1] = c0[0], c0[1]
+            vel[e, s, 0], vel[e, s, 1] = v[0], v[1]
+        entry[e] = en
+        exit_[e] = ex
+        steps[e] = t_entry
+        semi_a[e] = sa
+        semi_b[e] = sb
+        angle[e] = ang
+    return -1, entry, exit_, steps, centers, vel, semi_a, semi_b, angle, courses, sines, cosines, m

@@ -472,14 +472,43 @@ def generate_scenario(
     ``kernels`` picks the implementation the way the simulator picks its kernels
     (``"numba"``, ``"numpy"``, ``"auto"``; None reads ``STORM_AIRSPACE_KERNELS``): the numpy
     reference (:func:`_generate_reference`) or compiled kernels (:mod:`._scenario_kernels`),
-    about ten times faster. Both draw the same random numbers in the same order, give the
+    ten to thirty times faster. Both draw the same random numbers in the same order, give the
     same scenario bit for bit and leave ``rng`` in the same state
     (tests/test_scenario_generation.py holds fingerprints of the reference's scenarios).
     """
+    arrays = generate_arrays(cfg, rng, 1, kernels=kernels)
+    w, h = cfg.size_nm
+    return Scenario(size_nm=(float(w), float(h)), **{k: v[0] for k, v in arrays.items()})
+
+
+#: the per-scenario arrays of a Scenario, the fields of :func:`generate_arrays`' result
+ARRAY_FIELDS = (
+    "entry",
+    "exit",
+    "entry_step",
+    "storm_center",
+    "storm_velocity_kt",
+    "storm_semi_major_nm",
+    "storm_semi_minor_nm",
+    "storm_angle_deg",
+)
+
+
+def stack_scenarios(scenarios: list[Scenario]) -> dict[str, np.ndarray]:
+    """The arrays of ``scenarios`` stacked along a new first axis (they share a config)."""
+    return {f: np.stack([getattr(sc, f) for sc in scenarios]) for f in ARRAY_FIELDS}
+
+
+def generate_arrays(
+    cfg: AirspaceConfig, rng: np.random.Generator, count: int, *, kernels: str | None = None
+) -> dict[str, np.ndarray]:
+    """``count`` scenarios of ``cfg`` drawn one after the other, as ``count`` calls of
+    :func:`generate_scenario`, as arrays [count, ...] named like the Scenario fields
+    (:data:`ARRAY_FIELDS`); the compiled path draws them in one kernel call."""
     nb = _compiled(kernels)
     if nb is None or type(rng.bit_generator) not in _RESTORABLE:
-        return _generate_reference(cfg, rng)
-    return _generate_compiled(cfg, rng, nb)
+        return stack_scenarios([_generate_reference(cfg, rng) for _ in range(count)])
+    return _generate_compiled(cfg, rng, count, nb)
 
 
 #: bit generators whose ``state`` restores them exactly (numpy's own), which the compiled
@@ -493,50 +522,94 @@ _RESTORABLE = (
 )
 
 
-def _generate_compiled(cfg: AirspaceConfig, rng: np.random.Generator, nb) -> Scenario:
-    """:func:`_generate_reference` with its loops compiled: everything before the storm
-    tracks in one kernel that draws from ``rng`` itself (numba's Generator methods are
-    numpy's algorithms on the same bit generator), then the storm tracks by a kernel on a
-    block of uniforms drawn ahead (their headings go through numpy's sin and cos)."""
+def _kernel_args(cfg: AirspaceConfig) -> tuple:
     w, h = cfg.size_nm
-    n, n_s = cfg.n_aircraft, cfg.n_storms
     big = max(w, h)
     lo, hi = cfg.route_length_frac[0] * big, cfg.route_length_frac[1] * big
-    step = cfg.step_nm
     f = np.array(
-        [w, h, lo, hi, step, cfg.entry_spread_steps, cfg.episode_steps, cfg.exit_radius_nm,
-         cfg.separation_nm, *cfg.storm_semi_major_nm, *cfg.storm_axis_ratio],
+        [w, h, lo, hi, cfg.step_nm, cfg.entry_spread_steps, cfg.episode_steps,
+         cfg.exit_radius_nm, cfg.separation_nm, *cfg.storm_semi_major_nm, *cfg.storm_axis_ratio],
         np.float64,
     )  # fmt: skip
     budget = np.nan if cfg.time_budget is None else float(cfg.time_budget)
-    failed, entry, exit_, length, t_entry, sa, sb, ang, targets = nb.plan(
-        rng, n, n_s, f, float(cfg.conflict_fraction), budget
-    )
-    if failed >= 0:  # pragma: no cover - only for extreme configs
-        raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
-    t_exit = t_entry + length / step
-    # the storm tries draw only uniforms: a block is drawn ahead, the kernel walks it try by
-    # try, and the generator is set back and advanced by exactly the uniforms used
-    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
+    return f, float(cfg.conflict_fraction), budget
+
+
+def _generate_compiled(
+    cfg: AirspaceConfig, rng: np.random.Generator, count: int, nb
+) -> dict[str, np.ndarray]:
+    """:func:`_generate_reference` ``count`` times, compiled: one kernel call draws every
+    scenario from ``rng`` itself (numba's Generator methods are numpy's algorithms on the
+    same bit generator). The kernel takes the courses' sines and cosines from libm, the
+    reference from numpy: each one used is checked against numpy's, and where one differs
+    (or a route cannot be drawn) the batch is redrawn from the same state, scenario by
+    scenario, with numpy's (:func:`_generate_planned`)."""
+    w, h = cfg.size_nm
+    n, n_s = cfg.n_aircraft, cfg.n_storms
+    f, conflicts, budget = _kernel_args(cfg)
     g = np.array(
-        [*cfg.storm_speed_kt, cfg.storm_on_route_fraction, step, cfg.dt_s / 3600.0, w, h],
+        [*cfg.storm_speed_kt, cfg.storm_on_route_fraction, cfg.storm_buffer_nm,
+         cfg.separation_nm, cfg.dt_s / 3600.0],
         np.float64,
-    )
+    )  # fmt: skip
     bg = rng.bit_generator
     state = bg.state
-    size = nb.STORM_TRY_DRAWS * (3 * n_s + 8)
-    while True:
-        u = rng.random(size)
-        course = (2 * np.pi) * u  # rng.uniform(0, 2 * np.pi), with numpy's sin and cos
-        used, centers, vel = nb.storm_tracks(
-            u, np.sin(course), np.cos(course), g, targets, entry, exit_, length, t_entry,
-            t_exit, clear,
-        )  # fmt: skip
-        bg.state = state
-        if used >= 0:
-            break
-        size *= 4
-    rng.random(used)
+    failed, *arrays, courses, sines, cosines, m = nb.batch(
+        rng, count, n, n_s, f, g, conflicts, budget
+    )
+    if failed < 0 and _numpy_trig_agrees(courses[:m], sines[:m], cosines[:m]):
+        return dict(zip(ARRAY_FIELDS, arrays, strict=True))
+    bg.state = state
+    return stack_scenarios([_generate_planned(cfg, rng, nb) for _ in range(count)])
+
+
+def _numpy_trig_agrees(courses: np.ndarray, sines: np.ndarray, cosines: np.ndarray) -> bool:
+    """Whether numpy's sine and cosine of every course (a float, as the reference calls
+    them) are bit for bit these."""
+    cl = courses.tolist()
+    ns = np.array([np.sin(c) for c in cl], np.float64)
+    nc = np.array([np.cos(c) for c in cl], np.float64)
+    return bool(
+        np.array_equal(ns.view(np.int64), sines.view(np.int64))
+        and np.array_equal(nc.view(np.int64), cosines.view(np.int64))
+    )
+
+
+def _generate_planned(cfg: AirspaceConfig, rng: np.random.Generator, nb) -> Scenario:
+    """One scenario: the compiled :func:`._scenario_kernels.plan` (everything before the
+    storm tracks), then the reference's storm loop with numpy's sine and cosine."""
+    w, h = cfg.size_nm
+    n, n_s = cfg.n_aircraft, cfg.n_storms
+    step = cfg.step_nm
+    f, conflicts, budget = _kernel_args(cfg)
+    failed, entry, exit_, length, t_entry, sa, sb, ang, targets = nb.plan(
+        rng, n, n_s, f, conflicts, budget
+    )
+    if failed >= 0:
+        lo, hi = f[2], f[3]
+        raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
+    t_exit = t_entry + length / step
+    centers = np.empty((n_s, 2))
+    vel = np.empty((n_s, 2))
+    hours_per_step = cfg.dt_s / 3600.0
+    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
+    for k in range(n_s):
+        for _tries in range(50):
+            speed = rng.uniform(*cfg.storm_speed_kt)
+            course = rng.uniform(0, 2 * np.pi)
+            v = speed * np.array([np.sin(course), np.cos(course)])
+            if rng.random() < cfg.storm_on_route_fraction:
+                a_i = targets[k % n]
+                f_ = rng.uniform(0.35, 0.65)
+                meet = entry[a_i] + f_ * (exit_[a_i] - entry[a_i])
+                t_meet = t_entry[a_i] + f_ * length[a_i] / step
+                c0 = meet - v * t_meet * hours_per_step
+            else:
+                c0 = rng.uniform([0, 0], [w, h])
+            # entries and exits clear of this storm at the time they are used
+            if nb.storm_clear(c0, v, t_entry, t_exit, entry, exit_, hours_per_step, clear[k]):
+                break
+        centers[k], vel[k] = c0, v
     return Scenario(
         size_nm=(float(w), float(h)),
         entry=entry,

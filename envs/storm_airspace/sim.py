@@ -25,7 +25,12 @@ from .geometry import (
     ray_box,
 )
 from .outcomes import Outcome
-from .scenario import Scenario, generate_scenario
+from .scenario import (  # generate_scenario: kept importable from here
+    Scenario,
+    generate_arrays,
+    generate_scenario,  # noqa: F401
+    stack_scenarios,
+)
 
 __all__ = [
     "AirspaceSim",
@@ -334,14 +339,12 @@ class AirspaceSim:
         # handed out as zero-copy views (torch.from_numpy) and must keep their values
         for name in ("outcome", "active", "first_violation", "t"):
             setattr(self, name, getattr(self, name).copy())
-        if self.scenario is not None:
-            scenarios = [self.scenario] * idx.size
-        else:  # drawn in env order, by the implementation of the simulator's kernels
-            scenarios = [generate_scenario(self.cfg, self.rng, kernels=self.kernels) for _ in idx]
-        if idx.size == 1:
-            self._load(idx[0], scenarios[0])
-        elif idx.size:
-            self._load_many(idx, scenarios)
+        if idx.size and self.scenario is not None:
+            self._load_arrays(idx, stack_scenarios([self.scenario] * idx.size))
+        elif idx.size:  # drawn in env order, by the implementation of the simulator's kernels
+            self._load_arrays(
+                idx, generate_arrays(self.cfg, self.rng, idx.size, kernels=self.kernels)
+            )
         self.t[idx] = 0
         self._enter(idx)
         if self.S and idx.size:
@@ -353,35 +356,18 @@ class AirspaceSim:
                 self.storm_dist[idx] = self._subset(idx)._storm_dist()
 
     def _load(self, e: int, sc: Scenario) -> None:
-        self.entry[e] = sc.entry
-        self.exit[e] = sc.exit
-        self.entry_step[e] = sc.entry_step
-        self.pos[e] = sc.entry
-        d = sc.exit - sc.entry
-        self.hdg[e] = np.arctan2(d[:, 0], d[:, 1])
-        self.outcome[e] = Outcome.FLYING
-        self.active[e] = False
-        self.first_violation[e] = Outcome.FLYING
-        self.flown_nm[e] = 0.0
-        self.heading_changes[e] = 0
-        self.s_c0[e] = sc.storm_center
-        self.s_v[e] = sc.storm_velocity_kt * self.cfg.dt_s / 3600.0
-        self.s_a[e] = sc.storm_semi_major_nm
-        # paper Eq. 4 tests the disc of the major-axis radius: a circle cell everywhere
-        circle = self.cfg.storm_test == "circle"
-        self.s_b[e] = sc.storm_semi_major_nm if circle else sc.storm_semi_minor_nm
-        self.s_ang[e] = np.deg2rad(sc.storm_angle_deg)
+        """Load scenario ``sc`` into env ``e``."""
+        self._load_arrays(np.array([e]), stack_scenarios([sc]))
 
-    def _load_many(self, idx: np.ndarray, scenarios: list[Scenario]) -> None:
-        """:meth:`_load` of ``scenarios[k]`` into env ``idx[k]`` for every k, as one
-        assignment per array (the same values: elementwise the same operations)."""
-        entry = np.stack([sc.entry for sc in scenarios])
-        exit_ = np.stack([sc.exit for sc in scenarios])
-        self.entry[idx] = entry
-        self.exit[idx] = exit_
-        self.entry_step[idx] = np.stack([sc.entry_step for sc in scenarios])
-        self.pos[idx] = entry
-        d = exit_ - entry
+    def _load_arrays(self, idx: np.ndarray, sc: dict[str, np.ndarray]) -> None:
+        """:meth:`_load` of scenario ``k`` of ``sc`` (:func:`.scenario.generate_arrays`'
+        arrays [count, ...]) into env ``idx[k]`` for every k, one assignment per array
+        (elementwise the same operations, so the same values)."""
+        self.entry[idx] = sc["entry"]
+        self.exit[idx] = sc["exit"]
+        self.entry_step[idx] = sc["entry_step"]
+        self.pos[idx] = sc["entry"]
+        d = sc["exit"] - sc["entry"]
         self.hdg[idx] = np.arctan2(d[..., 0], d[..., 1])
         self.outcome[idx] = Outcome.FLYING
         self.active[idx] = False
@@ -390,16 +376,13 @@ class AirspaceSim:
         self.heading_changes[idx] = 0
         if not self.S:
             return
-        self.s_c0[idx] = np.stack([sc.storm_center for sc in scenarios])
-        self.s_v[idx] = (
-            np.stack([sc.storm_velocity_kt for sc in scenarios]) * self.cfg.dt_s / 3600.0
-        )
-        sa = np.stack([sc.storm_semi_major_nm for sc in scenarios])
-        self.s_a[idx] = sa
+        self.s_c0[idx] = sc["storm_center"]
+        self.s_v[idx] = sc["storm_velocity_kt"] * self.cfg.dt_s / 3600.0
+        self.s_a[idx] = sc["storm_semi_major_nm"]
         # paper Eq. 4 tests the disc of the major-axis radius: a circle cell everywhere
         circle = self.cfg.storm_test == "circle"
-        self.s_b[idx] = sa if circle else np.stack([sc.storm_semi_minor_nm for sc in scenarios])
-        self.s_ang[idx] = np.deg2rad(np.stack([sc.storm_angle_deg for sc in scenarios]))
+        self.s_b[idx] = sc["storm_semi_major_nm" if circle else "storm_semi_minor_nm"]
+        self.s_ang[idx] = np.deg2rad(sc["storm_angle_deg"])
 
     def _enter(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Activate aircraft whose entry step is now; returns the [E, N] newly entered."""
