@@ -7,7 +7,9 @@ LazyTensorStorage buffer):
 
 * collection: env frames per second (one frame = one scenario step, all aircraft);
 * updates: gradient steps per second at the schedule's batch size;
-* the resulting wall-clock of one iteration and of the whole default schedule.
+* one iteration (a batch and the schedule's updates): measured, and estimated from the two
+  rates above; with ``--async`` (``collector.sync=false``) the batch is collected in a
+  background process while the trainer updates, so only the measured time counts.
 
 Quote medians: on a shared machine single repeats are noisy.
 """
@@ -60,14 +62,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="paper-n8")
     p.add_argument("--n-envs", type=int, default=None, help="default: the CPU schedule's")
     p.add_argument("--batch-size", type=int, default=None, help="default: the CPU schedule's")
-    p.add_argument("--updates", type=int, default=20, help="updates per timed repeat")
+    p.add_argument(
+        "--updates", type=int, default=None, help="updates per timed repeat (the schedule's)"
+    )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument(
         "--workers", type=int, default=1, help="collecting processes (MultiSyncCollector if > 1)"
     )
+    p.add_argument(
+        "--async",
+        dest="asynchronous",
+        action="store_true",
+        help="collector.sync=false: MultiAsyncCollector workers collect during the updates",
+    )
     args = p.parse_args(argv)
-    if args.repeats < 1 or args.updates < 1:
+    if args.repeats < 1 or (args.updates is not None and args.updates < 1):
         p.error(f"--repeats={args.repeats} and --updates={args.updates} must be >= 1")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -76,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as err:  # noqa: BLE001 - hydra's composition errors, as one line
         p.error(f"--algorithm={args.algorithm!r}: {str(err).splitlines()[0]}")
     sched = cfg.schedule
+    updates = args.updates or int(sched.updates_per_batch)
     n_envs = args.n_envs or sched.n_envs
     batch = args.batch_size or sched.batch_size
     env = StormAirspaceEnv(preset=args.preset, num_envs=n_envs, seed=0)
@@ -99,11 +110,12 @@ def main(argv: list[str] | None = None) -> int:
         frames_per_batch=frames,
         total_frames=-1,
         workers=args.workers,
+        sync=not args.asynchronous,
     )
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=batch)
     keep = list(algo.loss.in_keys)
 
-    fps, ups = [], []
+    fps, ups, walls = [], [], []
     it = iter(collector)
     for r in range(args.repeats + 1):  # the first repeat warms up and is not counted
         t0 = time.perf_counter()
@@ -113,26 +125,32 @@ def main(argv: list[str] | None = None) -> int:
         flat = flat[flat.get(("agents", "active")).squeeze(-1).any(-1)]
         buffer.extend(flat.select(*keep, strict=False))
         t2 = time.perf_counter()
-        for _ in range(args.updates):
+        for _ in range(updates):
             algo.update(buffer.sample())
         sync_policy(collector)  # as the recipe does (a no-op in one process)
         t3 = time.perf_counter()
         if r:
             fps.append(data.numel() / (t1 - t0))
-            ups.append(args.updates / (t3 - t2))
+            ups.append(updates / (t3 - t2))
+            walls.append(t3 - t0)
     collector.shutdown()
-    f, u = statistics.median(fps), statistics.median(ups)
-    t_iter = frames / f + sched.updates_per_batch / u
+    f, u, wall = statistics.median(fps), statistics.median(ups), statistics.median(walls)
+    t_iter = frames / f + sched.updates_per_batch / u  # serial collection, then updates
+    mode = "asynchronous" if args.asynchronous else "synchronous"
     print(
         f"bench train: {args.algorithm} on {args.preset}, {n_envs} scenarios x {steps} steps "
-        f"per batch, batch {batch}, {args.threads} thread(s), {args.workers} collecting "
+        f"per batch, batch {batch}, {args.threads} thread(s), {args.workers} {mode} collecting "
         f"process(es), median of {args.repeats}"
     )
-    print(f"  collection: {f:8.0f} env frames/s  ({f * env.n_agents:.0f} aircraft-steps/s)")
+    wait = "waiting for a batch" if args.asynchronous else "collection"
+    print(f"  {wait}: {f:8.0f} env frames/s  ({f * env.n_agents:.0f} aircraft-steps/s)")
     print(f"  updates:    {u:8.2f} updates/s   ({u * batch:.0f} transitions/s)")
+    print(f"  one iteration ({frames} frames + {updates} updates): {wall:.2f} s measured")
+    # the whole schedule: measured iterations when they are the schedule's, else the rates
+    full = wall if updates == sched.updates_per_batch else t_iter
+    how = "measured" if updates == sched.updates_per_batch else "from the rates"
     print(
-        f"  one iteration ({frames} frames + {sched.updates_per_batch} updates): {t_iter:.1f} s;"
-        f" the CPU schedule ({sched.iterations} iterations): {t_iter * sched.iterations / 60:.1f}"
-        " min"
+        f"  the CPU schedule ({sched.iterations} iterations of {frames} frames + "
+        f"{sched.updates_per_batch} updates): {full * sched.iterations / 60:.1f} min ({how})"
     )
     return 0
