@@ -21,6 +21,7 @@ import torch
 from storm_airspace import PRESETS, AirspaceConfig, AirspaceSim, preset_config
 from storm_airspace import scenario as scenario_module
 from storm_airspace.scenario import generate_arrays, generate_scenario, stack_scenarios
+from storm_airspace.sim import KERNELS_ENV
 from tensordict import TensorDict
 
 from torchrl_maf import keys
@@ -238,9 +239,16 @@ def test_paths_agree_with_a_foreign_bit_generator():
     assert sa == sb
 
 
-def test_unknown_kernels_name_raises():
+def test_unknown_kernels_name_raises(monkeypatch):
     with pytest.raises(ValueError, match="kernels"):
         generate_scenario(preset_config("paper-n4"), np.random.default_rng(0), kernels="fast")
+    # the simulator's variable, read the simulator's way
+    assert scenario_module._KERNELS_ENV == KERNELS_ENV
+    monkeypatch.setenv(KERNELS_ENV, "Fast")
+    with pytest.raises(ValueError, match=KERNELS_ENV):
+        generate_scenario(preset_config("paper-n4"), np.random.default_rng(0))
+    monkeypatch.setenv(KERNELS_ENV, " NumPy ")
+    assert scenario_module._compiled(None) is None
 
 
 # ---------------------------------------------------------------------------- the TorchRL side

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,14 @@ import numpy as np
 
 from .config import MAX_EPISODE_STEPS, MAX_SIZE_NM, MAX_SPEED_KT, AirspaceConfig
 
-__all__ = ["Scenario", "as_scenario", "load_scenario", "generate_scenario"]
+__all__ = [
+    "Scenario",
+    "as_scenario",
+    "load_scenario",
+    "generate_scenario",
+    "generate_arrays",
+    "stack_scenarios",
+]
 
 
 #: largest magnitude of a storm centre coordinate (NM): ten times the largest box
@@ -435,21 +443,32 @@ def _space_entries(entry, t_entry, latest, gap: int, near_nm: float) -> np.ndarr
 
 
 def _compiled(kernels: str | None):
-    """The scenario kernels module where ``kernels`` resolves to numba (the simulator's rule,
-    :func:`storm_airspace.sim.resolve_kernels`), else None (the numpy reference)."""
-    if kernels == "numpy":
+    """The scenario kernels module where ``kernels`` resolves to numba, else None (the
+    numpy reference). The simulator's rule (:func:`storm_airspace.sim.resolve_kernels`,
+    restated here because the simulator imports this module): ``"numba"``, ``"numpy"`` or
+    ``"auto"`` (numba if it imports); None reads ``STORM_AIRSPACE_KERNELS`` (unset or
+    empty: ``"auto"``)."""
+    if kernels == "numba" and _KERNELS[0] is not None:  # the simulator's resolved choice
+        return _KERNELS[0]
+    src = "kernels" if kernels is not None else _KERNELS_ENV
+    name = (kernels if kernels is not None else os.environ.get(_KERNELS_ENV, "")).strip().lower()
+    name = name or "auto"
+    if name not in ("numpy", "numba", "auto"):
+        raise ValueError(f"{src}={name!r} is invalid: expected one of numba, numpy, auto")
+    if name == "numpy":
         return None
-    if kernels != "numba" or _KERNELS[0] is None:  # resolved once numba is known to work
-        from .sim import resolve_kernels
-
-        if resolve_kernels(kernels) != "numba":
-            return None
+    try:
         from . import _scenario_kernels
+    except ImportError as err:
+        if name == "numba":
+            raise ImportError(f"{src}=numba but numba does not import: {err}") from err
+        return None
+    _KERNELS[0] = _scenario_kernels
+    return _scenario_kernels
 
-        _KERNELS[0] = _scenario_kernels
-    return _KERNELS[0]
 
-
+#: the environment variable of the simulator's choice (``storm_airspace.sim.KERNELS_ENV``)
+_KERNELS_ENV = "STORM_AIRSPACE_KERNELS"
 #: the compiled scenario kernels module once imported
 _KERNELS: list = [None]
 
