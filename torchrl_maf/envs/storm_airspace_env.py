@@ -28,6 +28,20 @@ __all__ = ["StormAirspaceEnv", "make_config"]
 GROUP = keys.GROUP
 
 
+#: outcome codes as plain ints (an enum member's lookup costs more than the comparison)
+_FLYING, _TIMEOUT = int(Outcome.FLYING), int(Outcome.TIMEOUT)
+#: TensorDict's constructor without its per-entry checks (tensordict's own internal fast
+#: path), where this tensordict version has it
+_NEW_UNSAFE = getattr(TensorDict, "_new_unsafe", None)
+
+
+def _tensordict(source: dict, batch_size: torch.Size, device: torch.device) -> TensorDict:
+    """A TensorDict of ``source`` (tensors of the right shapes and device, or TensorDicts)."""
+    if _NEW_UNSAFE is not None:
+        return _NEW_UNSAFE(source, batch_size=batch_size, device=device)
+    return TensorDict(source, batch_size=batch_size, device=device)
+
+
 def make_config(
     config: AirspaceConfig | dict | None = None, *, preset: str | None = None, **overrides: Any
 ) -> AirspaceConfig:
@@ -110,6 +124,7 @@ class StormAirspaceEnv(EnvBase):
         self.config = self.sim.cfg
         self.n_agents = self.sim.N
         self.num_envs = num_envs
+        self._shapes: tuple[torch.Size, torch.Size] | None = None  # (E,), (E, N)
         self._make_specs()
         if seed is not None:
             self.set_seed(seed)
@@ -170,16 +185,21 @@ class StormAirspaceEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ core
-    def _t(self, x: np.ndarray) -> torch.Tensor:
-        t = torch.from_numpy(np.ascontiguousarray(x))
-        return t if self.device == torch.device("cpu") else t.to(self.device)
-
     def _output(
         self,
         reward: np.ndarray | None = None,
         cost: np.ndarray | None = None,
         envs: np.ndarray | None = None,
     ) -> TensorDict:
+        """The observation (and reward) TensorDict of the simulator's state now.
+
+        Every array handed to torch here is fresh (``observe`` allocates its outputs and
+        copies ``active``; the flags and casts below are new arrays), so the zero-copy
+        tensors never share memory with the simulator's arrays, which it updates in place:
+        TorchRL collectors keep references to past outputs. The TensorDicts are built
+        without TensorDict's per-entry checks: the shapes are the specs' by construction
+        (tests/test_torchrl_env.py runs ``check_env_specs``).
+        """
         sim = self.sim
         E, N = self.num_envs, sim.N
         if envs is None or envs.all():
@@ -194,36 +214,47 @@ class StormAirspaceEnv(EnvBase):
                 full[rows] = v
                 o[k] = full
         oc = sim.outcome.copy()  # never share memory with the simulator's arrays
-        a_done = oc != Outcome.FLYING
-        a_trunc = oc == Outcome.TIMEOUT
-        if cost is None:
-            cost = np.zeros((E, N), np.float32)
+        a_done = oc != _FLYING
+        a_trunc = oc == _TIMEOUT
+        cost = (
+            np.zeros((E, N, 1), np.float32)
+            if cost is None
+            else cost.astype(np.float32)[..., None]  # a new array, whatever the dtype
+        )
+        dev = self.device
+        if dev.type == "cpu":
+            t = torch.from_numpy  # every array below is fresh
+        else:
+            t = lambda x: torch.from_numpy(x).to(dev)  # noqa: E731
+        c = np.ascontiguousarray  # a no-op on the compiled observe's arrays
         agents = {
-            "observation": self._t(o["observation"]),
-            "action_mask": self._t(o["action_mask"]),
-            "active": self._t(o["active"][..., None]),
-            "cost": self._t(cost.astype(np.float32)[..., None]),
-            "outcome": self._t(oc[..., None]),
-            "done": self._t(a_done[..., None]),
-            "terminated": self._t((a_done & ~a_trunc)[..., None]),
-            "truncated": self._t(a_trunc[..., None]),
+            "observation": t(c(o["observation"])),
+            "action_mask": t(c(o["action_mask"])),
+            "active": t(c(o["active"][..., None])),
+            "cost": t(cost),
+            "outcome": t(oc[..., None]),
+            "done": t(a_done[..., None]),
+            "terminated": t((a_done & ~a_trunc)[..., None]),
+            "truncated": t(a_trunc[..., None]),
         }
         if reward is not None:
-            agents["reward"] = self._t(reward.astype(np.float32)[..., None])
+            agents["reward"] = t(reward.astype(np.float32)[..., None])
         done = a_done.all(-1)
         trunc = done & (sim.t >= sim.cfg.episode_steps)
-        out = TensorDict(
+        shapes = getattr(self, "_shapes", None)
+        if shapes is None or shapes[0][0] != E:
+            shapes = self._shapes = (torch.Size((E,)), torch.Size((E, N)))
+        return _tensordict(
             {
-                keys.GROUP: TensorDict(agents, batch_size=(E, N), device=self.device),
-                keys.STATE: self._t(o["state"]),
-                keys.DONE: self._t(done[:, None]),
-                keys.TERMINATED: self._t((done & ~trunc)[:, None]),
-                keys.TRUNCATED: self._t(trunc[:, None]),
+                keys.GROUP: _tensordict(agents, shapes[1], dev),
+                keys.STATE: t(c(o["state"])),
+                keys.DONE: t(done[:, None]),
+                keys.TERMINATED: t((done & ~trunc)[:, None]),
+                keys.TRUNCATED: t(trunc[:, None]),
             },
-            batch_size=(E,),
-            device=self.device,
+            shapes[0],
+            dev,
         )
-        return out
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None
