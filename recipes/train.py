@@ -42,6 +42,7 @@ from torchrl_maf.training import (
     env_config,
     final_evaluation,
     make_collector,
+    sample_batches,
     quiet_storage_init,
     resume_run,
     rollout_rates,
@@ -169,7 +170,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
         t0, losses = time.time(), []
         if len(buffer) >= s.batch_size:
-            losses = [algo.update(buffer.sample()) for _ in range(s.updates_per_batch)]
+            batches = sample_batches(buffer, s.updates_per_batch, s.batch_size)
+            losses = [algo.update(batch) for batch in batches]
         sync_policy(collector)  # worker processes fly the updated weights and noise
         seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
         row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)

@@ -159,3 +159,20 @@ def test_foreach_soft_update_equals_torchrl_soft_update(batch):
         torch.equal(x, y)
         for x, y in zip(before.values(True, True), moved.values(True, True), strict=True)
     )
+
+
+def test_chunked_replay_batches_equal_separate_samples():
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from torchrl_maf.training import sample_batches
+
+    buf = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=8)
+    buf.extend(TensorDict({"x": torch.arange(777), ("n", "y"): torch.randn(777, 3)}, [777]))
+    torch.manual_seed(5)
+    separate = [buf.sample() for _ in range(11)]
+    torch.manual_seed(5)
+    chunked = list(sample_batches(buf, 11, 8, chunk=4))
+    assert len(chunked) == 11
+    assert all((a == b).all() for a, b in zip(separate, chunked, strict=True))
+    with pytest.raises(ValueError, match="batch_size=0"):
+        list(sample_batches(buf, 2, 0))

@@ -31,7 +31,7 @@ from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import make_filter
-from torchrl_maf.training import make_collector, sync_policy
+from torchrl_maf.training import make_collector, sample_batches, sync_policy
 
 
 def _conf_dir() -> str:
@@ -125,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         flat = flat[flat.get(("agents", "active")).squeeze(-1).any(-1)]
         buffer.extend(flat.select(*keep, strict=False))
         t2 = time.perf_counter()
-        for _ in range(updates):
-            algo.update(buffer.sample())
+        for sample in sample_batches(buffer, updates, batch):  # as the recipe
+            algo.update(sample)
         sync_policy(collector)  # as the recipe does (a no-op in one process)
         t3 = time.perf_counter()
         if r:

@@ -16,6 +16,7 @@ from .metrics import (
     final_evaluation,
     rollout_rates,
 )
+from .replay import sample_batches
 from .rewards import LEARNING_REWARD, LeavePenalty
 from .state import TrainingState, resume_run
 
@@ -39,6 +40,7 @@ __all__ = [
     "read_progress",
     "rng_state",
     "rollout_rates",
+    "sample_batches",
     "save_checkpoint",
     "set_rng_state",
 ]
