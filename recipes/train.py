@@ -42,10 +42,10 @@ from torchrl_maf.training import (
     env_config,
     final_evaluation,
     make_collector,
-    sample_batches,
     quiet_storage_init,
     resume_run,
     rollout_rates,
+    sample_batches,
     sync_policy,
     write_text_atomic,
 )  # fmt: skip
