@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 
 from tensordict import TensorDictBase
@@ -27,7 +28,7 @@ def sample_batches(
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
         >>> buf = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=4)
-        >>> buf.extend(TensorDict({"x": torch.arange(100)}, [100]))
+        >>> _ = buf.extend(TensorDict({"x": torch.arange(100)}, [100]))
         >>> [b.batch_size for b in sample_batches(buf, 3, 4, chunk=2)]
         [torch.Size([4]), torch.Size([4]), torch.Size([4])]
     """
@@ -36,5 +37,8 @@ def sample_batches(
     done = 0
     while done < n:
         k = min(chunk, n - done)
-        yield from buffer.sample(k * batch_size).split(batch_size)
+        with warnings.catch_warnings():  # a larger sample than the buffer's batch is the point
+            warnings.filterwarnings("ignore", message="Got conflicting batch_sizes")
+            rows = buffer.sample(k * batch_size)
+        yield from rows.split(batch_size)
         done += k
