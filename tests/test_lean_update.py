@@ -13,6 +13,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import MultiAgentMLP
 from torchrl.objectives import SoftUpdate, ValueEstimators
 
@@ -21,6 +22,7 @@ from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.modules.actor_critic import AgentMLP
 from torchrl_maf.objectives import DDPGLagrangianLoss, ForeachSoftUpdate
+from torchrl_maf.training import sample_batches
 
 N = 3
 COST_KEY = ("agents", "state_action_cost_value")
@@ -162,10 +164,6 @@ def test_foreach_soft_update_equals_torchrl_soft_update(batch):
 
 
 def test_chunked_replay_batches_equal_separate_samples():
-    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-
-    from torchrl_maf.training import sample_batches
-
     buf = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=8)
     buf.extend(TensorDict({"x": torch.arange(777), ("n", "y"): torch.randn(777, 3)}, [777]))
     torch.manual_seed(5)

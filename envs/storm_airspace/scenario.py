@@ -608,10 +608,26 @@ def _generate_planned(cfg: AirspaceConfig, rng: np.random.Generator, nb) -> Scen
         lo, hi = f[2], f[3]
         raise ValueError(f"could not draw a route of {lo:.0f}..{hi:.0f} NM in a {w}x{h} box")
     t_exit = t_entry + length / step
+    hours_per_step = cfg.dt_s / 3600.0
+    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
+
+    def clear_of(k, c0, v):
+        return nb.storm_clear(c0, v, t_entry, t_exit, entry, exit_, hours_per_step, clear[k])
+
+    centers, vel = _storm_tracks(cfg, rng, entry, exit_, length, t_entry, targets, clear_of)
+    return _scenario(cfg, entry, exit_, t_entry, centers, vel, sa, sb, ang)
+
+
+def _storm_tracks(cfg, rng, entry, exit_, length, t_entry, targets, clear_of):
+    """The storm loop of the reference, shared by the planned path: per storm up to 50 tries
+    of a speed, a course and a start (on an aircraft's route or anywhere), kept at the first
+    that ``clear_of(k, c0, v)`` accepts (else the last). Returns centres and velocities."""
+    w, h = cfg.size_nm
+    n, n_s = cfg.n_aircraft, cfg.n_storms
+    step = cfg.step_nm
     centers = np.empty((n_s, 2))
     vel = np.empty((n_s, 2))
     hours_per_step = cfg.dt_s / 3600.0
-    clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
     for k in range(n_s):
         for _tries in range(50):
             speed = rng.uniform(*cfg.storm_speed_kt)
@@ -619,21 +635,26 @@ def _generate_planned(cfg: AirspaceConfig, rng: np.random.Generator, nb) -> Scen
             v = speed * np.array([np.sin(course), np.cos(course)])
             if rng.random() < cfg.storm_on_route_fraction:
                 a_i = targets[k % n]
-                f_ = rng.uniform(0.35, 0.65)
-                meet = entry[a_i] + f_ * (exit_[a_i] - entry[a_i])
-                t_meet = t_entry[a_i] + f_ * length[a_i] / step
+                f = rng.uniform(0.35, 0.65)
+                meet = entry[a_i] + f * (exit_[a_i] - entry[a_i])
+                t_meet = t_entry[a_i] + f * length[a_i] / step
                 c0 = meet - v * t_meet * hours_per_step
             else:
                 c0 = rng.uniform([0, 0], [w, h])
             # entries and exits clear of this storm at the time they are used
-            if nb.storm_clear(c0, v, t_entry, t_exit, entry, exit_, hours_per_step, clear[k]):
+            if clear_of(k, c0, v):
                 break
         centers[k], vel[k] = c0, v
+    return centers, vel
+
+
+def _scenario(cfg, entry, exit_, t_entry, centers, vel, sa, sb, ang) -> Scenario:
+    w, h = cfg.size_nm
     return Scenario(
         size_nm=(float(w), float(h)),
         entry=entry,
         exit=exit_,
-        entry_step=t_entry,
+        entry_step=t_entry.astype(np.int64),
         storm_center=centers,
         storm_velocity_kt=vel,
         storm_semi_major_nm=sa,
@@ -721,41 +742,17 @@ def _generate_reference(cfg: AirspaceConfig, rng: np.random.Generator) -> Scenar
     sa = rng.uniform(*cfg.storm_semi_major_nm, size=n_s)
     sb = sa * rng.uniform(*cfg.storm_axis_ratio, size=n_s)
     ang = rng.uniform(0.0, 180.0, size=n_s)
-    centers = np.empty((n_s, 2))
-    vel = np.empty((n_s, 2))
     targets = rng.permutation(max(n, 1))
     hours_per_step = cfg.dt_s / 3600.0
     clear = sa + cfg.storm_buffer_nm + cfg.separation_nm
-    for k in range(n_s):
-        for _tries in range(50):
-            speed = rng.uniform(*cfg.storm_speed_kt)
-            course = rng.uniform(0, 2 * np.pi)
-            v = speed * np.array([np.sin(course), np.cos(course)])
-            if rng.random() < cfg.storm_on_route_fraction:
-                a_i = targets[k % n]
-                f = rng.uniform(0.35, 0.65)
-                meet = entry[a_i] + f * (exit_[a_i] - entry[a_i])
-                t_meet = t_entry[a_i] + f * length[a_i] / step
-                c0 = meet - v * t_meet * hours_per_step
-            else:
-                c0 = rng.uniform([0, 0], [w, h])
-            # entries and exits clear of this storm at the time they are used
-            ce = c0 + v * (t_entry[:, None] * hours_per_step)
-            cx = c0 + v * (t_exit[:, None] * hours_per_step)
-            if (
-                np.hypot(*(ce - entry).T).min() > clear[k]
-                and np.hypot(*(cx - exit_).T).min() > clear[k]
-            ):
-                break
-        centers[k], vel[k] = c0, v
-    return Scenario(
-        size_nm=(float(w), float(h)),
-        entry=entry,
-        exit=exit_,
-        entry_step=t_entry.astype(np.int64),
-        storm_center=centers,
-        storm_velocity_kt=vel,
-        storm_semi_major_nm=sa,
-        storm_semi_minor_nm=sb,
-        storm_angle_deg=ang,
-    )
+
+    def clear_of(k, c0, v):
+        ce = c0 + v * (t_entry[:, None] * hours_per_step)
+        cx = c0 + v * (t_exit[:, None] * hours_per_step)
+        return (
+            np.hypot(*(ce - entry).T).min() > clear[k]
+            and np.hypot(*(cx - exit_).T).min() > clear[k]
+        )
+
+    centers, vel = _storm_tracks(cfg, rng, entry, exit_, length, t_entry, targets, clear_of)
+    return _scenario(cfg, entry, exit_, t_entry, centers, vel, sa, sb, ang)

@@ -66,7 +66,7 @@ class AgentMLP(MultiAgentMLP):
         layers = self.__dict__.get("_direct")
         if layers is None:
             net = self._empty_net
-            names = {key for key in self.params.keys(True, True)}
+            names = set(self.params.keys(True, True))
             linear = {str(i) for i, m in enumerate(net) if isinstance(m, nn.Linear)}
             ok = (
                 isinstance(net, nn.Sequential)
