@@ -33,21 +33,8 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def behind_filter(method: str, filter_name: str):
-    """A factory ``env -> policy``: evaluation method ``method``'s headings (``straight``,
-    ``mvp``, ``fmt``, ...), then the action filter ``filter_name`` built for the env."""
-    import torch
-    from tensordict.nn import TensorDictSequential
-
+    """A factory ``env -> policy``: evaluation method ``method`` behind the action filter
+    ``filter_name`` (the package's ``METHOD+FILTER`` form, e.g. ``straight+maf``)."""
     from torchrl_maf.evaluation.methods import resolve_method
-    from torchrl_maf.filters import make_filter
 
-    make = resolve_method(method)
-
-    def factory(env):
-        pol, f = make(env), make_filter(filter_name, config=env.config)
-        if isinstance(pol, torch.nn.Module):
-            return TensorDictSequential(pol, f)
-        return lambda td: f(pol(td))
-
-    factory.__name__ = f"{method}+{filter_name}"
-    return factory
+    return resolve_method(f"{method}+{filter_name}")

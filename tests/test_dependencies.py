@@ -24,7 +24,13 @@ SOURCES = {
     "tests": ROOT / "tests",
     "experiments": ROOT / "experiments",
 }
-OWN = {"torchrl_maf", "storm_airspace", "torchrl_maf_recipes", "tests", "conftest", "_common"}
+OWN = {
+    "torchrl_maf", "storm_airspace", "torchrl_maf_recipes", "tests", "conftest", "_common",
+    "fingerprint",
+}  # fmt: skip
+#: modules of the optional extras, by the distribution that provides them: a venv without the
+#: extra does not have them installed, so only their declaration can be checked
+OPTIONAL = {"bluesky": "bluesky-simulator", "ray": "ray", "wandb": "wandb"}
 
 
 def _imports(path: Path) -> set[str]:
@@ -70,6 +76,8 @@ def test_every_import_is_a_declared_dependency(where):
             if mod in sys.stdlib_module_names or mod in OWN or mod == "__future__":
                 continue
             owners = {_norm(d) for d in dists.get(mod, [])}
+            if not owners and OPTIONAL.get(mod) in declared:
+                continue  # an extra that is declared but not installed here
             if not owners:
                 missing.setdefault(mod, []).append(f"{path.relative_to(ROOT)} (not installed)")
             elif not owners & declared:

@@ -24,6 +24,8 @@ steps, batch sizes), so each command still runs the same code path.
 - ``<!-- docs-test: file NAME -->``: the block is also written as NAME into every block's
   folder (the scenario file ``my_case.yaml`` that other pages replay);
 - ``<!-- docs-test: commands -->``: the README's command list, checked against the CLI.
+- ``<!-- docs-test: needs MODULE -->``: skipped, with that reason, where the optional module
+  (an extra: ``bluesky``, ``ray``, ``wandb``) is not installed.
 
 **Doctests.** The docstring examples of every module of ``torchrl_maf``, ``storm_airspace``
 and ``torchrl_maf_recipes`` run with ``doctest``; at least ``MIN_DOCTEST_EXAMPLES`` must run.
@@ -35,6 +37,7 @@ import contextlib
 import doctest
 import glob
 import importlib
+import importlib.util
 import os
 import pkgutil
 import re
@@ -272,6 +275,10 @@ def _param(block: Block):
     marks = []
     if "slow" in block.markers:
         marks.append(pytest.mark.slow)
+    if "needs" in block.markers:
+        mod = block.markers["needs"]
+        missing = importlib.util.find_spec(mod) is None
+        marks.append(pytest.mark.skipif(missing, reason=f"needs the optional module {mod!r}"))
     return pytest.param(block, id=block.id, marks=marks)
 
 
@@ -313,7 +320,7 @@ def test_doc_block_runs(block, workdir):
 
 def test_every_block_is_accounted_for():
     """Skips carry a reason, markers are known, and something of every kind runs."""
-    known = {"skip", "slow", "file", "commands"}
+    known = {"skip", "slow", "file", "commands", "needs"}
     for b in ALL_BLOCKS:
         assert set(b.markers) <= known, f"{b.id}: unknown marker {set(b.markers) - known}"
         for kind in ("skip", "slow"):

@@ -30,6 +30,8 @@ ACTION, RAW, MASK, OBS = (
     ("agents", "action_mask"),
     ("agents", "observation"),
 )
+
+pytestmark = pytest.mark.numerics
 CFG = AirspaceConfig()
 OBS_DIM = obs_layout(CFG)["active"].stop
 

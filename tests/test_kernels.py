@@ -17,6 +17,7 @@ from storm_airspace import AirspaceConfig, AirspaceSim, preset_config
 from storm_airspace.sim import KERNELS_ENV, resolve_kernels
 
 pytest.importorskip("numba")
+pytestmark = pytest.mark.numerics
 
 FLOAT_STATE = ("pos", "hdg", "flown_nm", "storm_dist")
 EXACT_STATE = ("outcome", "first_violation", "active", "t", "heading_changes", "entry_step")

@@ -13,6 +13,8 @@ import pytest
 from conftest import scene_sim, storm
 from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
 
+pytestmark = pytest.mark.numerics
+
 UNSAFE, UNDESIRED, DESIRED = 0.0, 0.5, 1.0
 
 

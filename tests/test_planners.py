@@ -19,6 +19,8 @@ from torchrl_maf.planners import (
     fmt_radius,
 )
 
+pytestmark = pytest.mark.numerics
+
 HEAD_ON = {
     "size_nm": [100, 100],
     "aircraft": [

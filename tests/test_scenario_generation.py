@@ -1,23 +1,32 @@
-"""Scenario generation stays bit for bit what it was: stored fingerprints of the reference.
+"""Scenario generation stays what it was: stored fingerprints of the reference generator.
 
-Every published result depends on the exact scenarios drawn from a seed. The fingerprints
-below are sha256 digests of the arrays :func:`storm_airspace.generate_scenario` returned,
-and of the generator's state after it, computed with the generator of commit 250925e (the
-pure numpy loop, before the compiled path existed) for 50 seeds x 2 scenarios of every
-preset and of a few edge configs; and of the simulator's arrays after full and partial
-resets. Both implementations (``kernels="numba"`` and ``"numpy"``) must reproduce them: a
-single drawn value one unit in the last place off, one random number more or less, or a
-different order of draws changes a digest.
+Every published result depends on the exact scenarios drawn from a seed. The fingerprints in
+``data/scenario_fingerprints.json`` were taken from the arrays
+:func:`storm_airspace.generate_scenario` returned, and from the generator's state after it,
+with the generator of commit 250925e (the pure numpy loop, before the compiled path existed)
+for 50 seeds x 2 scenarios of every preset and of a few edge configs; and from the
+simulator's arrays after full and partial resets. Both implementations (``kernels="numba"``
+and ``"numpy"``) must reproduce them on any CPU: integers, shapes and the generator's state
+exactly (one random number more or less changes the digest), floats within
+:data:`fingerprint.RTOL` (a float's last bit is the CPU's, see ``fingerprint.py``). On one
+machine the two implementations agree bit for bit (``test_batches_are_successive_scenarios``,
+``test_the_paths_agree_bit_for_bit``).
+
+``python tests/test_scenario_generation.py --write`` rewrites the reference file from the
+generator at hand; only do that when a change of the scenarios is intended (and say so in
+the changelog: published results no longer reproduce from their seeds).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from fingerprint import RTOL, Fingerprint, differences
 from storm_airspace import PRESETS, AirspaceConfig, AirspaceSim, preset_config
 from storm_airspace import scenario as scenario_module
 from storm_airspace.scenario import generate_arrays, generate_scenario, stack_scenarios
@@ -26,6 +35,8 @@ from tensordict import TensorDict
 
 from torchrl_maf import keys
 from torchrl_maf.envs import StormAirspaceEnv
+
+pytestmark = pytest.mark.numerics
 
 FIELDS = (
     "entry",
@@ -42,6 +53,7 @@ SIM_FIELDS = (
     "flown_nm", "heading_changes", "s_c0", "s_v", "s_a", "s_b", "s_ang",
 )  # fmt: skip
 KERNELS = ("numba", "numpy")
+REFERENCE = Path(__file__).parent / "data" / "scenario_fingerprints.json"
 
 
 def configs() -> dict[str, AirspaceConfig]:
@@ -70,115 +82,93 @@ def _state(rng: np.random.Generator) -> bytes:
     return json.dumps(rng.bit_generator.state, sort_keys=True, default=str).encode()
 
 
-def _update(h, name: str, a: np.ndarray) -> None:
-    a = np.asarray(a)
-    h.update(f"{name}{a.dtype.str}{a.shape}".encode())
-    h.update(np.ascontiguousarray(a).tobytes())
-
-
-def fingerprint(cfg, seeds=range(50), per_seed=2, bit_generator=np.random.PCG64, **kw) -> str:
-    """sha256 of ``per_seed`` consecutive scenarios per seed and the state after them."""
-    h = hashlib.sha256()
+def fingerprint(cfg, seeds=range(50), per_seed=2, bit_generator=np.random.PCG64, **kw) -> dict:
+    """``per_seed`` consecutive scenarios per seed and the generator's state after them."""
+    fp = Fingerprint()
     for s in seeds:
         rng = np.random.Generator(bit_generator(s))
         if bit_generator is not np.random.PCG64 and s % 3 == 0:
             rng.integers(0, 7, size=3)  # leave a buffered 32-bit draw in some states
         for _ in range(per_seed):
             sc = generate_scenario(cfg, rng, **kw)
-            h.update(repr(sc.size_nm).encode())
+            fp.bytes(repr(sc.size_nm).encode())
             for f in FIELDS:
-                _update(h, f, getattr(sc, f))
-        h.update(_state(rng))
-    return h.hexdigest()
+                fp.add(f, getattr(sc, f))
+        fp.bytes(_state(rng))
+    return fp.to_dict()
 
 
-def sim_fingerprint(cfg, seeds=range(3), num_envs=16, **kw) -> str:
-    """sha256 of the simulator's arrays after a full reset and three partial ones."""
-    h = hashlib.sha256()
+def sim_fingerprint(cfg, seeds=range(3), num_envs=16, **kw) -> dict:
+    """The simulator's arrays after a full reset and three partial ones."""
+    fp = Fingerprint()
     for s in seeds:
         sim = AirspaceSim(cfg, num_envs=num_envs, seed=s, **kw)
         masks = np.random.default_rng(100 + s).random((3, num_envs)) < 0.3
         for mask in (None, *masks):
             sim.reset(mask)
             for f in SIM_FIELDS:
-                _update(h, f, getattr(sim, f))
-            h.update(_state(sim.rng))
-    return h.hexdigest()
+                fp.add(f, getattr(sim, f))
+            fp.bytes(_state(sim.rng))
+    return fp.to_dict()
 
 
-#: fingerprint(cfg) of commit 250925e's generator, per config name
-SCENARIOS = {
-    "paper-n4": "eca12beacf83e4167d503633054a47f3ad1fbff05a3bf702b0fcb8ebec52e832",
-    "paper-n6": "a222b10a7fabd9d89b4815b8bd0a1a63a320eeaaaa9528abdba62d7de631f306",
-    "paper-n8": "1231bfba9a64d08203dd1aba1c27b510e55478e0ce62e1d2b174356051840c27",
-    "scale-200": "3d7c6da3c1d5e1bd0a8afb9be40e1123a66639111468a9bf31d48e1803a294b4",
-    "scale-300": "9846ff79f508bfee8f8aeb6e350781e932edd35690b4cbb2011f91309f7ab973",
-    "scale-400": "f502c035eb40ab4d3d014e023cb36c458dbb8a8c5bd5211593ac26db21e23f87",
-    "scale-500": "3fdc0b0b303f16c135ae08e91c80e8577415dc9ec867b5bb73ad90c2fef6a90a",
-    "scale-600": "5c82a23b3256bfcfe7ec5aa2fb0eefeb6ce1647949990afd4d9446393f1d34ce",
-    "stress-n4": "3f2ed2987c065130b9aea64c395af82b917919824cdc09cc21a04e0005431402",
-    "stress-n6": "dbd7f6a233dd5f95e397682f3f6745e24822ee65d8e829a51a01d1918f720f95",
-    "stress-n8": "305123195bd5540cf214534c1e5d0fa7be9d805b2b98972ac642bcf5cf8530fc",
-    "stress-scale-200": "3bf2cdcb2a6a42eb68c43d22faaf426fef71f3f7dda9d04532db329031103049",
-    "stress-scale-300": "2a90c86122137ff1845b59f8017b0c0354fec8ebf6c2eb43d4242bfabb9dc77b",
-    "stress-scale-400": "7dffacb1493e29973f72221dc20ee85a3422c4b846b690f3ebc26426bfdff74b",
-    "stress-scale-500": "ac0192d353bbb8cb8d6f97090147047227853fe6c7de54b06bd283f72d15d08c",
-    "stress-scale-600": "0b7952bab5ddcfea1c0fbb5fb8b98cae0f7fbb59362f8d6d07d8b58e08c8cd48",
-    "default": "305123195bd5540cf214534c1e5d0fa7be9d805b2b98972ac642bcf5cf8530fc",
-    "n1": "cb429dd2f72b3e8169a12336ad082f15c0eff21e429b456f6a4d2a32ba11d29e",
-    "paper-n1": "337f50fc228cd2bf879b54b524f9976587e8e1e0c5a940831773430a18c8dabc",
-    "paper-n8-no-storms": "c0662d422e182c8defc2e1252d84159acb5fbed02b895f1ae5a2dc6e5f9d6ce3",
-    "paper-n8-all-conflicts": "1b8d62b71fcb9b9454653ab113ee01e8dd206d675fb3ca012b7a6ffdbd2b8329",
-    "stress-n8-all-conflicts": "8389e34bacb1a717d241eaf23b7add867de50c22e607064e7e8dd965d4dc87b1",
-    "paper-n12-dense": "c217cad713fe75357073934dd630aea90d97e216b4c3c8d5949d0a6380742c2e",
-    "stress-n12-dense": "bd83dc5d71b1a715ec2a0643cef7032fe5732ee12accea5daddf3913a6e36fee",
-    "rect": "29baef9741ee9faf5ce0aa50773bc0238e6900f96c4939057785c0a81e740cdb",
-}
-#: fingerprint(cfg, seeds=range(20), bit_generator=...) of commit 250925e's generator
-BIT_GENERATORS = {
-    "paper-n8/MT19937": "b4e5cd84ffcb110ce2d55b13d0de0f3e0bb3d90c8f5564e9e9578cde929af2ae",
-    "paper-n8/Philox": "fedb80ac081e09e782a049a831a768efe0feb7e74ae2ec249178f58fe4184389",
-    "paper-n8/SFC64": "ea7deffb58e6165d35bc434341c2966ab10f6f2bfd957222f94b139b20f9ce8a",
-    "paper-n8/PCG64DXSM": "63ccfe638810d03e80fc93e30691880b092c269b937b3c953bde08bcfb8d358e",
-    "stress-n8/MT19937": "957b740268db1c1606e7e3ca2914c26b178086dd236f1f76b6129ed74631d276",
-    "stress-n8/Philox": "e476ff34044c4e7bb5eeab4b519867caec61231a2bba9cfa4753309e31b6c2c0",
-    "stress-n8/SFC64": "17852df43b1c4872ec988634ee902658c5619efb1070253b9547863dac8d773b",
-    "stress-n8/PCG64DXSM": "15e66455a6d8d5e13656caa9e466d02b9c06ccc87525fd1adb6725055f97f890",
-    "scale-300/MT19937": "9bba7678fa8525dddde0c726e839fe8737d44e6df34e5441591c828cc3278322",
-    "scale-300/Philox": "08a8bd6869278390023258e42289144eae67203ff9f37ff487dc5e8975db150d",
-    "scale-300/SFC64": "2ec77dab9d3a698b29504d1e969745a2d2bac06545b0dfc20401a823ed5c637d",
-    "scale-300/PCG64DXSM": "b2b8a8cdc2f55ffe53b1cc4305c7ffcbfe647b37a40d33101fe54a4dbe71546f",
-}
-#: sim_fingerprint(cfg) of commit 250925e's simulator
-SIMS = {
-    "paper-n4": "7aaba572bddd2aabd34bccc375943440beb1c4800cfbfa2374b0ea689dde1c50",
-    "paper-n8": "d97de802eeff820f7644630d30ca0d1cb2994664040a518546318a5ef52ff4a8",
-    "stress-n8": "b386e2b09b8227ee015e5477f7d3edbe85f689677ca1a0bb0619f2cb76606a68",
-    "scale-300": "69fda6f847b89dead0f6f68ce9799114d74793b3974aaf359bf317ee26371772",
-    "stress-scale-400": "fb8d5bda9670419b12d46f41b92bf15facf1fdef2515ffd375cc8310db0f53e9",
-    "paper-n8-no-storms": "5cb03c955ece495146bdec595e7cf655086a0bc1de4e028db42425a3dafe949d",
-}
+#: configs with a simulator fingerprint
+SIMS = ("paper-n4", "paper-n8", "stress-n8", "scale-300", "stress-scale-400", "paper-n8-no-storms")
+#: (config, bit generator) pairs fingerprinted on 20 seeds
+BIT_GENERATORS = tuple(
+    f"{name}/{gen}"
+    for name in ("paper-n8", "stress-n8", "scale-300")
+    for gen in ("MT19937", "Philox", "SFC64", "PCG64DXSM")
+)
+
+
+def compute_reference() -> dict:
+    cfgs = configs()
+    scen = {name: fingerprint(cfg, kernels="numpy") for name, cfg in cfgs.items()}
+    bits = {}
+    for key in BIT_GENERATORS:
+        name, gen = key.split("/")
+        bg = getattr(np.random, gen)
+        bits[key] = fingerprint(cfgs[name], seeds=range(20), bit_generator=bg, kernels="numpy")
+    sims = {name: sim_fingerprint(cfgs[name], kernels="numpy") for name in SIMS}
+    return {"rtol": RTOL, "scenarios": scen, "bit_generators": bits, "sims": sims}
+
+
+def reference() -> dict:
+    return json.loads(REFERENCE.read_text())
+
+
+def _check(got, ref):
+    diff = differences(got, ref)
+    assert not diff, "; ".join(diff)
 
 
 @pytest.mark.parametrize("kernels", KERNELS)
-@pytest.mark.parametrize("name", sorted(SCENARIOS))
-def test_scenarios_match_the_reference_bit_for_bit(name, kernels):
-    assert fingerprint(configs()[name], kernels=kernels) == SCENARIOS[name]
+@pytest.mark.parametrize("name", sorted(configs()))
+def test_scenarios_match_the_reference(name, kernels):
+    _check(fingerprint(configs()[name], kernels=kernels), reference()["scenarios"][name])
 
 
 @pytest.mark.parametrize("kernels", KERNELS)
-@pytest.mark.parametrize("key", sorted(BIT_GENERATORS))
+@pytest.mark.parametrize("key", BIT_GENERATORS)
 def test_other_bit_generators_match(key, kernels):
     name, gen = key.split("/")
     bg = getattr(np.random, gen)
     got = fingerprint(configs()[name], seeds=range(20), bit_generator=bg, kernels=kernels)
-    assert got == BIT_GENERATORS[key]
+    _check(got, reference()["bit_generators"][key])
 
 
 @pytest.mark.parametrize("kernels", KERNELS)
-@pytest.mark.parametrize("name", sorted(SIMS))
+@pytest.mark.parametrize("name", SIMS)
 def test_simulator_resets_match(name, kernels):
-    assert sim_fingerprint(configs()[name], kernels=kernels) == SIMS[name]
+    _check(sim_fingerprint(configs()[name], kernels=kernels), reference()["sims"][name])
+
+
+def test_every_reference_is_tested():
+    ref = reference()
+    assert set(ref["scenarios"]) == set(configs())
+    assert set(ref["bit_generators"]) == set(BIT_GENERATORS)
+    assert set(ref["sims"]) == set(SIMS)
 
 
 FALLBACK = ("paper-n8", "stress-n8", "scale-300", "paper-n8-all-conflicts", "stress-n12-dense")
@@ -189,9 +179,22 @@ def test_the_compiled_fallback_matches(name, monkeypatch):
     """Where libm's sine or cosine of a storm course is not numpy's, the compiled path
     redraws the batch with numpy's, scenario by scenario: forced here, for every batch."""
     monkeypatch.setattr(scenario_module, "_numpy_trig_agrees", lambda *a: False)
-    assert fingerprint(configs()[name], kernels="numba") == SCENARIOS[name]
+    ref = reference()
+    _check(fingerprint(configs()[name], kernels="numba"), ref["scenarios"][name])
     if name in SIMS:
-        assert sim_fingerprint(configs()[name], kernels="numba") == SIMS[name]
+        _check(sim_fingerprint(configs()[name], kernels="numba"), ref["sims"][name])
+
+
+@pytest.mark.parametrize("name", ("paper-n8", "stress-n8", "scale-300"))
+def test_the_paths_agree_bit_for_bit(name):
+    """On one machine the compiled and the reference path draw the same bits."""
+    cfg = configs()[name]
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    x = generate_arrays(cfg, a, 9, kernels="numba")
+    y = generate_arrays(cfg, b, 9, kernels="numpy")
+    for f in FIELDS:
+        assert x[f].dtype == y[f].dtype and x[f].tobytes() == y[f].tobytes(), f
+    assert _state(a) == _state(b)
 
 
 def test_batches_are_successive_scenarios():
@@ -206,18 +209,35 @@ def test_batches_are_successive_scenarios():
         assert _state(a) == _state(b)
 
 
-def test_fingerprint_sees_one_ulp():
-    """The fingerprint changes when one drawn value moves by one unit in the last place."""
+def test_fingerprint_tolerates_the_last_bit_and_sees_a_real_change():
+    """One value one unit in the last place off (another CPU's arctan2) still matches; a
+    value moved by 1e-6 of the field's scale, two values swapped, or one array more do not."""
     cfg = preset_config("paper-n8")
-    sc = generate_scenario(cfg, np.random.default_rng(0))
-    base = hashlib.sha256()
-    for f in FIELDS:
-        _update(base, f, getattr(sc, f))
-    sc.storm_center[1, 0] = np.nextafter(sc.storm_center[1, 0], np.inf)
-    moved = hashlib.sha256()
-    for f in FIELDS:
-        _update(moved, f, getattr(sc, f))
-    assert base.hexdigest() != moved.hexdigest()
+    scs = [generate_scenario(cfg, np.random.default_rng(s)) for s in range(5)]
+
+    def fp(edit=None, extra=False):
+        f = Fingerprint()
+        for k, sc in enumerate(scs):
+            for name in FIELDS:
+                a = getattr(sc, name).copy()
+                if edit is not None and k == 3 and name == "storm_center":
+                    edit(a)
+                f.add(name, a)
+        if extra:
+            f.add("entry", scs[0].entry)
+        return f.to_dict()
+
+    base = fp()
+    assert not differences(fp(lambda a: a.__setitem__((1, 0), np.nextafter(a[1, 0], 9e9))), base)
+    assert differences(fp(lambda a: a.__setitem__((1, 0), a[1, 0] + 1e-4)), base)
+    assert differences(fp(lambda a: a.__setitem__(slice(None), a[::-1].copy())), base)
+    assert differences(fp(lambda a: a.__setitem__((0, 0), np.nan)), base)
+    assert differences(fp(extra=True), base)
+    ints = fp()
+    ints["exact"] = "0" * 64
+    assert differences(ints, base) == [
+        "exact part (integers, shapes, NaN positions or generator state) differs"
+    ]
 
 
 def test_paths_agree_with_a_foreign_bit_generator():
@@ -332,3 +352,11 @@ def test_env_outputs_are_the_public_constructions_and_own_their_memory():
     for out, copy in kept:  # later steps and resets left every past output as it was
         _assert_same_td(out, copy)
     del td
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] != ["--write"]:
+        sys.exit("usage: python tests/test_scenario_generation.py --write")
+    REFERENCE.parent.mkdir(exist_ok=True)
+    REFERENCE.write_text(json.dumps(compute_reference(), indent=1, sort_keys=True) + "\n")
+    print(f"wrote {REFERENCE}")

@@ -19,6 +19,8 @@ from storm_airspace import (
     preset_config,
 )
 
+pytestmark = pytest.mark.numerics
+
 STEP = 400 * 12 / 3600  # NM per step at the default speed and time step
 
 

@@ -28,6 +28,8 @@ _LABELS = {
     "straight+maf": "Straight + MAF-Net",
     "mvp": "MVP",
     "fmt": "FMT*",
+    "safe_bin": "Safe-bin rule",
+    "safe_bin+maf": "Safe-bin rule + MAF-Net",
     "ddpg": "DDPG",
     "iddpg": "IDDPG",
     "iddpg_maf": "IDDPG-MAF",
@@ -40,11 +42,22 @@ _LABELS = {
     "mappo": "MAPPO (TorchRL)",
     "ippo": "IPPO (TorchRL)",
 }
+#: filter names as report labels show them after a method's (``NAME+FILTER``)
+FILTER_LABELS = {
+    "identity": "no filter",
+    "projection": "projection",
+    "maf": "MAF-Net",
+    "maf_h1": "MAF-Net H1",
+    "maf_h2": "MAF-Net H2",
+    "maf_h3": "MAF-Net H3",
+}
 _ORDER = [
     "straight",
     "straight+maf",
     "mvp",
     "fmt",
+    "safe_bin",
+    "safe_bin+maf",
     "maddpg",
     "iddpg_torchrl",
     "mappo",
@@ -109,7 +122,11 @@ def method_label(method: str) -> str:
     run = _run(method)
     if run is not None:
         return f"{_LABELS.get(method_key(run[0]), run[0])}, run {run[1]}"
-    return _LABELS.get(method_key(method), method)
+    key = method_key(method)
+    if key not in _LABELS and "+" in key:  # NAME+FILTER: the method's label, then the filter's
+        base, filt = method.rsplit("+", 1)
+        return f"{method_label(base)} + {FILTER_LABELS.get(filt, filt)}"
+    return _LABELS.get(key, method)
 
 
 def register_label(method: str, label: str) -> None:
@@ -131,6 +148,10 @@ def register_label(method: str, label: str) -> None:
 def method_order(method: str) -> tuple:
     """Sort key of a method: table order (the order of :data:`_ORDER`), then the name."""
     k = method_key(method)
+    if k not in _ORDER and "+" in k:  # NAME+FILTER right after NAME
+        base = method_key(method.rsplit("+", 1)[0])
+        if base in _ORDER:
+            return (_ORDER.index(base) + 0.5, method)
     return (_ORDER.index(k) if k in _ORDER else len(_ORDER), method)
 
 

@@ -14,6 +14,11 @@ resolved in this order (:func:`policy_file`):
 A shipped name always wins: to score a run of the main recipe named like a shipped policy
 (``runs/iddpg/<stamp>``), pass its folder. All load through
 :func:`torchrl_maf.policies.load_policy`, which never runs code from the file.
+
+``"NAME+FILTER"`` flies any method behind any registered filter
+(:data:`torchrl_maf.filters.FILTERS`): ``straight+maf``, ``safe-bin+maf``, ``fmt+projection``;
+for a learned policy the filter replaces the one it was trained with
+(``policy:iddpg_maf+projection``; :func:`torchrl_maf.policies.with_filter`).
 """
 
 from __future__ import annotations
@@ -50,11 +55,18 @@ def _fmt(env):
     return FMTPolicy(config=env.config)
 
 
+def _safe_bin(env):
+    from torchrl_maf.planners import SafeBinPolicy
+
+    return SafeBinPolicy(config=env.config)
+
+
 #: method name -> factory(env) -> policy
 METHODS: dict[str, Callable[[Any], Any]] = {
     "straight": _straight,
     "mvp": _mvp,
     "fmt": _fmt,
+    "safe-bin": _safe_bin,
 }
 
 
@@ -90,14 +102,49 @@ def register_method(
 
 
 def available_methods() -> list[str]:
-    """Registered names plus the ``policy:NAME`` form."""
-    return sorted(METHODS) + ["policy:NAME"]
+    """Registered names plus the ``policy:NAME`` and ``NAME+FILTER`` forms."""
+    return sorted(METHODS) + ["policy:NAME", "NAME+FILTER"]
+
+
+def split_filter(name: str) -> tuple[str, str | None]:
+    """``"straight+maf"`` -> ``("straight", "maf")``; ``(name, None)`` without a ``+FILTER``
+    (a registered method or an existing policy path whose name holds a ``+`` stays whole).
+
+    Raises:
+        ValueError: the part after the last ``+`` is not a registered filter.
+    """
+    if "+" not in name or name in METHODS:
+        return name, None
+    if name.startswith("policy:") and Path(name[len("policy:") :]).exists():
+        return name, None
+    base, filt = name.rsplit("+", 1)
+    from torchrl_maf.filters import FILTERS
+
+    if filt not in FILTERS:
+        raise ValueError(
+            f"method {name!r}: unknown filter {filt!r} after '+'; filters: {sorted(FILTERS)}"
+        )
+    if not base:
+        raise ValueError(f"method {name!r}: no method before '+{filt}'")
+    return base, filt
 
 
 def resolve_method(name: str) -> Callable[[Any], Any]:
-    """The factory of a method name; unknown names raise ValueError listing the allowed ones."""
+    """The factory of a method name (``NAME``, ``policy:NAME``, either with ``+FILTER``);
+    unknown names raise a one-line ValueError listing the allowed ones.
+
+    Example:
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
+        >>> policy = resolve_method("safe-bin+maf")(env)
+        >>> policy(env.reset())["agents", "action_raw"].shape
+        torch.Size([2, 3, 1])
+    """
     if not isinstance(name, str):
         raise ValueError(f"method {name!r} is invalid: expected a string")
+    base, filt = split_filter(name)
+    if filt is not None:
+        return _behind_filter(resolve_method(base), filt, name)
     if name.startswith("policy:"):
         policy_name = name[len("policy:") :]
         if not policy_name:
@@ -106,6 +153,20 @@ def resolve_method(name: str) -> Callable[[Any], Any]:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; allowed: {available_methods()}")
     return METHODS[name]
+
+
+def _behind_filter(make: Callable[[Any], Any], filter_name: str, name: str):
+    """``make``'s policy with the filter ``filter_name`` (built for the env) behind it; a
+    learned policy's own filter is replaced."""
+    from torchrl_maf.policies import with_filter
+
+    def factory(env):
+        return with_filter(make(env), filter_name, config=env.config)
+
+    factory.__name__ = name
+    if hasattr(make, "policy_path"):
+        factory.policy_path = make.policy_path
+    return factory
 
 
 def _newest_run(runs: Path) -> Path | None:

@@ -1,8 +1,9 @@
-"""Classical baselines: straight line, MVP, space-time FMT*."""
+"""Classical baselines: straight line, MVP, space-time FMT*, the safe-bin rule."""
 
 from ._common import PlannerPolicy, TrafficPicture, decode_state
 from .fmt import FMTPolicy, FMTStarPlanner, Plan, StormForecast, fmt_radius
 from .mvp import MVPPolicy
+from .safe_bin import SafeBinPolicy, safe_bin_target
 from .straight import StraightLinePolicy
 
 __all__ = [
@@ -13,7 +14,9 @@ __all__ = [
     "StormForecast",
     "fmt_radius",
     "PlannerPolicy",
+    "SafeBinPolicy",
     "StraightLinePolicy",
     "TrafficPicture",
     "decode_state",
+    "safe_bin_target",
 ]

@@ -11,6 +11,7 @@ from .files import (
     list_pretrained,
     load_policy,
     load_pretrained_policy,
+    with_filter,
 )
 
 __all__ = [
@@ -18,5 +19,6 @@ __all__ = [
     "load_policy",
     "load_pretrained_policy",
     "list_pretrained",
+    "with_filter",
     "POLICY_DIR",
 ]

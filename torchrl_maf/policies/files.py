@@ -48,6 +48,7 @@ __all__ = [
     "load_policy",
     "load_pretrained_policy",
     "list_pretrained",
+    "with_filter",
     "POLICY_DIR",
 ]
 
@@ -302,8 +303,9 @@ def load_policy(
             projection or identity filter is built for its mask layout. Without it the
             policy checks what the tensordicts it is given show (all but ``max_turn_deg``).
 
-    The returned module has attributes ``env_config`` (dict), ``filter_name``, ``info`` and
-    ``source`` (the file). A shared-parameter actor (IDDPG, IDDPG-MAF) flies any aircraft
+    The returned module has attributes ``actor`` (the module before the filter: put another
+    filter behind it with :func:`with_filter`), ``env_config`` (dict), ``filter_name``,
+    ``info`` and ``source`` (the file). A shared-parameter actor (IDDPG, IDDPG-MAF) flies any aircraft
     count, with or without ``config``.
 
     Raises:
@@ -375,15 +377,15 @@ def load_policy(
     policy = TensorDictSequential(actor, filt).to(device).eval()
     for p in policy.parameters():
         p.requires_grad_(False)
-    policy.register_forward_pre_hook(
-        _InputCheck(
-            source=name,
-            obs_dim=actor_kwargs["obs_dim"],
-            n_agents=None if shared else int(actor_kwargs["n_agents"]),
-            trained=trained,
-        ),
-        with_kwargs=True,
+    policy.input_check = _InputCheck(
+        source=name,
+        obs_dim=actor_kwargs["obs_dim"],
+        n_agents=None if shared else int(actor_kwargs["n_agents"]),
+        trained=trained,
     )
+    policy.register_forward_pre_hook(policy.input_check, with_kwargs=True)
+    # the actor, reachable by name but not a second submodule (state_dict keeps its keys)
+    object.__setattr__(policy, "actor", actor)
     policy.env_config = state["env_config"]
     policy.filter_name = state["filter"]
     policy.info = state.get("info") or {}
@@ -450,3 +452,45 @@ def load_pretrained_policy(
     if name not in names:
         raise ValueError(f"unknown pretrained policy {name!r}; available: {names}")
     return load_policy(POLICY_DIR / f"{name}.pt", device=device, config=config)
+
+
+def with_filter(policy, filter_name: str, *, config=None):
+    """``policy`` flown behind the registered filter ``filter_name``, built for ``config``.
+
+    A policy loaded by :func:`load_policy` has its own filter replaced (its ``actor`` goes
+    behind the new one); any other module or callable writing ``("agents", "action")`` (a
+    planner) gets the filter appended. ``"identity"`` gives the unfiltered actor's actions.
+
+    Args:
+        policy: a loaded policy, a TensorDictModule or a callable ``td -> td``.
+        filter_name: one of :data:`torchrl_maf.filters.FILTERS`.
+        config: the AirspaceConfig it will fly in (default: the policy's training config,
+            else the default config).
+
+    Raises:
+        ValueError: ``filter_name`` is not registered (one line, naming the allowed ones).
+
+    Example:
+        >>> policy = load_pretrained_policy("iddpg_maf")
+        >>> swapped = with_filter(policy, "projection")
+        >>> type(swapped[1]).__name__, swapped[0] is policy.actor
+        ('ProjectionFilter', True)
+    """
+    from storm_airspace import AirspaceConfig
+
+    if config is None and isinstance(getattr(policy, "env_config", None), Mapping):
+        config = AirspaceConfig.from_dict(policy.env_config)
+    filt = make_filter(filter_name, config=config)
+    actor = getattr(policy, "actor", None)
+    if actor is not None and getattr(policy, "filter_name", None) is not None:
+        out = TensorDictSequential(actor, filt).eval()
+        object.__setattr__(out, "actor", actor)
+        for attr in ("env_config", "info", "source", "input_check"):
+            setattr(out, attr, getattr(policy, attr, None))
+        out.filter_name = filter_name
+        if out.input_check is not None:  # the checks of what the actor was trained on stay
+            out.register_forward_pre_hook(out.input_check, with_kwargs=True)
+        return out
+    if isinstance(policy, torch.nn.Module):
+        return TensorDictSequential(policy, filt)
+    return lambda td: filt(policy(td))
