@@ -21,6 +21,7 @@ __all__ = [
     "OBSERVATION",
     "ACTION",
     "ACTION_RAW",
+    "INTENT",
     "ACTION_MASK",
     "ACTIVE",
     "OUTCOME",
@@ -76,6 +77,9 @@ LEARNING_REWARD = agents("learning_reward")
 ACTION = agents("action")
 #: [E, N, 1] the action as the actor proposed it, before the filter
 ACTION_RAW = agents("action_raw")
+#: [E, N, 1] what a goal-naming actor asks for, in [-1, 1] (the rule-residual actor: an
+#: offset from the safe-bin rule's target heading), before it is turned into ``ACTION``
+INTENT = agents("intent")
 
 # ---- written by the critics (per aircraft)
 #: the reward critic's Q value

@@ -23,6 +23,7 @@ from .registry import (
     register_algorithm,
     store_configs,
 )
+from .rule_residual import RuleResidualConfig, RuleResidualDDPG
 
 __all__ = [
     "ALGORITHMS",
@@ -32,6 +33,8 @@ __all__ = [
     "DDPGLagrangian",
     "DDPGLagrangianConfig",
     "LagrangeConfig",
+    "RuleResidualConfig",
+    "RuleResidualDDPG",
     "ScheduleConfig",
     "algorithm_config",
     "filter_options",

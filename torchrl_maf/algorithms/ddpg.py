@@ -250,25 +250,23 @@ class DDPGLagrangian(Algorithm):
             )
         self.n_agents = int(env.n_agents)
         self.obs_dim = int(env.observation_spec[OBS].shape[-1])
-        nets = make_networks(
-            config, observation_spec=env.observation_spec, n_agents=self.n_agents, **self._net_kw
-        )
-        self.actor = nets["actor"]
+        nets = self.make_networks(env)
+        self.actor = nets["actor"]  # observation -> action: what a policy file holds
         self.policy = TensorDictSequential(self.actor, filter)
         self.noise = AdditiveGaussianModule(
             spec=env.full_action_spec_unbatched[ACTION],
-            sigma_init=float(schedule.sigma_init),
-            sigma_end=float(schedule.sigma_end),
+            sigma_init=float(schedule.sigma_init) * self.sigma_scale,
+            sigma_end=float(schedule.sigma_end) * self.sigma_scale,
             annealing_num_steps=int(schedule.anneal_frames),
-            action_key=ACTION,
+            action_key=self.noise_key,
         )
-        self.exploration_policy = TensorDictSequential(self.actor, self.noise, filter)
+        self.exploration_policy = self.make_exploration_policy()
 
         lagrange = None
         if config.cost_critic:
             lagrange = make_lagrange(config.lagrange, cost_limit=float(cost_limit))
         self.loss = DDPGLagrangianLoss(
-            TensorDictSequential(self.actor, filter),
+            self.loss_actor_network(),
             nets["critic"],
             nets["cost_critic"],
             lagrange=lagrange,
@@ -293,6 +291,30 @@ class DDPGLagrangian(Algorithm):
         self.opt_critic = torch.optim.Adam(
             self.critic_params, lr=float(schedule.lr_critic), foreach=True
         )
+
+    # ---- hooks: what a variant of the family changes (see algorithms/rule_residual.py)
+    #: the key the exploration noise perturbs (the actor's output the critics judge)
+    noise_key = ACTION
+    #: exploration noise in units of the schedule's sigma
+    sigma_scale = 1.0
+
+    def make_networks(self, env) -> dict[str, TensorDictModule | None]:
+        """``actor`` (observation -> action), ``critic`` and ``cost_critic`` (or None)."""
+        return make_networks(
+            self.config,
+            observation_spec=env.observation_spec,
+            n_agents=self.n_agents,
+            **self._net_kw,
+        )
+
+    def make_exploration_policy(self) -> TensorDictModule:
+        """What the collector flies: actor, noise, filter."""
+        return TensorDictSequential(self.actor, self.noise, self.filter)
+
+    def loss_actor_network(self) -> TensorDictModule:
+        """The module the actor loss differentiates and the critics judge: actor -> filter,
+        so the gradient goes through a differentiable filter (the paper's design)."""
+        return TensorDictSequential(self.actor, self.filter)
 
     def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
         """The batch as n-step transitions when ``n_steps > 1`` (the rewards the loss reads,

@@ -21,6 +21,7 @@ from torchrl_maf.filters import FILTERS
 
 from .base import Algorithm, AlgorithmConfig
 from .ddpg import DDPGLagrangian
+from .rule_residual import RuleResidualDDPG
 
 __all__ = [
     "FAMILIES",
@@ -33,7 +34,7 @@ __all__ = [
 ]
 
 #: family name -> Algorithm subclass (``algorithm.family``)
-FAMILIES: dict[str, type[Algorithm]] = {"ddpg": DDPGLagrangian}
+FAMILIES: dict[str, type[Algorithm]] = {"ddpg": DDPGLagrangian, "rule_residual": RuleResidualDDPG}
 #: algorithm name -> its config, for algorithms registered from code (no yaml file); the
 #: shipped ones are yaml files under recipes/conf/algorithm/
 ALGORITHMS: dict[str, AlgorithmConfig] = {}

@@ -33,7 +33,7 @@ __all__ = [
     "LocalCriticInput",
 ]
 
-from torchrl_maf.keys import ACTION, ACTIVE, STATE, STATE_ACTION_VALUE
+from torchrl_maf.keys import ACTION, ACTION_MASK, ACTIVE, STATE, STATE_ACTION_VALUE
 from torchrl_maf.keys import OBSERVATION as OBS
 
 
@@ -179,6 +179,10 @@ def make_actor(
     any_agent_count: bool = False,
     exit_prior_index: int | None = None,
     max_turn_deg: float = 30.0,
+    mask_bins: int = 0,
+    rule_residual_deg: float | None = None,
+    heading_index: int = 2,
+    exit_index: int | None = None,
 ) -> TensorDictModule:
     """The deterministic actor: local observation -> tanh-bounded heading change.
 
@@ -197,7 +201,15 @@ def make_actor(
             relative bearing in the observation (``obs_layout(cfg)["exit_bearing_rel"]``):
             the network then learns a correction to turning straight at the exit
             (:class:`ExitPriorHead`) instead of the whole heading change.
-        max_turn_deg: the env's ``max_turn_deg`` (action 1), used by the exit prior only.
+        max_turn_deg: the env's ``max_turn_deg`` (action 1), used by the exit prior and
+            the rule residual only.
+        mask_bins: with ``rule_residual_deg``, the mask's length (the network also reads
+            ``("agents", "action_mask")``).
+        rule_residual_deg: if given, the goal-naming actor of :mod:`.rule_residual`: the
+            network writes an intent (an offset from the safe-bin rule's target heading,
+            intent 1 = this many degrees) and a head turns it into the action.
+        heading_index, exit_index: with ``rule_residual_deg``, where ``(sin h, cos h)`` and
+            the exit's relative bearing are in the observation.
 
     Example:
         >>> actor = make_actor(obs_dim=5, n_agents=3)
@@ -213,8 +225,13 @@ def make_actor(
         ("depth", depth),
     ):
         _check_positive(name, v)
+    if rule_residual_deg is not None and (exit_index is None or mask_bins < 1):
+        raise ValueError(
+            f"rule_residual_deg={rule_residual_deg!r} needs exit_index (got {exit_index!r}) "
+            f"and mask_bins >= 1 (got {mask_bins!r})"
+        )
     kwargs = dict(
-        n_agent_inputs=obs_dim,
+        n_agent_inputs=obs_dim + (mask_bins if rule_residual_deg is not None else 0),
         n_agent_outputs=1,
         depth=depth,
         num_cells=num_cells,
@@ -230,6 +247,17 @@ def make_actor(
         mlp = AnyAgentCountMLP(**kwargs)
     else:
         mlp = AgentMLP(n_agents=n_agents, centralized=False, share_params=share_params, **kwargs)
+    if rule_residual_deg is not None:
+        from .rule_residual import rule_residual_actor
+
+        return rule_residual_actor(
+            mlp,
+            heading_index=heading_index,
+            exit_index=exit_index,
+            max_turn_deg=max_turn_deg,
+            residual_deg=float(rule_residual_deg),
+            action_key=action_key,
+        )
     if exit_prior_index is not None:
         if not isinstance(exit_prior_index, int) or not 0 <= exit_prior_index <= obs_dim - 2:
             raise ValueError(
@@ -286,6 +314,8 @@ def make_critic(
     depth: int = 2,
     device: str | torch.device = "cpu",
     out_key=STATE_ACTION_VALUE,
+    action_key=ACTION,
+    mask_bins: int = 0,
 ) -> TensorDictModule:
     """A per-aircraft Q(s, a) critic, centralised (CTDE) or local.
 
@@ -299,6 +329,9 @@ def make_critic(
         depth: hidden layers.
         device: parameter device.
         out_key: where Q is written, ``[..., N, 1]``.
+        action_key: the action it judges (``("agents", "intent")`` for a goal-naming actor).
+        mask_bins: if > 0, the critic also reads ``("agents", "action_mask")`` of this
+            length, beside the observation.
 
     Example:
         >>> critic = make_critic(obs_dim=5, n_agents=3, state_dim=7)
@@ -325,10 +358,15 @@ def make_critic(
             )
         _check_positive("state_dim", state_dim)
         n_in = obs_dim + 1 + state_dim + n_agents
-        prep, in_keys = CentralCriticInput(), [OBS, ACTION, ACTIVE, STATE]
+        prep, in_keys = CentralCriticInput(), [OBS, action_key, ACTIVE, STATE]
     else:
         n_in = obs_dim + 1
-        prep, in_keys = LocalCriticInput(), [OBS, ACTION]
+        prep, in_keys = LocalCriticInput(), [OBS, action_key]
+    if mask_bins > 0:
+        from .rule_residual import MaskedInput
+
+        n_in += mask_bins
+        prep, in_keys = MaskedInput(prep), [OBS, ACTION_MASK, *in_keys[1:]]
     mlp = AgentMLP(
         n_agent_inputs=n_in,
         n_agent_outputs=1,

@@ -1,0 +1,153 @@
+"""IDDPG over the safe-bin rule: a goal-naming actor whose critics judge what it asked for.
+
+Three changes to the paper's design, each aimed at a measured reason why learning behind the
+filter added nothing (docs/results/learning.md):
+
+- **What the policy sees**: the whole 12-bin motion-aware mask beside its observation (actor
+  and critics).
+- **What it can ask for**: a target heading, as an offset from the safe-bin rule's
+  (:mod:`torchrl_maf.modules.rule_residual`); the turn limit and the filter come after. An
+  untrained actor flies the rule exactly, so learning starts from the strongest reactive
+  reference instead of from random headings.
+- **Where the filter sits in the gradient**: nowhere. The critics read the actor's intent
+  (``("agents", "intent")``), the filter acts on the env side of it, so no filter can alias
+  the gradient (many raw actions -> one safe action); ``intervention_penalty`` charges the
+  learning reward for every step the filter changed the heading, so the actor learns to ask
+  for what the filter would allow.
+
+Everything else (TD(0) critics, the cost critic and the Lagrange multiplier, soft targets,
+the recipe) is :class:`~torchrl_maf.algorithms.DDPGLagrangian`'s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+
+from torchrl_maf.keys import ACTION, ACTION_MASK, ACTION_RAW, INTENT, STATE, STATE_ACTION_COST_VALUE
+from torchrl_maf.modules import make_actor, make_critic
+
+from .base import _err
+from .ddpg import DDPGLagrangian, DDPGLagrangianConfig
+
+__all__ = ["RuleResidualDDPG", "RuleResidualConfig"]
+
+
+@dataclass(kw_only=True)
+class RuleResidualConfig(DDPGLagrangianConfig):
+    """:class:`DDPGLagrangianConfig` plus the goal-naming actor's settings.
+
+    Attributes:
+        residual_deg: the target heading's offset from the rule's at intent 1 (180: any
+            heading can be named).
+        sigma_scale: exploration noise in units of the schedule's sigma (intent units).
+        intervention_penalty: subtracted from the learning reward of each aircraft-step in
+            which the filter changed the heading the actor asked for (0: none).
+
+    Example:
+        >>> RuleResidualConfig(name="iddpg_rr", cost_critic=True).residual_deg
+        180.0
+    """
+
+    family: str = "rule_residual"
+    residual_deg: float = 180.0
+    sigma_scale: float = 0.25
+    intervention_penalty: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key, lo in (("residual_deg", 0.0), ("sigma_scale", 0.0)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= 180:
+                raise _err(f"algorithm.{key}", v, f"a number in ({lo:g}, 180]")
+        v = self.intervention_penalty
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < float("inf"):
+            raise _err("algorithm.intervention_penalty", v, "a number >= 0")
+        self.residual_deg = float(self.residual_deg)
+
+
+class RuleResidualDDPG(DDPGLagrangian):
+    """The DDPG family with the goal-naming actor of :mod:`torchrl_maf.modules.rule_residual`.
+
+    Example:
+        >>> from torchrl_maf.algorithms import ScheduleConfig
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> from torchrl_maf.filters import make_filter
+        >>> env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
+        >>> alg = RuleResidualDDPG(RuleResidualConfig(name="iddpg_rr"), env=env,
+        ...     filter=make_filter("projection"), schedule=ScheduleConfig(),
+        ...     network={"num_cells": 8, "depth": 1})
+        >>> td = alg.exploration_policy(env.reset())
+        >>> td["agents", "intent"].shape, td["agents", "action"].shape
+        (torch.Size([2, 3, 1]), torch.Size([2, 3, 1]))
+    """
+
+    config_class = RuleResidualConfig
+    noise_key = INTENT
+
+    @property
+    def sigma_scale(self) -> float:
+        return float(self.config.sigma_scale)
+
+    def make_networks(self, env) -> dict[str, TensorDictModule | None]:
+        lay = env.obs_layout
+        self._n_bins = int(env.observation_spec[ACTION_MASK].shape[-1])
+        self._net_kw = dict(
+            num_cells=self._net_kw["num_cells"],
+            depth=self._net_kw["depth"],
+            mask_bins=self._n_bins,
+            rule_residual_deg=float(self.config.residual_deg),
+            heading_index=lay["heading"].start,
+            exit_index=lay["exit_bearing_rel"].start,
+            max_turn_deg=float(env.config.max_turn_deg),
+        )
+        actor = make_actor(
+            obs_dim=self.obs_dim,
+            n_agents=self.n_agents,
+            share_params=self.config.share_params,
+            **self._net_kw,
+        )
+        critic_kw = dict(
+            obs_dim=self.obs_dim,
+            n_agents=self.n_agents,
+            state_dim=int(env.observation_spec[STATE].shape[-1]),
+            centralised=self.config.centralised_critic,
+            share_params=self.config.share_params,
+            num_cells=self._net_kw["num_cells"],
+            depth=self._net_kw["depth"],
+            action_key=INTENT,
+            mask_bins=self._n_bins,
+        )
+        cost = None
+        if self.config.cost_critic:
+            cost = make_critic(out_key=STATE_ACTION_COST_VALUE, **critic_kw)
+        return {"actor": actor, "critic": make_critic(**critic_kw), "cost_critic": cost}
+
+    def make_exploration_policy(self) -> TensorDictModule:
+        intent, head = self.actor[0], self.actor[1]
+        return TensorDictSequential(intent, self.noise, head, self.filter)
+
+    def loss_actor_network(self) -> TensorDictModule:
+        return self.actor[0]  # observation, mask -> intent: the critics judge the intent
+
+    def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
+        batch = super().replay_data(batch)
+        w = float(self.config.intervention_penalty)
+        if w and ACTION_RAW in batch.keys(True):
+            reward = ("next", *self.loss.tensor_keys.reward)
+            changed = (batch.get(ACTION) - batch.get(ACTION_RAW)).abs() > 1e-3
+            batch = batch.clone(False)
+            batch.set(reward, batch.get(reward) - w * changed.to(batch.get(reward).dtype))
+        return batch
+
+    @property
+    def actor_kwargs(self) -> dict[str, Any]:
+        return dict(
+            obs_dim=self.obs_dim,
+            n_agents=self.n_agents,
+            share_params=bool(self.config.share_params),
+            **self._net_kw,
+        )
