@@ -103,3 +103,35 @@ def test_trains_exports_and_evaluates_by_name(tmp_path, monkeypatch):
         + ["--runs", "2", "--out", str(out)]
     )
     assert rc == 0 and len(list(out.glob("*.json"))) == 2
+
+
+def _batch(env, algo, steps=3):
+    algo.loss.set_keys(reward=keys.REWARD)
+    with torch.no_grad():  # as a collector flies
+        data = env.rollout(steps, algo.exploration_policy, break_when_any_done=False)
+    data = data.reshape(-1)
+    return data.select(*algo.loss.in_keys, strict=False)
+
+
+def test_only_the_critics_learn_during_the_warmup_then_the_rule_term_holds_the_actor():
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=2)
+    algo = _algo(env, actor_warmup=1, rule_weight=1.0)
+    batch = _batch(env, algo)
+    before = [p.detach().clone() for p in algo.actor_params]
+    critic_before = [p.detach().clone() for p in algo.critic_params]
+    algo.on_batch({"aircraft_done": 0, "los": 0.0}, frames=12)  # batch 1: still warming up
+    out = algo.update(batch)
+    assert "loss_rule" not in out.keys()
+    assert all(torch.equal(a, b) for a, b in zip(before, algo.actor_params, strict=True))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(critic_before, algo.critic_params, strict=True)
+    )
+    algo.on_batch({"aircraft_done": 0, "los": 0.0}, frames=12)  # batch 2: the actor learns
+    out = algo.update(batch)
+    assert float(out["loss_rule"]) == 0.0  # a zero-initialised actor asks for the rule
+    assert not all(torch.equal(a, b) for a, b in zip(before, algo.actor_params, strict=True))
+    # resume keeps the count, so a resumed run does not warm up again
+    state = algo.state_dict()
+    again = _algo(env, actor_warmup=1)
+    again.load_state_dict(state)
+    assert again.batches_seen == 2

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
@@ -46,6 +47,11 @@ class RuleResidualConfig(DDPGLagrangianConfig):
         sigma_scale: exploration noise in units of the schedule's sigma (intent units).
         intervention_penalty: subtracted from the learning reward of each aircraft-step in
             which the filter changed the heading the actor asked for (0: none).
+        rule_weight: weight of ``mean(intent ** 2)`` in the actor loss: a behaviour-cloning
+            term toward the rule (intent 0), as TD3+BC keeps a policy near its data, so a
+            critic that is still wrong cannot pull the actor far from the rule.
+        actor_warmup: collected batches during which only the critics learn (the actor
+            flies the rule, with noise, while its critics learn what the noise does).
 
     Example:
         >>> RuleResidualConfig(name="iddpg_rr", cost_critic=True).residual_deg
@@ -56,9 +62,17 @@ class RuleResidualConfig(DDPGLagrangianConfig):
     residual_deg: float = 180.0
     sigma_scale: float = 0.25
     intervention_penalty: float = 0.0
+    rule_weight: float = 1.0
+    actor_warmup: int = 10
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        w = self.rule_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= w < float("inf"):
+            raise _err("algorithm.rule_weight", w, "a number >= 0")
+        n = self.actor_warmup
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise _err("algorithm.actor_warmup", n, "an integer >= 0")
         for key, lo in (("residual_deg", 0.0), ("sigma_scale", 0.0)):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= 180:
@@ -132,6 +146,44 @@ class RuleResidualDDPG(DDPGLagrangian):
 
     def loss_actor_network(self) -> TensorDictModule:
         return self.actor[0]  # observation, mask -> intent: the critics judge the intent
+
+    batches_seen = 0
+
+    def on_batch(self, stats, frames: int) -> None:
+        super().on_batch(stats, frames)
+        self.batches_seen += 1
+
+    def update(self, batch: TensorDictBase) -> TensorDictBase:
+        out = self.loss(batch)
+        total = out["loss_value"] + (out["loss_cost_value"] if self.loss.use_cost else 0.0)
+        train_actor = self.batches_seen > int(self.config.actor_warmup)
+        if train_actor:
+            total = total + out["loss_actor"]
+            w = float(self.config.rule_weight)
+            if w:
+                net = self.loss.actor_network
+                td = net(batch.select(*net.in_keys).copy())
+                active = batch.get(self.loss.tensor_keys.active).to(td.get(INTENT).dtype)
+                rule = (td.get(INTENT).pow(2) * active).sum() / active.sum().clamp(min=1.0)
+                total = total + w * rule
+                out.set("loss_rule", rule.detach())
+        self.opt_actor.zero_grad(set_to_none=True)
+        self.opt_critic.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(self.critic_params, self.schedule.grad_clip, foreach=True)
+        self.opt_critic.step()
+        if train_actor:
+            torch.nn.utils.clip_grad_norm_(self.actor_params, self.schedule.grad_clip, foreach=True)
+            self.opt_actor.step()
+        self.target_updater.step()
+        return out.detach()
+
+    def state_dict(self) -> dict[str, Any]:
+        return super().state_dict() | {"batches_seen": int(self.batches_seen)}
+
+    def load_state_dict(self, state) -> None:
+        super().load_state_dict(state)
+        self.batches_seen = int(state.get("batches_seen", 0))
 
     def replay_data(self, batch: TensorDictBase) -> TensorDictBase:
         batch = super().replay_data(batch)

@@ -15,3 +15,5 @@ cost_critic: true
 residual_deg: 180.0         # target offset from the rule's at intent 1 (180: any heading)
 sigma_scale: 0.25           # exploration noise in units of the schedule's sigma
 intervention_penalty: 0.0   # learning-reward charge per step the filter changed the heading
+rule_weight: 1.0            # actor-loss weight of mean(intent^2): stay near the rule
+actor_warmup: 10            # collected batches in which only the critics learn
