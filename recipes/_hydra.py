@@ -42,6 +42,8 @@ def run_hydra(
     (``--help``, ``--cfg job``, ``-m``) go to hydra untouched.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("--help", "-h") for a in argv):  # hydra's help, schema entries left out
+        return _help_without_schemas(hydra_main, prog, argv)
     if config_dir is not None and not any(a.startswith("-") for a in argv):
         try:
             cfg = _compose(config_dir, config_name, argv, open_keys=open_keys)
@@ -61,9 +63,63 @@ def run_hydra(
     return 0
 
 
+#: config-group options that are typed schemas for other configs' defaults lists
+#: (``algorithm/ddpg_schema``), not choices: hidden from ``--help`` and from error messages
+SCHEMA_SUFFIX = "_schema"
+
+
+def _drop_schemas(options) -> list[str]:
+    return [o for o in options if not str(o).endswith(SCHEMA_SUFFIX)]
+
+
+def _help_without_schemas(hydra_main, prog: str, argv: list[str]) -> int:
+    """Hydra's ``--help``, its group lines (``algorithm: ddpg, ddpg_schema, ...``) without the
+    schema entries."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    old = sys.argv
+    sys.argv = [prog, *argv]
+    code = 0
+    try:
+        with contextlib.redirect_stdout(buf):
+            hydra_main()
+    except SystemExit as stop:
+        code = int(stop.code or 0)
+    finally:
+        sys.argv = old
+    text, groups = [], True
+    for line in buf.getvalue().splitlines():
+        if line.startswith("== Config =="):
+            groups = False
+        m = re.fullmatch(r"(\w[\w/]*): (.+)", line) if groups else None
+        if m:
+            line = f"{m.group(1)}: {', '.join(_drop_schemas(m.group(2).split(', ')))}"
+        text.append(line)
+    print("\n".join(text))
+    return code
+
+
+def _check_no_schema_choice(overrides: list[str]) -> None:
+    """``algorithm=ddpg_schema`` picks a schema, not an algorithm: one line naming the choices."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    for o in overrides:
+        group, sep, choice = o.lstrip("+~").partition("=")
+        if sep and choice.endswith(SCHEMA_SUFFIX) and "." not in group:
+            loader = GlobalHydra.instance().config_loader()
+            options = _drop_schemas(loader.get_group_options(group))
+            raise ValueError(
+                f"{group}={choice!r} is a config schema (the typed defaults other {group} "
+                f"configs build on), not a choice; {group} choices: {options}"
+            )
+
+
 def _compose(config_dir: str, config_name: str, overrides: list[str], *, open_keys=()):
     """The composed config of ``overrides``; a one-line ValueError for anything wrong in them."""
     with initialize_config_dir(config_dir=config_dir, version_base=None):
+        _check_no_schema_choice(overrides)
         try:
             cfg = compose(config_name, overrides=overrides)
         except HydraException as err:
@@ -113,7 +169,8 @@ def _one_line_hydra_error(err: Exception, default_cfg) -> str:
         if not line or line.startswith(("To append", "Config search path", "provider=")):
             continue
         keep.append(line)
-    return re.sub(r"\s*Available options in", "; available options in", " ".join(keep))
+    text = re.sub(r"\s*Available options in", "; available options in", " ".join(keep))
+    return re.sub(rf"\s+\w+{SCHEMA_SUFFIX}\b", "", text)  # schemas are no options
 
 
 def command_line_keys() -> list[str] | None:

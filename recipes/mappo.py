@@ -46,7 +46,7 @@ from torchrl_maf.modules import make_actor
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import EpisodeTracker, RunLogger, final_evaluation
 from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
-from torchrl_maf.training.logging import LOGGER_BACKENDS
+from torchrl_maf.training.logging import check_logger_backend
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
@@ -116,8 +116,7 @@ def check_config(cfg: DictConfig) -> None:
     """Fail before any work on a value that would break the run later."""
     if cfg.variant not in ("mappo", "ippo"):
         raise ValueError(f"variant={cfg.variant!r} is invalid: expected 'mappo' or 'ippo'")
-    if cfg.logger.backend not in LOGGER_BACKENDS:
-        raise ValueError(f"logger.backend={cfg.logger.backend!r}: allowed {list(LOGGER_BACKENDS)}")
+    check_logger_backend(cfg.logger.backend)  # unknown, or its module not installed
     for key in ("iterations", "env.n_envs", "eval.runs", "ppo.epochs", "ppo.minibatch_size"):
         v = OmegaConf.select(cfg, key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:

@@ -26,7 +26,7 @@ from torchrl_maf.filters import MAFNet, save_checkpoint
 from torchrl_maf.filters.data import DEFAULT_SETTINGS, StateSetting, sample_states
 from torchrl_maf.filters.pretrain import pretrain
 from torchrl_maf.training.checkpoint import new_run_dir
-from torchrl_maf.training.logging import LOGGER_BACKENDS, RunLogger
+from torchrl_maf.training.logging import RunLogger, check_logger_backend
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 
@@ -49,10 +49,7 @@ def _settings(raw) -> tuple[StateSetting, ...]:
 
 def check_config(cfg: DictConfig) -> None:
     """Fail before any work on a value that would break pre-training later."""
-    if cfg.logger.backend not in LOGGER_BACKENDS:
-        raise ValueError(
-            f"logger.backend={cfg.logger.backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}"
-        )
+    check_logger_backend(cfg.logger.backend)  # unknown, or its module not installed
     for key in ("steps", "batch_size", "eval_every"):
         v = cfg.train[key]
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:

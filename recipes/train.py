@@ -49,9 +49,18 @@ from torchrl_maf.training import (
     sync_policy,
     write_text_atomic,
 )  # fmt: skip
+from torchrl_maf.training.logging import evaluate_command, evaluation_table
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 store_configs()  # the registered algorithms and filters, as hydra config groups
+
+
+def env_overrides(cfg: DictConfig) -> dict:
+    """The AirspaceConfig fields the run set on top of its preset (``env.n_aircraft`` too)."""
+    over = dict(OmegaConf.to_container(cfg.env.overrides, resolve=True) or {})
+    if cfg.env.n_aircraft is not None:
+        over["n_aircraft"] = int(cfg.env.n_aircraft)
+    return over
 
 
 def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> dict:
@@ -201,13 +210,19 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         method=str(cfg.algorithm.name), out_dir=run_dir,
     )  # fmt: skip
     save(final, cfg.eval.final_runs)
-    print(f"\nfinal evaluation of {cfg.algorithm.name} on {cfg.eval.final_runs} scenarios:")
-    print(f"  {result.summary()}")
+    print(
+        f"\nfinal evaluation: {cfg.eval.final_runs} scenarios of {cfg.env.preset} "
+        f"(eval.seed={cfg.eval.seed}), 95 % Wilson intervals"
+    )
+    print(evaluation_table(result))
     if cfg.figures:
         from torchrl_maf.plotting import plot_curves  # matplotlib only when figures are on
 
         print(f"  figure: {plot_curves(run_dir, cost_limit=float(cfg.cost_limit))}")
     print(f"  run folder: {run_dir}  (total {(time.time() - t_start) / 60:.1f} min)")
+    print("evaluate it again on held-out scenarios (the default seed):")
+    print("  " + evaluate_command(run_dir, preset=str(cfg.env.preset), overrides=env_overrides(cfg),
+                                  runs=int(cfg.eval.final_runs)))  # fmt: skip
     return {
         "eval": final,
         "run_dir": str(run_dir),

@@ -3,7 +3,7 @@
 Example::
 
     torchrl-maf evaluate --methods straight,mvp,fmt --presets paper-n4,paper-n6,paper-n8 \\
-        --runs 100 --seed 0 --out results/baselines --workers 2
+        --runs 100 --out results/baselines --workers 2
 
 Every mistake in the arguments (an unknown method, preset or policy, a missing or broken
 scenario file, a count below 1) is one line on stderr and exit status 2, before any run.
@@ -20,7 +20,21 @@ from storm_airspace import PRESETS, parse_overrides, preset_config
 
 from torchrl_maf._text import ArgumentParser, plain
 
-__all__ = ["main", "result_filename"]
+__all__ = ["DEFAULT_PRESETS", "DEFAULT_SEED", "RESERVED_SEEDS", "main", "result_filename"]
+
+#: the default seed of the scenario draws: held out, i.e. none of :data:`RESERVED_SEEDS`
+DEFAULT_SEED = 4242
+#: seeds the project's training already used: ``torchrl-maf train``'s ``seed`` (0), its
+#: periodic and final evaluations' ``eval.seed`` (1000, on which the shipped policies were
+#: tuned) and the seed looked at while tuning them (2026)
+RESERVED_SEEDS = {
+    0: "the training seed",
+    1000: "the periodic-evaluation seed",
+    2026: "looked at while tuning",
+}
+#: the default settings: the paper's Table 2
+DEFAULT_PRESETS = "paper-n4,paper-n6,paper-n8"
+DEFAULT_METHODS = "straight,mvp,fmt"
 
 
 def result_filename(method: str, setting: str, sigma: float) -> str:
@@ -73,21 +87,23 @@ def _parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="torchrl-maf evaluate", description=plain(__doc__, first_line=True))
     p.add_argument(
         "--methods",
-        default="straight,mvp,fmt",
-        help="comma-separated: straight, mvp, fmt, registered names, or policy:X for a learned "
+        default=DEFAULT_METHODS,
+        help=f"comma-separated (default {DEFAULT_METHODS}): straight, mvp, fmt, safe-bin, "
+        "registered names, NAME+FILTER (a method behind a filter), or policy:X for a learned "
         "policy: X a shipped policy's name, a policy file, a run folder holding policy.pt, "
         "or a bare name for the newest run runs/X/<stamp>/policy.pt of the working "
         "directory (a shipped name wins; pass the run folder to pick a run)",
     )
     p.add_argument(
         "--presets",
-        default="paper-n4,paper-n6,paper-n8",
-        help=f"comma-separated presets, from {sorted(PRESETS)}",
+        default=DEFAULT_PRESETS,
+        help=f"comma-separated presets (default {DEFAULT_PRESETS}, the paper's Table 2), "
+        f"from {sorted(PRESETS)}",
     )
     p.add_argument(
         "--scenario",
         default=None,
-        help="a scenario file (YAML/JSON) to replay instead of the presets",
+        help="a scenario file (YAML/JSON) to replay instead of the presets (default: none)",
     )
     p.add_argument(
         "--sigma",
@@ -100,9 +116,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed",
         type=int,
-        default=0,
+        default=DEFAULT_SEED,
         help="seed of the scenario draws: the same seed flies every method on the same "
-        "scenarios (default 0; the shipped policies were tuned on 1000, held out: 2026)",
+        f"scenarios (default {DEFAULT_SEED}, held out: not train's seed 0, not its "
+        "evaluation seed eval.seed=1000, on which runs are scored, the best policy kept and "
+        "the shipped policies tuned, not 2026, already looked at while tuning them)",
     )
     p.add_argument(
         "--max-batch",
@@ -126,14 +144,14 @@ def _parser() -> argparse.ArgumentParser:
         nargs="*",
         default=[],
         metavar="FIELD=VALUE",
-        help="AirspaceConfig fields on top of each preset or scenario, e.g. "
+        help="AirspaceConfig fields on top of each preset or scenario (default: none), e.g. "
         "storm_test=circle route_length_frac=0.3,0.5 (a scenario file is flown with the "
         "AirspaceConfig defaults otherwise: the ellipse storm test)",
     )
     p.add_argument(
         "--record-runs",
         default="0",
-        help="comma-separated runs whose trajectories are kept ('' for none)",
+        help="comma-separated runs whose trajectories are kept (default 0; '' for none)",
     )
     return p
 

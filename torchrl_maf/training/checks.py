@@ -17,7 +17,7 @@ from torchrl_maf.algorithms import algorithm_config, filter_options
 from torchrl_maf.envs import make_config
 
 from .collectors import check_collector
-from .logging import LOGGER_BACKENDS
+from .logging import check_logger_backend
 
 __all__ = ["COST_MEASURES", "check_train_config", "env_config"]
 
@@ -110,10 +110,7 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             raise ValueError(f"{key}={v!r} is invalid: expected a path or null")
 
     lg = cfg["logger"]
-    if lg["backend"] not in LOGGER_BACKENDS:
-        raise ValueError(
-            f"logger.backend={lg['backend']!r} is invalid; allowed: {list(LOGGER_BACKENDS)}"
-        )
+    check_logger_backend(lg["backend"])  # unknown, or its module not installed
     if lg.get("wandb_mode") not in ("offline", "online", "disabled"):
         raise ValueError(
             f"logger.wandb_mode={lg.get('wandb_mode')!r} is invalid; allowed: "

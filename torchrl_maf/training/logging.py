@@ -4,17 +4,53 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import importlib
 import io
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .checkpoint import write_text_atomic
 
-__all__ = ["RunLogger", "LOGGER_BACKENDS", "read_progress", "quiet_storage_init"]
+__all__ = [
+    "RunLogger",
+    "LOGGER_BACKENDS",
+    "check_logger_backend",
+    "evaluate_command",
+    "evaluation_table",
+    "read_progress",
+    "quiet_storage_init",
+]
 
 LOGGER_BACKENDS = ("csv", "wandb", "none")
+#: backend -> (the module it needs, the extra that installs it)
+_BACKEND_NEEDS = {"wandb": ("wandb", "wandb")}
+
+
+def check_logger_backend(backend: str, *, key: str = "logger.backend") -> None:
+    """A one-line ValueError for a backend that is unknown or whose module is not installed,
+    so a recipe refuses it before it makes any run folder.
+
+    Example:
+        >>> check_logger_backend("csv")
+        >>> check_logger_backend("tensorboard")
+        Traceback (most recent call last):
+        ...
+        ValueError: logger.backend='tensorboard' is invalid; allowed: ['csv', 'wandb', 'none']
+    """
+    if backend not in LOGGER_BACKENDS:
+        raise ValueError(f"{key}={backend!r} is invalid; allowed: {list(LOGGER_BACKENDS)}")
+    if backend in _BACKEND_NEEDS:
+        module, extra = _BACKEND_NEEDS[backend]
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            raise ValueError(
+                f"{key}={backend!r} needs the {module!r} package, which is not installed "
+                f"(pip install -e '.[{extra}]', or logger.backend=csv)"
+            ) from None
 
 
 class RunLogger:
@@ -183,3 +219,80 @@ def quiet_storage_init():
         yield
     finally:
         log.removeFilter(drop)
+
+
+def _cell(r: Mapping[str, float] | None) -> str:
+    if not r:
+        return "—"
+    return f"{100 * r['rate']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
+
+
+def evaluation_table(res, *, method: str | None = None, indent: str = "  ") -> str:
+    """A small table of an evaluation result (:class:`~torchrl_maf.evaluation.EvaluationResult`):
+    the method, sigma, goal reach / aircraft LOS / storm LOS in % with 95 % Wilson intervals,
+    per aircraft-run and per episode; what ``torchrl-maf train`` ends with.
+
+    Example:
+        >>> from torchrl_maf.evaluation import evaluate
+        >>> from torchrl_maf.evaluation.methods import resolve_method
+        >>> res = evaluate(resolve_method("straight"), preset="paper-n4", n_runs=2, seed=3)
+        >>> print(evaluation_table(res).splitlines()[0].split())
+        ['method', 'sigma', 'per', 'goal', 'reach', '%', 'aircraft', 'LOS', '%', 'storm', 'LOS', '%']
+    """
+    name = method or res.method
+    r, e = res.rates, res.episode_rates or {}
+    rows = [
+        ("method", "sigma", "per", "goal reach %", "aircraft LOS %", "storm LOS %"),
+        (name, f"{res.sigma:g}", "aircraft-run", _cell(r["reached"]),
+         _cell(r["aircraft_los"]), _cell(r["storm_los"])),
+        (name, f"{res.sigma:g}", "episode", _cell(e.get("all_reached")),
+         _cell(e.get("any_aircraft_los")), _cell(e.get("any_storm_los"))),
+    ]  # fmt: skip
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    lines = [
+        indent + "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip()
+        for row in rows
+    ]
+    n = sum(res.counts.values())
+    d = res.distance_ratio or {}
+    ratio = f"; distance ratio {d['mean']:.2f} +- {d['sd']:.2f}" if d.get("n") else ""
+    lines += [
+        f"{indent}per episode: every aircraft reached / any aircraft LOS / any storm LOS;",
+        f"{indent}left the airspace {res.counts['left_airspace']}, timeout "
+        f"{res.counts['timeout']} of {n} aircraft-runs{ratio}",
+    ]
+    return "\n".join(lines)
+
+
+def evaluate_command(
+    run_dir: str | Path,
+    *,
+    preset: str,
+    overrides: Mapping[str, Any] | None = None,
+    runs: int = 100,
+) -> str:
+    """The ``torchrl-maf evaluate`` command that scores a run's ``policy.pt`` again, on the
+    run's setting (``preset`` plus the AirspaceConfig ``overrides`` it trained with) and on
+    the held-out default seed.
+
+    Example:
+        >>> evaluate_command("runs/iddpg/20260101-120000", preset="paper-n4",
+        ...                  overrides={"n_aircraft": 3}, runs=50)
+        'torchrl-maf evaluate --methods policy:runs/iddpg/20260101-120000 --presets paper-n4 --runs 50 --set n_aircraft=3'
+    """
+    import shlex
+
+    parts = ["torchrl-maf", "evaluate", "--methods", f"policy:{Path(run_dir).as_posix()}"]
+    parts += ["--presets", str(preset), "--runs", str(int(runs))]
+    sets = []
+    for k, v in (overrides or {}).items():
+        if isinstance(v, (list, tuple)):
+            v = ",".join(str(x) for x in v)
+        elif isinstance(v, bool):
+            v = str(v).lower()
+        elif v is None:
+            v = "none"
+        sets.append(f"{k}={v}")
+    if sets:
+        parts += ["--set", *sets]
+    return " ".join(shlex.quote(p) for p in parts)
