@@ -7,6 +7,7 @@ replay buffer, then the loop. Logic lives in the package; this file only wires.
     torchrl-maf train                                   # iddpg_maf, CPU schedule, paper-n8
     torchrl-maf train algorithm=iddpg env.n_aircraft=4
     torchrl-maf train filter=maf_h1                     # the ablation: one MAF-Net head
+    torchrl-maf train filter=projection                 # runs/iddpg_maf+projection/<stamp>
     torchrl-maf train schedule=paper                    # the paper's Table 1
     torchrl-maf train resume=runs/iddpg_maf/<stamp>     # continue a run in its own folder
 """
@@ -49,6 +50,7 @@ from torchrl_maf.training import (
     sync_policy,
     write_text_atomic,
 )  # fmt: skip
+from torchrl_maf.training.checks import run_name
 from torchrl_maf.training.logging import evaluate_command, evaluation_table
 
 CONF = str(Path(__file__).resolve().parent / "conf")
@@ -77,7 +79,7 @@ def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> 
     ckpt = None
     if cfg.resume:
         cfg, ckpt, run_dir = resume_run(cfg, run_dir, set_keys, check=check_train_config)
-    base = Path("runs") / str(cfg.algorithm.name)
+    base = Path("runs") / run_name(cfg)  # the algorithm, +FILTER unless its default filter
     claim = claim_run_dir(run_dir or cfg.run_dir, base=base, resuming=ckpt is not None)
     with claim as folder, quiet_storage_init():
         return train(cfg, folder, ckpt)
@@ -135,7 +137,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     counters = state.counters
     resume_step = counters["iteration"] if ckpt is not None else None
-    logger = RunLogger(run_dir, exp_name=str(cfg.algorithm.name), resume_step=resume_step,
+    method = run_name(cfg)  # iddpg_maf, iddpg_maf+projection, ...
+    logger = RunLogger(run_dir, exp_name=method, resume_step=resume_step,
                        **cfg.logger)  # fmt: skip
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
     if cfg.cost_measure == "deterministic":  # scenarios for J_c, reseeded every iteration
@@ -147,7 +150,9 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             run_dir / name, actor=algo.actor, actor_kwargs=algo.actor_kwargs,
             filter_name=str(cfg.filter.name), filt=filt, env_config=ecfg.to_dict(),
             filter_options={k: v for k, v in f_opts.items() if k != "path"},
-            info={"algorithm": str(cfg.algorithm.name), "eval": evaluation, "eval_runs": runs}
+            info={"algorithm": str(cfg.algorithm.name), "method": method, "eval": evaluation,
+                  "eval_runs": runs, "iterations": counters["iteration"],
+                  "schedule_iterations": int(s.iterations), "seed": int(cfg.seed)}
             | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
         )  # fmt: skip
 
@@ -162,7 +167,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         remaining = min(remaining, int(cfg.stop_after))
     bar = tqdm(
         total=s.iterations, initial=counters["iteration"], disable=not cfg.progress_bar,
-        desc=str(cfg.algorithm.name), dynamic_ncols=True,
+        desc=method, dynamic_ncols=True,
     )  # fmt: skip
     t_iter, losses = time.time(), []
     for i, data in enumerate(collector if remaining > 0 else []):
@@ -207,7 +212,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     # ---- final evaluation (deterministic: with the escape turn), policy export, figures
     final, result = final_evaluation(
         algo.policy, config=ecfg, n_runs=cfg.eval.final_runs, seed=cfg.eval.seed,
-        method=str(cfg.algorithm.name), out_dir=run_dir,
+        method=method, out_dir=run_dir,
     )  # fmt: skip
     save(final, cfg.eval.final_runs)
     print(

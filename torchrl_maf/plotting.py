@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from torchrl_maf._text import ArgumentParser, plain
+from torchrl_maf.evaluation.labels import method_label
 from torchrl_maf.training.logging import read_progress
 
-__all__ = ["plot_curves", "main"]
+__all__ = ["main", "plot_curves", "run_label", "training_note"]
 
 
 def _smooth(y: np.ndarray, k: int) -> np.ndarray:
@@ -31,23 +32,87 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1), np.nan)
 
 
-#: printed under the curves: why training and evaluation differ
+#: printed under the curves of a ``torchrl-maf train`` run without a config: why training
+#: and evaluation differ
 TRAINING_NOTE = (
     "training: flown with exploration noise (sigma annealed 1 -> 0.03) and, by default, "
     "without the filter's escape turn; evaluation: deterministic policy, full filter, fixed "
     "held-out scenarios"
 )
+_EVAL_NOTE = "evaluation: deterministic policy{filt}, fixed held-out scenarios"
 
 
-def _label(run_dir: Path) -> str:
-    cfg = run_dir / "config.yaml"
-    if cfg.is_file():
-        import yaml
+def _config(run_dir: Path) -> dict:
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        return {}
+    import yaml
 
-        name = ((yaml.safe_load(cfg.read_text()) or {}).get("algorithm") or {}).get("name")
-        if name:
-            return str(name)
+    return yaml.safe_load(path.read_text()) or {}
+
+
+def _kind(cfg: dict) -> str:
+    """Which recipe wrote a run's config: ``train``, ``mappo``, ``maddpg`` or ``""``."""
+    if isinstance(cfg.get("algorithm"), dict):
+        return "train"
+    if "ppo" in cfg:
+        return "mappo"
+    if "ddpg" in cfg and "critic" in cfg:
+        return "maddpg"
+    return ""
+
+
+def run_label(run_dir: str | Path) -> str:
+    """The method name of a run folder: ``iddpg_maf``, ``iddpg_maf+projection`` (the filter
+    when it is not the algorithm's default), ``mappo``, ``maddpg``, ...; else the folder's
+    name."""
+    run_dir = Path(run_dir)
+    cfg = _config(run_dir)
+    kind = _kind(cfg)
+    if kind == "train" and cfg["algorithm"].get("name"):
+        from torchrl_maf.training.checks import run_name
+
+        return run_name(cfg)
+    if kind == "mappo":
+        return str(cfg.get("variant") or "mappo")
+    if kind == "maddpg":
+        return "maddpg" if cfg.get("critic") == "centralised" else "iddpg_torchrl"
     return run_dir.name
+
+
+def training_note(run_dir: str | Path) -> str:
+    """The caption under a run's curves, true to its algorithm: how training flew (noise and
+    its annealing, or PPO's stochastic policy; the filter) against evaluation."""
+    cfg = _config(Path(run_dir))
+    kind = _kind(cfg)
+    if kind == "train":
+        s, f = cfg.get("schedule") or {}, (cfg.get("filter") or {}).get("name", "identity")
+        noise = (
+            f"exploration noise (sigma annealed {s['sigma_init']:g} -> {s['sigma_end']:g})"
+            if "sigma_init" in s and "sigma_end" in s
+            else "exploration noise"
+        )
+        if f == "identity":
+            return f"training: flown with {noise}, no filter; " + _EVAL_NOTE.format(filt="")
+        escape = "with" if cfg.get("train_escape") else "without"
+        return (
+            f"training: flown with {noise} behind the {f} filter, {escape} its escape turn; "
+            + _EVAL_NOTE.format(filt=f", the full {f} filter")
+        )
+    if kind == "mappo":
+        return (
+            f"training: {str(cfg.get('variant', 'mappo')).upper()} (TorchRL ClipPPOLoss, GAE), "
+            "flown with its stochastic policy (TanhNormal, learned scale), no filter; "
+            + _EVAL_NOTE.format(filt=" (tanh of the loc), no filter")
+        )
+    if kind == "maddpg":
+        d = cfg.get("ddpg") or {}
+        return (
+            "training: TorchRL DDPGLoss, flown with exploration noise (sigma annealed "
+            f"{d.get('noise_init', 1.0):g} -> {d.get('noise_end', 0.03):g}), no filter; "
+            + _EVAL_NOTE.format(filt=", no filter")
+        )
+    return TRAINING_NOTE
 
 
 def plot_curves(
@@ -93,7 +158,7 @@ def plot_curves(
             return np.array([r.get(k, math.nan) for r in rows], float)
 
         x = col("episodes")
-        name = _label(d) + " " if many else ""
+        name = method_label(run_label(d)) + " " if many else ""
         c_train, c_eval = (f"C{j}", f"C{j}") if many else ("C0", "C1")
         for ax, key in ((axes[0], "episode_reward"), (axes[1], "los")):
             y = col(key)
@@ -112,16 +177,19 @@ def plot_curves(
     for ax in axes:
         ax.legend(fontsize=7)
     # training LOS sits far above epsilon by design; say why on the figure, not only in docs
+    notes = list(dict.fromkeys(training_note(d) for d in dirs))  # each recipe's once
     fig.text(
         0.5,
         0.005,
-        TRAINING_NOTE,
+        "\n".join(notes),
         ha="center",
         va="bottom",
         fontsize=7,
         color="0.35",
     )
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    if not many:
+        fig.suptitle(method_label(run_label(dirs[0])), fontsize=9)
+    fig.tight_layout(rect=(0, 0.035 * (1 + len(notes)), 1, 1))
     out = Path(out) if out is not None else dirs[0] / "learning_curves.png"
     fig.savefig(out, dpi=120)
     plt.close(fig)

@@ -58,7 +58,8 @@ resume: null              # a run folder (or its checkpoint.pt): continue it the
                           # stored config (only stop_after, progress_bar, figures, torch_threads,
                           # collector.*, logger.*, checkpoint.*, eval.every, eval.final_runs
                           # may change)
-run_dir: null             # null: a fresh runs/<algorithm>/<YYYYmmdd-HHMMSS>[-N]; a folder that
+run_dir: null             # null: a fresh runs/<algorithm>[+<filter>]/<YYYYmmdd-HHMMSS>[-N]
+                          # (+<filter> when not the algorithm's default); a folder that
                           # already holds a run is refused (resume it instead)
 progress_bar: true
 figures: true

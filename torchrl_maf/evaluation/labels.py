@@ -108,8 +108,8 @@ def method_key(method: str) -> str:
         return method_key(run[0])
     m = method.split(":", 1)[1] if method.startswith("policy:") else method
     m = m.strip().lower().replace("-", "_").replace(" ", "_")
-    for prefix in ("iddpg_maf_", "iddpg_"):
-        tail = m[len(prefix) :]
+    for prefix in ("iddpg_maf_", "iddpg_", "iddpg_maf+maf_"):  # iddpg_maf+maf_h1: a run of
+        tail = m[len(prefix) :]  # `torchrl-maf train filter=maf_h1`, the ablation's variant
         if m.startswith(prefix) and tail in ("h1", "h2", "h3", "full"):
             return f"maf_{tail}"
     return m
@@ -120,8 +120,8 @@ def method_label(method: str) -> str:
     its stamp: ``"policy:runs/maddpg/20260101-120000"`` -> ``"MADDPG (TorchRL), run
     20260101-120000"``."""
     run = _run(method)
-    if run is not None:
-        return f"{_LABELS.get(method_key(run[0]), run[0])}, run {run[1]}"
+    if run is not None:  # the run folder's name: the algorithm, +FILTER unless its default
+        return f"{method_label(run[0])}, run {run[1]}"
     key = method_key(method)
     if key not in _LABELS and "+" in key:  # NAME+FILTER: the method's label, then the filter's
         base, filt = method.rsplit("+", 1)
@@ -149,7 +149,7 @@ def method_order(method: str) -> tuple:
     """Sort key of a method: table order (the order of :data:`_ORDER`), then the name."""
     k = method_key(method)
     if k not in _ORDER and "+" in k:  # NAME+FILTER right after NAME
-        base = method_key(method.rsplit("+", 1)[0])
+        base = method_key(k.rsplit("+", 1)[0])
         if base in _ORDER:
             return (_ORDER.index(base) + 0.5, method)
     return (_ORDER.index(k) if k in _ORDER else len(_ORDER), method)

@@ -19,7 +19,7 @@ from torchrl_maf.envs import make_config
 from .collectors import check_collector
 from .logging import check_logger_backend
 
-__all__ = ["COST_MEASURES", "check_train_config", "env_config"]
+__all__ = ["COST_MEASURES", "check_train_config", "default_filter", "env_config", "run_name"]
 
 #: where the multiplier's cost J_c is measured (the recipe's ``cost_measure``)
 COST_MEASURES = ("batch", "deterministic")
@@ -144,6 +144,58 @@ def env_config(cfg: Mapping[str, Any]) -> AirspaceConfig:
     if env.get("n_aircraft") is not None:
         over["n_aircraft"] = env["n_aircraft"]
     return make_config(preset=env["preset"], **over)
+
+
+def default_filter(algorithm: str) -> str:
+    """The filter algorithm ``algorithm`` trains with unless ``filter=`` says otherwise: the
+    one its yaml file's defaults list names (``recipes/conf/algorithm/<name>.yaml``, read
+    without importing the recipes), ``identity`` for an algorithm registered from code.
+
+    Example:
+        >>> default_filter("iddpg_maf"), default_filter("iddpg")
+        ('maf', 'identity')
+    """
+    import importlib.util
+    from pathlib import Path
+
+    from torchrl_maf.algorithms import ALGORITHMS
+
+    if algorithm in ALGORITHMS:  # store_configs gives registered algorithms identity
+        return "identity"
+    spec = importlib.util.find_spec("torchrl_maf_recipes")
+    if spec is not None and spec.submodule_search_locations:
+        root = Path(list(spec.submodule_search_locations)[0])
+        path = root / "conf" / "algorithm" / f"{algorithm}.yaml"
+        if path.is_file():
+            import yaml
+
+            for item in (yaml.safe_load(path.read_text()) or {}).get("defaults") or []:
+                if isinstance(item, dict):
+                    for key, value in item.items():
+                        if key.lstrip("/").split("@")[0] == "filter" and value:
+                            return str(value)
+    return "identity"
+
+
+def run_name(cfg: Mapping[str, Any]) -> str:
+    """A training run's name: its algorithm, then ``+FILTER`` when the filter is not the
+    algorithm's default (``iddpg_maf+projection``, ``iddpg+maf``; ``iddpg_maf`` with MAF-Net
+    and ``iddpg`` with the identity keep the plain name). It names the run folder
+    ``runs/<name>/<stamp>``, the method of ``eval.json`` and the curves' label; as a method
+    it reads ``NAME+FILTER`` like :func:`torchrl_maf.evaluation.methods.split_filter`.
+
+    Example:
+        >>> run_name({"algorithm": {"name": "iddpg_maf"}, "filter": {"name": "projection"}})
+        'iddpg_maf+projection'
+        >>> run_name({"algorithm": {"name": "iddpg_maf"}, "filter": {"name": "maf"}})
+        'iddpg_maf'
+    """
+    cfg = _plain(cfg)
+    name = str(cfg["algorithm"]["name"])
+    filt = (cfg.get("filter") or {}).get("name")
+    if filt is None or str(filt) == default_filter(name):
+        return name
+    return f"{name}+{filt}"
 
 
 def _plain(cfg) -> dict:
