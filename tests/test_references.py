@@ -129,3 +129,25 @@ def test_evaluate_cli_flies_a_shipped_policy_behind_another_filter(tmp_path):
     assert rc == 0
     names = sorted(p.name for p in tmp_path.glob("*.json"))
     assert len(names) == 2 and any("projection" in n for n in names), names
+
+
+def test_paired_difference_over_runs():
+    from dataclasses import replace
+
+    from torchrl_maf.evaluation import paired_difference, per_run_rates
+
+    base = evaluate(resolve_method("straight"), preset="paper-n4", n_runs=4, seed=2)
+    assert len(base.extra["outcomes"]) == 4 and all(len(r) == 4 for r in base.extra["outcomes"])
+    a = replace(base, extra={"outcomes": ["1111", "1111", "1111", "1111"]})
+    b = replace(base, extra={"outcomes": ["1112", "1155", "1111", "2222"]})
+    assert per_run_rates(b).tolist() == [0.75, 0.5, 1.0, 0.0]
+    assert per_run_rates(b, "total_los").tolist() == [0.25, 0.0, 0.0, 1.0]
+    d = paired_difference(a, b, n_boot=2000)
+    assert d["diff"] == pytest.approx(1.0 - 2.25 / 4) and d["n_runs"] == 4
+    assert d["ci_low"] <= d["diff"] <= d["ci_high"]
+    assert paired_difference(a, a)["ci_low"] == paired_difference(a, a)["ci_high"] == 0.0
+    other = replace(b, seed=3)
+    with pytest.raises(ValueError, match="did not fly the same runs"):
+        paired_difference(a, other)
+    with pytest.raises(ValueError, match="no per-run outcomes"):
+        paired_difference(replace(a, extra={}), b)

@@ -1,6 +1,7 @@
 """The evaluation protocol, the method registry, tables and figures (see docs/evaluation.md)."""
 
 from .methods import METHODS, available_methods, register_method, resolve_method
+from .paired import paired_difference, per_run_rates
 from .protocol import (
     EPISODE_KEYS,
     FORMAT,
@@ -20,6 +21,8 @@ __all__ = [
     "OUTCOME_KEYS",
     "available_methods",
     "evaluate",
+    "paired_difference",
+    "per_run_rates",
     "register_method",
     "resolve_method",
     "wilson_interval",

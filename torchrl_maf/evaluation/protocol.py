@@ -52,6 +52,7 @@ __all__ = [
     "EvaluationResult",
     "wilson_interval",
     "episode_outcomes",
+    "outcome_strings",
     "distance_ratios",
     "fly",
     "Flight",
@@ -841,6 +842,18 @@ def distance_ratios(metrics: Mapping[str, np.ndarray], config: AirspaceConfig) -
     return (np.asarray(metrics["flown_nm"]).reshape(-1) / need)[reached]
 
 
+def outcome_strings(outcome: np.ndarray) -> list[str]:
+    """Per-aircraft outcome codes [runs, aircraft] as one digit string per run (compact in
+    JSON; ``result.extra["outcomes"]``, what paired comparisons between methods read).
+
+    Example:
+        >>> outcome_strings(np.array([[1, 1, 5], [2, 1, 1]]))
+        ['115', '211']
+    """
+    o = np.asarray(outcome).reshape(np.shape(outcome)[0], -1)
+    return ["".join(str(int(c)) for c in row) for row in o]
+
+
 def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
     """Runs per :data:`EPISODE_KEYS` key, from per-aircraft outcome codes [runs, aircraft].
 
@@ -930,5 +943,6 @@ def _result(
         reward=m.get("reward", {}),
         timing=timing,
         version=torchrl_maf.__version__,
-        extra={"trajectories": trajectories} if trajectories else {},
+        extra=({"trajectories": trajectories} if trajectories else {})
+        | {"outcomes": outcome_strings(m["outcome"])},
     )
