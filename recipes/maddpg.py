@@ -32,6 +32,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl_maf_recipes._hydra import run_hydra
+from tqdm import tqdm
 
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.filters import make_filter
@@ -39,7 +40,12 @@ from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import EpisodeTracker, RunLogger, final_evaluation
 from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
-from torchrl_maf.training.logging import check_logger_backend
+from torchrl_maf.training.logging import (
+    check_logger_backend,
+    evaluate_command,
+    evaluation_table,
+    quiet_storage_init,
+)
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
@@ -55,17 +61,25 @@ def check_config(cfg: DictConfig) -> None:
     if cfg.critic not in ("centralised", "local"):
         raise ValueError(f"critic={cfg.critic!r} is invalid: expected 'centralised' or 'local'")
     check_logger_backend(cfg.logger.backend)  # unknown, or its module not installed
-    for key in ("iterations", "env.n_envs", "eval.runs"):
+    for key in ("schedule.iterations", "schedule.n_envs", "eval.runs"):
         v = OmegaConf.select(cfg, key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
+    for key in ("progress_bar", "figures"):
+        if not isinstance(OmegaConf.select(cfg, key), bool):
+            raise ValueError(
+                f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
+            )
     env_config(cfg)  # unknown or bad AirspaceConfig fields
 
 
 def run(cfg: DictConfig) -> dict:
     check_config(cfg)
     name = "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
-    with claim_run_dir(cfg.run_dir or None, base=Path("runs") / name) as run_dir:
+    with (
+        claim_run_dir(cfg.run_dir or None, base=Path("runs") / name) as run_dir,
+        quiet_storage_init(),
+    ):
         return _train(cfg, name, run_dir)
 
 
@@ -77,7 +91,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
 
     # ---- env, networks (the main recipe's builders), exploration
     ecfg = env_config(cfg)
-    env = StormAirspaceEnv(ecfg, num_envs=cfg.env.n_envs, seed=cfg.seed)
+    env = StormAirspaceEnv(ecfg, num_envs=cfg.schedule.n_envs, seed=cfg.seed)
     actor_kwargs = dict(
         obs_dim=env.observation_spec[A, "observation"].shape[-1],
         n_agents=env.n_agents,
@@ -104,7 +118,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         env,
         TensorDictSequential(actor, noise),
         frames_per_batch=d.frames_per_batch,
-        total_frames=d.frames_per_batch * cfg.iterations,
+        total_frames=d.frames_per_batch * cfg.schedule.iterations,
         auto_register_policy_transforms=False,
     )
     buffer = TensorDictReplayBuffer(
@@ -124,9 +138,11 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=d.lr_actor)
     opt_critic = torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=d.lr_critic)
     logger = RunLogger(run_dir, exp_name=name, **OmegaConf.to_container(cfg.logger))
-    tracker = EpisodeTracker(cfg.env.n_envs)
+    tracker = EpisodeTracker(cfg.schedule.n_envs)
 
     # ---- the loop
+    bar = tqdm(total=cfg.schedule.iterations, disable=not cfg.progress_bar, desc=name,
+               dynamic_ncols=True)  # fmt: skip
     t0, counters = time.time(), {"frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
     for it, batch in enumerate(collector, start=1):
         stats = tracker.update(batch)
@@ -157,11 +173,13 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         if losses:
             row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
         logger.log(row, step=it)
-        print(
-            f"it {it:4d}  R {row['episode_reward']:+.2f}  reached {row['reached']:.2f}  "
-            f"LOS {row['los']:.2f}  ({row['wall_s']:.0f} s)",
-            flush=True,
-        )
+        bar.update(1)
+        live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
+                    los=f"{row['los']:.3f}")  # fmt: skip
+        bar.set_postfix(**live)
+        if bar.disable:  # no bar: one line per iteration
+            print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
+    bar.close()
     collector.shutdown()
 
     # ---- final evaluation (eval.json) and the policy file
@@ -183,8 +201,20 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         env_config=ecfg.to_dict(),
         info={"algorithm": name, "eval": final, "eval_runs": cfg.eval.runs, **counters},
     )
-    print(res.summary())
-    print(f"run folder: {run_dir}")
+    print(
+        f"\nfinal evaluation: {cfg.eval.runs} scenarios of {cfg.env.preset} "
+        f"(eval.seed={cfg.eval.seed}), 95 % Wilson intervals"
+    )
+    print(evaluation_table(res, method=name))
+    if cfg.figures:
+        from torchrl_maf.plotting import plot_curves  # matplotlib only when figures are on
+
+        print(f"  figure: {plot_curves(run_dir)}")
+    print(f"  run folder: {run_dir}")
+    print("evaluate it again on held-out scenarios (the default seed):")
+    overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
+    print("  " + evaluate_command(run_dir, preset=str(cfg.env.preset), overrides=overrides,
+                                  runs=int(cfg.eval.runs)))  # fmt: skip
     return {"eval": res, "run_dir": str(run_dir)}
 
 

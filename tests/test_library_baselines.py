@@ -25,7 +25,8 @@ from torchrl_maf.modules import make_actor
 from torchrl_maf.policies import POLICY_DIR, load_policy
 from torchrl_maf.training import read_progress
 
-TINY = ["iterations=2", "env.n_envs=2", "env.preset=paper-n4", "eval.runs=3"]
+TINY = ["schedule.iterations=2", "schedule.n_envs=2", "env.preset=paper-n4", "eval.runs=3"]
+TINY += ["progress_bar=false", "figures=false"]
 MADDPG = ["ddpg.frames_per_batch=200", "ddpg.updates_per_batch=2", "ddpg.batch_size=8"]
 PPO = ["ppo.frames_per_batch=300", "ppo.minibatch_size=100", "ppo.epochs=1"]
 
@@ -175,7 +176,7 @@ def test_a_run_folder_is_not_overwritten(tmp_path, capsys):
         (maddpg, ["critic=both"], "critic='both'"),
         (mappo, ["variant=mappo2"], "variant='mappo2'"),
         (mappo, ["logger.backend=tensorboard"], "logger.backend"),
-        (maddpg, ["iterations=0"], "iterations=0"),
+        (maddpg, ["schedule.iterations=0"], "schedule.iterations=0"),
         (maddpg, ["+env.overrides.max_turn_dg=15"], "max_turn_dg"),
     ],
 )

@@ -177,7 +177,10 @@ def plot_curves(
     for ax in axes:
         ax.legend(fontsize=7)
     # training LOS sits far above epsilon by design; say why on the figure, not only in docs
+    import textwrap
+
     notes = list(dict.fromkeys(training_note(d) for d in dirs))  # each recipe's once
+    notes = [line for n in notes for line in textwrap.wrap(n, 150)]
     fig.text(
         0.5,
         0.005,

@@ -2,13 +2,12 @@
 # actor and critics (MADDPG: centralised critic; critic=local: independent critics), a library
 # baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, eval.json and policy.pt (evaluate
 # it again with torchrl-maf evaluate --methods policy:RUN_DIR/policy.pt). Override, e.g.
-#   torchrl-maf train-maddpg critic=local env.preset=paper-n4 iterations=200
+#   torchrl-maf train-maddpg critic=local env.preset=paper-n4 schedule.iterations=200
 critic: centralised       # centralised (own obs and action, global state, every aircraft's
                           # action) | local (own obs and action)
 
 env:
   preset: paper-n8
-  n_envs: 32
   overrides: {}
 
 network:
@@ -28,9 +27,14 @@ ddpg:
   noise_end: 0.03
   noise_steps: 200000     # frames over which the noise anneals
 
-iterations: 60
+schedule:                 # the same keys as torchrl-maf train's schedule
+  iterations: 60          # collected batches (total frames = iterations x ddpg.frames_per_batch)
+  n_envs: 32              # scenarios collected side by side
+
 seed: 0
 torch_threads: 1
+progress_bar: true        # a tqdm bar like train's (false: one line per iteration)
+figures: true             # learning_curves.png in the run folder at the end
 
 eval:
   runs: 100

@@ -2,12 +2,11 @@
 # baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, eval.json and policy.pt (its
 # deterministic actor: evaluate it again with torchrl-maf evaluate --methods
 # policy:RUN_DIR/policy.pt). Override, e.g.
-#   torchrl-maf train-mappo variant=ippo env.preset=paper-n4 iterations=200
+#   torchrl-maf train-mappo variant=ippo env.preset=paper-n4 schedule.iterations=200
 variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
 
 env:
   preset: paper-n8
-  n_envs: 32              # scenarios collected side by side
   overrides: {}           # AirspaceConfig fields, e.g. +env.overrides.sigma=0.1
 
 network:
@@ -25,9 +24,14 @@ ppo:
   lmbda: 0.9
   max_grad_norm: 1.0
 
-iterations: 30            # total frames = iterations x frames_per_batch
+schedule:                 # the same keys as torchrl-maf train's schedule
+  iterations: 30          # collected batches (total frames = iterations x ppo.frames_per_batch)
+  n_envs: 32              # scenarios collected side by side
+
 seed: 0
 torch_threads: 1
+progress_bar: true        # a tqdm bar like train's (false: one line per iteration)
+figures: true             # learning_curves.png in the run folder at the end
 
 eval:
   runs: 100               # final evaluation: the paper's 100 runs
