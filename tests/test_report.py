@@ -56,13 +56,13 @@ def test_report_renders_from_stored_json(results_dir, tmp_path):
     assert want in text
     # the sigma sweep of MVP on paper-n6 with the paper's Table 4 beside it
     assert "### MVP on paper-n6" in text and "1.5 / 3 / 95.5, 1.40 ± 0.33" in text
-    figs = tmp_path / "report"
+    figs = tmp_path / "report_figures"  # a folder of their own beside report.md
     pngs = sorted(p.name for p in figs.glob("*.png"))
     assert "bars_by_n.png" in pngs and "trajectories__paper-n4.png" in pngs
     assert any(p.startswith("sigma_sweep__mvp__paper-n6") for p in pngs)
     for p in figs.glob("*.png"):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
-        assert f"](report/{p.name})" in text
+        assert f"](report_figures/{p.name})" in text
 
 
 def test_report_without_figures(results_dir):

@@ -63,7 +63,95 @@ def load_results(paths: Iterable[str | Path]) -> list[EvaluationResult]:
             files.append(p)
         else:
             raise ValueError(f"{str(p)!r} is neither a result file nor a directory")
-    return [EvaluationResult.load(f) for f in files]
+    out = []
+    for f in files:
+        res = EvaluationResult.load(f)
+        res.source_path = Path(f)  # where it was read: a run's own eval.json sits in its folder
+        out.append(res)
+    return out
+
+
+def _policy_of(res: EvaluationResult) -> tuple[Path | None, bool]:
+    """The policy file a learned result flew and whether it is shipped with the package:
+    ``policy:X`` resolved as ``evaluate`` resolves it (now, from the working directory), or
+    the ``policy.pt`` beside a run's own ``eval.json``; (None, False) for anything else."""
+    from torchrl_maf.policies import POLICY_DIR
+
+    from .methods import policy_file, split_filter
+
+    path = None
+    if res.method.startswith("policy:"):
+        try:
+            base, _ = split_filter(res.method)
+            path = policy_file(base[len("policy:") :])
+        except ValueError:
+            return None, False
+    else:
+        src = getattr(res, "source_path", None)
+        if src is not None and src.name == "eval.json" and (src.parent / "policy.pt").is_file():
+            path = src.parent / "policy.pt"
+    if path is None:
+        return None, False
+    return path, path.resolve().parent == Path(POLICY_DIR).resolve()
+
+
+def _budget(path: Path) -> dict:
+    """Iterations, episodes, frames, training seed and wall time of a policy file's training,
+    from its ``info`` or, for older files, its run folder (``progress.csv``, ``config.yaml``)."""
+    from torchrl_maf.policies import load_policy
+
+    try:
+        info = dict(load_policy(path).info or {})
+    except (ValueError, OSError):
+        return {}
+    run = path.parent
+    if "iterations" not in info and (run / "progress.csv").is_file():
+        import csv
+
+        with (run / "progress.csv").open() as f:
+            its = [r.get("iteration") for r in csv.DictReader(f)]
+        its = [float(i) for i in its if i not in (None, "")]
+        if its:
+            info["iterations"] = int(max(its))
+    if "seed" not in info and (run / "config.yaml").is_file():
+        import yaml
+
+        seed = (yaml.safe_load((run / "config.yaml").read_text()) or {}).get("seed")
+        if seed is not None:
+            info["seed"] = seed
+    return info
+
+
+def _budgets(results) -> list[str]:
+    rows = []
+    seen = set()
+    for r in sorted(results, key=lambda r: _order(r.method)):
+        path, shipped = _policy_of(r)
+        if path is None or (r.method, str(path)) in seen:
+            continue
+        seen.add((r.method, str(path)))
+        b = _budget(path)
+        get = lambda k, b=b: "—" if b.get(k) is None else f"{b[k]:,}"  # noqa: E731
+        wall = f"{b['wall_s'] / 60:.1f}" if isinstance(b.get("wall_s"), (int, float)) else "—"
+        where = "**shipped** (torchrl_maf/assets/policies)" if shipped else f"own run `{path}`"
+        rows.append(
+            f"| {method_label(r.method)} | {where} | {get('iterations')} | {get('episodes')} | "
+            f"{get('frames')} | {b.get('seed', '—')} | {wall} |"
+        )
+    if not rows:
+        return []
+    return [
+        "## Learned policies: training budget",
+        "",
+        "Each learned row's training, from its policy file (or its run folder): iterations, "
+        "training episodes and env frames, the training seed (one run each) and its wall "
+        "time. **Shipped** policies come with the package; the others are runs of your own.",
+        "",
+        "| Method | Policy | Iterations | Episodes | Frames | Training seed | Wall min |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def _pct(res: EvaluationResult, key: str) -> str:
@@ -307,7 +395,7 @@ def render_report(
         f"{', '.join(str(s) for s in sorted({r.seed for r in results}))}.",
         "",
     ]
-    for part in (_table2, _table3, _table4, _ablation):
+    for part in (_table2, _table3, _table4, _ablation, _budgets):
         lines += part(results)
     if figures_dir is not None:
         figs = draw_figures(results, Path(figures_dir), trajectory_preset=trajectory_preset)
@@ -329,6 +417,12 @@ def _relpath(path: Path, base: Path | None) -> str:
     return Path(os.path.relpath(path.resolve(), base.resolve())).as_posix()
 
 
+def _default_figures(out: Path) -> Path:
+    """``results/baselines.md`` -> ``results/baselines_figures/``: beside the Markdown, never
+    an input folder (``results/baselines/`` often holds the JSONs)."""
+    return out.parent / f"{out.stem}_figures"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = ArgumentParser(prog="torchrl-maf report", description=plain(__doc__, first_line=True))
     p.add_argument("inputs", nargs="+", help="result JSON files or directories of them")
@@ -336,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--figures",
         default=None,
-        help="directory of the PNGs (default: beside --out, named after it)",
+        help="directory of the PNGs, a folder of their own (default: beside --out, "
+        "OUT_STEM_figures/; never an input folder)",
     )
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--title", default="Evaluation report")
@@ -353,7 +448,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--intro-file {str(f)!r} does not exist")
             intro = (intro + "\n\n" + f.read_text().strip()).strip()
         results = load_results(args.inputs)
-        figs = None if args.no_figures else Path(args.figures or out.with_suffix(""))
+        figs = None if args.no_figures else Path(args.figures or _default_figures(out))
+        inputs = {Path(i).resolve() for i in args.inputs if Path(i).is_dir()}
+        if figs is not None and figs.resolve() in inputs:
+            raise ValueError(
+                f"--figures {str(figs)!r} is an input folder: the PNGs go to a folder of their "
+                f"own (default {str(_default_figures(out))!r}); pass another --figures"
+            )
         text = render_report(
             results,
             figures_dir=figs,
