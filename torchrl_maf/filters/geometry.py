@@ -34,6 +34,8 @@ __all__ = [
     "FilterTargets",
     "filter_targets",
     "escape_turn",
+    "safe_bin_target",
+    "wrap_deg",
 ]
 
 # the filters' names for the keys of torchrl_maf.keys (public, kept for existing code)
@@ -335,3 +337,52 @@ def escape_turn(
     out = action.clone()
     out[rows] = torch.where(go, turn, action[rows])
     return out
+
+
+def wrap_deg(a: torch.Tensor) -> torch.Tensor:
+    """Angles folded into [-180, 180)."""
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def safe_bin_target(
+    mask: torch.Tensor, heading_deg: torch.Tensor, exit_bearing_deg: torch.Tensor
+) -> torch.Tensor:
+    """The target heading of the rule, in degrees.
+
+    The exit bearing itself where its bin is safe; else the centre of the safe bin whose
+    centre is nearest the exit bearing (ties: the smaller turn from the current heading,
+    then the lower bin); the exit bearing where no bin is safe (the filter then decides).
+
+    Args:
+        mask: ``[..., n_bins]`` with 0 unsafe, 0.5 undesired, 1 desired; bin ``k`` covers
+            absolute headings ``[k, k + 1) * 360 / n_bins``.
+        heading_deg: ``[...]`` current compass headings.
+        exit_bearing_deg: ``[...]`` compass bearings of the exits.
+
+    Returns:
+        ``[...]`` target headings in ``[0, 360)``.
+
+    Example:
+        >>> mask = torch.tensor([[0.0] * 11 + [0.5]])  # only bin 11 (330-360 deg) is safe
+        >>> safe_bin_target(mask, torch.tensor([0.0]), torch.tensor([10.0]))
+        tensor([345.])
+    """
+    n = mask.shape[-1]
+    width = 360.0 / n
+    dt = torch.float64 if mask.device.type != "mps" else torch.float32
+    h, b = heading_deg.to(dt), exit_bearing_deg.to(dt) % 360.0
+    safe = mask > _UNSAFE_BELOW
+    centres = (torch.arange(n, device=mask.device, dtype=dt) + 0.5) * width
+    off_exit = wrap_deg(centres - b.unsqueeze(-1)).abs()
+    turn = wrap_deg(centres - h.unsqueeze(-1)).abs()
+    # lexicographic (distance to the exit bearing, turn, index; argmin takes the first) as
+    # one exact float64 score; angles rounded to 1e-3 deg so that float error breaks no tie
+    score = torch.round(off_exit * 1e3) * 1e6 + torch.round(turn * 1e3)
+    score = torch.where(safe, score, torch.full_like(score, math.inf))
+    best = score.argmin(-1)
+    target = centres[best]
+    exit_bin = torch.floor(b / width).long() % n
+    exit_safe = safe.gather(-1, exit_bin.unsqueeze(-1)).squeeze(-1)
+    any_safe = safe.any(-1)
+    out = torch.where(exit_safe | ~any_safe, b, target)
+    return out.to(heading_deg.dtype)

@@ -3,7 +3,7 @@
 The paper's actor asks for a heading change of at most ``max_turn_deg`` and the filter judges
 it on the bins one turn reaches, so no policy can ask for "the long way round". This actor
 sees the whole 12-bin mask beside its observation and names a target heading instead: the
-safe-bin rule's target (:func:`~torchrl_maf.planners.safe_bin_target`) plus
+safe-bin rule's target (:func:`~torchrl_maf.filters.geometry.safe_bin_target`) plus
 ``intent * residual_deg``. :class:`RuleResidualHead` turns that target into the env's
 turn-limited action, outside the actor's gradient: the critics read the intent itself
 (``("agents", "intent")``), so the filter behind the head can neither flatten nor alias the
@@ -17,6 +17,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
+from torchrl_maf.filters.geometry import safe_bin_target, wrap_deg
 from torchrl_maf.keys import ACTION, ACTION_MASK, INTENT
 from torchrl_maf.keys import OBSERVATION as OBS
 
@@ -50,7 +51,7 @@ class RuleResidualHead(nn.Module):
         >>> mask = torch.ones(1, 1, 12)
         >>> head(obs, mask, torch.zeros(1, 1, 1)).item()  # the rule: straight on
         0.0
-        >>> head(obs, mask, torch.full((1, 1, 1), 0.1)).item()  # 18 deg right of it
+        >>> round(head(obs, mask, torch.full((1, 1, 1), 0.1)).item(), 4)  # 18 deg right
         0.6
     """
 
@@ -62,12 +63,10 @@ class RuleResidualHead(nn.Module):
         self.max_turn, self.residual = float(max_turn_deg), float(residual_deg)
 
     def forward(self, obs: torch.Tensor, mask: torch.Tensor, intent: torch.Tensor):
-        from torchrl_maf.planners.safe_bin import _wrap_deg, safe_bin_target
-
         h = torch.rad2deg(torch.atan2(obs[..., self.h], obs[..., self.h + 1])) % 360.0
         rel = torch.rad2deg(torch.atan2(obs[..., self.e], obs[..., self.e + 1]))
         target = safe_bin_target(mask, h, h + rel) + intent[..., 0] * self.residual
-        turn = _wrap_deg(target - h) / self.max_turn
+        turn = wrap_deg(target - h) / self.max_turn
         return turn.clamp(-1.0, 1.0).unsqueeze(-1).to(obs.dtype)
 
 
