@@ -74,18 +74,19 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     refs = {m: _run(m, args, out) for m in args.refs.split(",") if m}
-    head = "| method | goal reach | aircraft LOS | storm LOS | timeout | " + " | ".join(
+    head = "| method | goal reach | aircraft LOS | storm LOS | left | timeout | " + " | ".join(
         f"reach vs {m}" for m in refs
     )
     print(f"{args.preset}, {args.runs} runs of seed {args.seed} (% of aircraft-runs)\n")
     print(head + " |")
-    print("|" + "---|" * (5 + len(refs)))
+    print("|" + "---|" * (6 + len(refs)))
 
     def row(label: str, res: EvaluationResult) -> list[dict]:
         diffs = [paired_difference(res, r) for r in refs.values()]
-        t = 100 * res.counts["timeout"] / (res.n_runs * res.n_aircraft)
+        n = res.n_runs * res.n_aircraft
+        tail = [f"{100 * res.counts[k] / n:.1f}" for k in ("left_airspace", "timeout")]
         cells = [_pct(res, k) for k in ("reached", "aircraft_los", "storm_los")]
-        print(f"| {label} | " + " | ".join(cells + [f"{t:.1f}"] + [_diff(d) for d in diffs]) + " |")
+        print(f"| {label} | " + " | ".join(cells + tail + [_diff(d) for d in diffs]) + " |")
         return diffs
 
     for m, res in refs.items():
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         med = [statistics.median(d[j]["diff"] for d in per_seed) for j in range(len(refs))]
         print(
             f"| **{label}, median of {len(seeds)}** | {100 * reach:.1f} | {100 * los:.1f} | "
-            f"{100 * storm:.1f} | | " + " | ".join(f"{100 * d:+.1f}" for d in med) + " |"
+            f"{100 * storm:.1f} | | | " + " | ".join(f"{100 * d:+.1f}" for d in med) + " |"
         )
     return 0
 
