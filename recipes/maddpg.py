@@ -11,10 +11,14 @@ action, the global state and every aircraft's action, ``critic=centralised``, or
 ``progress.csv`` (and ``logs/``, or wandb) through ``RunLogger``, so ``torchrl-maf plot-curves
 RUN_DIR`` draws them; the final score is ``eval.json`` and the policy ``policy.pt``
 (``export_policy``, actor -> identity filter), which ``torchrl-maf evaluate --methods
-policy:RUN_DIR/policy.pt`` scores again. No ``checkpoint.pt``: these baselines do not resume.
+policy:RUN_DIR/policy.pt`` scores again. It resumes like ``torchrl-maf train``: a
+``checkpoint.pt`` (``TrainingState``: loss with its targets, both optimisers, the noise, the
+counters, every RNG, and with ``checkpoint.save_buffer=true`` the replay buffer) every
+``checkpoint.every`` iterations and at the end, ``resume=RUN_DIR`` and ``stop_after=N``.
 
     torchrl-maf train-maddpg                                  # MADDPG, paper-n8
     torchrl-maf train-maddpg critic=local env.preset=paper-n4
+    torchrl-maf train-maddpg resume=runs/maddpg/<stamp>       # continue a run in its own folder
 """
 
 from __future__ import annotations
@@ -31,15 +35,22 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
-from torchrl_maf_recipes._hydra import run_hydra
+from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
+from torchrl_maf_recipes.mappo import RESUME_OVERRIDABLE, check_resume_keys
 from tqdm import tqdm
 
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.policies import export_policy
-from torchrl_maf.training import EpisodeTracker, RunLogger, final_evaluation
-from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
+from torchrl_maf.training import (
+    EpisodeTracker,
+    RunLogger,
+    TrainingState,
+    final_evaluation,
+    resume_run,
+)
+from torchrl_maf.training.checkpoint import ALGORITHM_KEYS, claim_run_dir, write_text_atomic
 from torchrl_maf.training.logging import (
     check_logger_backend,
     evaluate_command,
@@ -49,7 +60,27 @@ from torchrl_maf.training.logging import (
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
-STATS = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
+RECIPE = "train-maddpg"
+KEYS = ALGORITHM_KEYS  # the learner's checkpoint entries: loss, opt_actor, opt_critic, noise
+
+
+class DDPGLearner:
+    """What a resumed run restores of the learner (:class:`TrainingState`'s algorithm): the
+    loss (actor, critic, their targets), both optimisers and the exploration noise (sigma)."""
+
+    def __init__(self, loss, opt_actor, opt_critic, noise) -> None:
+        self.loss, self.opt_actor, self.opt_critic, self.noise = loss, opt_actor, opt_critic, noise
+
+    @property
+    def log_values(self) -> dict[str, float]:
+        return {"sigma": float(self.noise.sigma)}
+
+    def state_dict(self) -> dict:
+        return {k: getattr(self, k).state_dict() for k in KEYS}
+
+    def load_state_dict(self, state) -> None:
+        for k in KEYS:
+            getattr(self, k).load_state_dict(state[k])
 
 
 def env_config(cfg: DictConfig):
@@ -65,29 +96,37 @@ def check_config(cfg: DictConfig) -> None:
         v = OmegaConf.select(cfg, key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
-    for key in ("progress_bar", "figures"):
+    for key in ("progress_bar", "figures", "ddpg.reset_each_batch", "checkpoint.save_buffer"):
         if not isinstance(OmegaConf.select(cfg, key), bool):
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_resume_keys(cfg)  # checkpoint.every, stop_after, resume, run_dir
     env_config(cfg)  # unknown or bad AirspaceConfig fields
 
 
-def run(cfg: DictConfig) -> dict:
+def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> dict:
+    """Train with the composed config (``resume``: continue that run in its own folder);
+    ``set_keys`` as in ``torchrl-maf train``'s ``run``."""
     check_config(cfg)
+    ckpt = None
+    if cfg.resume:
+        cfg, ckpt, run_dir = resume_run(
+            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS, groups=(),
+            overridable=RESUME_OVERRIDABLE,
+        )  # fmt: skip
     name = "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
-    with (
-        claim_run_dir(cfg.run_dir or None, base=Path("runs") / name) as run_dir,
-        quiet_storage_init(),
-    ):
-        return _train(cfg, name, run_dir)
+    claim = claim_run_dir(
+        run_dir or cfg.run_dir or None, base=Path("runs") / name, resuming=ckpt is not None,
+        command=f"torchrl-maf {RECIPE}",
+    )  # fmt: skip
+    with claim as folder, quiet_storage_init():
+        return _train(cfg, name, folder, ckpt)
 
 
-def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
+def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
-    print(f"run folder: {run_dir}")
 
     # ---- env, networks (the main recipe's builders), exploration
     ecfg = env_config(cfg)
@@ -119,6 +158,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         TensorDictSequential(actor, noise),
         frames_per_batch=d.frames_per_batch,
         total_frames=d.frames_per_batch * cfg.schedule.iterations,
+        reset_at_each_iter=d.reset_each_batch,
         auto_register_policy_transforms=False,
     )
     buffer = TensorDictReplayBuffer(
@@ -137,17 +177,56 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     target = SoftUpdate(loss, tau=d.tau)
     opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=d.lr_actor)
     opt_critic = torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=d.lr_critic)
-    logger = RunLogger(run_dir, exp_name=name, **OmegaConf.to_container(cfg.logger))
+
+    # ---- the run's state (the replay buffer only with checkpoint.save_buffer), resume
+    learner = DDPGLearner(loss, opt_actor, opt_critic, noise)
+    state = TrainingState(algorithm=learner, buffer=buffer, env=env, recipe=RECIPE, keys=KEYS)
+    if ckpt is not None:
+        state.load_state_dict(ckpt, source=f"resume={str(cfg.resume)!r}")
+        collector.update_policy_weights_()
+        if not d.reset_each_batch:  # the scenarios in flight were not saved: fresh ones
+            collector.reset()
+        print(f"resuming {run_dir} at iteration {state.counters['iteration']} of "
+              f"{cfg.schedule.iterations}")  # fmt: skip
+    else:
+        print(f"run folder: {run_dir}")
+    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
+    counters = state.counters
+    logger = RunLogger(
+        run_dir, exp_name=name, resume_step=counters["iteration"] if ckpt is not None else None,
+        **OmegaConf.to_container(cfg.logger),
+    )  # fmt: skip
     tracker = EpisodeTracker(cfg.schedule.n_envs)
 
+    def export(evaluation: dict, runs: int) -> None:
+        export_policy(
+            run_dir / "policy.pt", actor=actor, actor_kwargs=actor_kwargs,
+            filter_name="identity", filt=filt, env_config=ecfg.to_dict(),
+            info={"algorithm": name, "eval": evaluation, "eval_runs": runs,
+                  "iterations": counters["iteration"],
+                  "schedule_iterations": int(cfg.schedule.iterations)}
+            | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
+        )  # fmt: skip
+
+    def save() -> None:  # the checkpoint (the state between two iterations) and the policy
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=cfg.checkpoint.save_buffer)
+        export({}, 0)
+
     # ---- the loop
-    bar = tqdm(total=cfg.schedule.iterations, disable=not cfg.progress_bar, desc=name,
-               dynamic_ncols=True)  # fmt: skip
-    t0, counters = time.time(), {"frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
-    for it, batch in enumerate(collector, start=1):
+    remaining = cfg.schedule.iterations - counters["iteration"]
+    if cfg.stop_after is not None:  # run only part of the schedule now (resume later)
+        remaining = min(remaining, int(cfg.stop_after))
+    bar = tqdm(total=cfg.schedule.iterations, initial=counters["iteration"],
+               disable=not cfg.progress_bar, desc=name, dynamic_ncols=True)  # fmt: skip
+    t_iter, saved = time.time(), ckpt is not None
+    for i, batch in enumerate(collector if remaining > 0 else []):
+        t_collect = time.time() - t_iter
         stats = tracker.update(batch)
+        if d.reset_each_batch:
+            tracker.reset()  # the next batch starts from fresh scenarios
         buffer.extend(batch.reshape(-1))
-        losses = []
+        t0, losses = time.time(), []
         for _ in range(d.updates_per_batch if len(buffer) >= d.batch_size else 0):
             out = loss(buffer.sample())
             # the actor loss reads detached critic parameters: one backward serves both
@@ -160,18 +239,9 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
             losses.append(out.select("loss_actor", "loss_value").detach())
         noise.step(batch.numel())
         collector.update_policy_weights_()
-        counters["frames"] += batch.numel()
-        counters["episodes"] += stats["episodes_done"]
-        counters["updates"] += len(losses)
-        counters["wall_s"] = round(time.time() - t0, 2)
-        row = {
-            "iteration": it,
-            **counters,
-            **{k: stats[k] for k in STATS},
-            "sigma": float(noise.sigma),
-        }
-        if losses:
-            row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
+        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
+        row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
+        it = counters["iteration"]
         logger.log(row, step=it)
         bar.update(1)
         live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
@@ -179,8 +249,16 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         bar.set_postfix(**live)
         if bar.disable:  # no bar: one line per iteration
             print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
+        saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
+        if saved:
+            save()
+        if i + 1 >= remaining:  # stop before the collector flies a batch we would not use
+            break
+        t_iter = time.time()
     bar.close()
     collector.shutdown()
+    if not saved:  # the last iteration's state, before the final evaluation
+        save()
 
     # ---- final evaluation (eval.json) and the policy file
     policy = TensorDictSequential(actor, filt)
@@ -192,15 +270,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         method=f"policy:{name}",
         out_dir=run_dir,
     )
-    export_policy(
-        run_dir / "policy.pt",
-        actor=actor,
-        actor_kwargs=actor_kwargs,
-        filter_name="identity",
-        filt=filt,
-        env_config=ecfg.to_dict(),
-        info={"algorithm": name, "eval": final, "eval_runs": cfg.eval.runs, **counters},
-    )
+    export(final, int(cfg.eval.runs))
     print(
         f"\nfinal evaluation: {cfg.eval.runs} scenarios of {cfg.env.preset} "
         f"(eval.seed={cfg.eval.seed}), 95 % Wilson intervals"
@@ -215,13 +285,13 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
     print("  " + evaluate_command(run_dir, preset=str(cfg.env.preset), overrides=overrides,
                                   runs=int(cfg.eval.runs)))  # fmt: skip
-    return {"eval": res, "run_dir": str(run_dir)}
+    return {"eval": res, "run_dir": str(run_dir), "counters": counters}
 
 
 @hydra.main(config_path=CONF, config_name="maddpg", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
     try:
-        run(cfg)
+        run(cfg, set_keys=command_line_keys())
     except ValueError as err:
         print(f"torchrl-maf train-maddpg: {err}", file=sys.stderr)
         sys.exit(2)

@@ -6,7 +6,9 @@ LOS penalties are its only safety signal). It shares the main recipe's plumbing:
 folder (``claim_run_dir``), ``progress.csv`` and ``logs/`` (or wandb) through ``RunLogger``, so
 ``torchrl-maf plot-curves RUN_DIR`` draws them, the final score ``eval.json`` and a policy file
 ``policy.pt`` (``export_policy``), which ``torchrl-maf evaluate --methods
-policy:RUN_DIR/policy.pt`` scores again. No ``checkpoint.pt``: these baselines do not resume.
+policy:RUN_DIR/policy.pt`` scores again, and it resumes like ``torchrl-maf train``: a
+``checkpoint.pt`` (``TrainingState``: loss, optimiser, minibatch sampler, counters, every RNG)
+every ``checkpoint.every`` iterations and at the end, ``resume=RUN_DIR`` and ``stop_after=N``.
 
 Networks, and why two are the recipe's own:
 
@@ -21,6 +23,7 @@ Networks, and why two are the recipe's own:
 
     torchrl-maf train-mappo                                  # MAPPO, paper-n8, ~30 iterations
     torchrl-maf train-mappo variant=ippo env.preset=paper-n4 schedule.iterations=100
+    torchrl-maf train-mappo resume=runs/mappo/<stamp>        # continue a run in its own folder
 """
 
 from __future__ import annotations
@@ -38,14 +41,20 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
-from torchrl_maf_recipes._hydra import run_hydra
+from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
 from tqdm import tqdm
 
 from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor
 from torchrl_maf.policies import export_policy
-from torchrl_maf.training import EpisodeTracker, RunLogger, final_evaluation
+from torchrl_maf.training import (
+    EpisodeTracker,
+    RunLogger,
+    TrainingState,
+    final_evaluation,
+    resume_run,
+)
 from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
 from torchrl_maf.training.logging import (
     check_logger_backend,
@@ -56,7 +65,29 @@ from torchrl_maf.training.logging import (
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 A = "agents"
-STATS = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
+RECIPE = "train-mappo"
+#: the learner's entries of this recipe's checkpoint (TrainingState adds counters, RNG, ...)
+KEYS = ("loss", "optim")
+#: what a resumed run may change (how it runs now, not what it trains)
+RESUME_OVERRIDABLE = ("resume", "run_dir", "stop_after", "progress_bar", "figures",
+                      "torch_threads", "logger", "checkpoint", "eval.runs")  # fmt: skip
+
+
+class PPOLearner:
+    """What a resumed run restores of the learner (:class:`TrainingState`'s algorithm): the
+    loss (policy, its scale, critic) and the optimiser."""
+
+    log_values: dict = {}  # no multiplier, no exploration noise
+
+    def __init__(self, loss: ClipPPOLoss, optim: torch.optim.Optimizer) -> None:
+        self.loss, self.optim = loss, optim
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
+
+    def load_state_dict(self, state) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optim.load_state_dict(state["optim"])
 
 
 class StateToAgents(torch.nn.Module):
@@ -133,28 +164,51 @@ def check_config(cfg: DictConfig) -> None:
         v = OmegaConf.select(cfg, key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
-    for key in ("progress_bar", "figures"):
+    for key in ("progress_bar", "figures", "ppo.reset_each_batch"):
         if not isinstance(OmegaConf.select(cfg, key), bool):
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_resume_keys(cfg)
     env_config(cfg)  # unknown or bad AirspaceConfig fields
 
 
-def run(cfg: DictConfig) -> dict:
+def check_resume_keys(cfg: DictConfig) -> None:
+    """``checkpoint.every``, ``stop_after``, ``resume`` and ``run_dir`` (train's rules; the
+    MADDPG recipe shares them)."""
+    every = OmegaConf.select(cfg, "checkpoint.every")
+    if not isinstance(every, int) or isinstance(every, bool) or every < 0:
+        raise ValueError(f"checkpoint.every={every!r} is invalid: expected an integer >= 0")
+    stop = cfg.get("stop_after")
+    if stop is not None and (not isinstance(stop, int) or isinstance(stop, bool) or stop < 1):
+        raise ValueError(f"stop_after={stop!r} is invalid: expected an integer >= 1")
+    for key in ("resume", "run_dir"):
+        v = cfg.get(key)
+        if v is not None and not (isinstance(v, str) and v):
+            raise ValueError(f"{key}={v!r} is invalid: expected a path or null")
+
+
+def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> dict:
+    """Train with the composed config (``resume``: continue that run in its own folder);
+    ``set_keys`` as in ``torchrl-maf train``'s ``run``."""
     check_config(cfg)
-    with (
-        claim_run_dir(cfg.run_dir or None, base=Path("runs") / cfg.variant) as run_dir,
-        quiet_storage_init(),
-    ):
-        return _train(cfg, str(cfg.variant), run_dir)
+    ckpt = None
+    if cfg.resume:
+        cfg, ckpt, run_dir = resume_run(
+            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS, groups=(),
+            overridable=RESUME_OVERRIDABLE,
+        )  # fmt: skip
+    claim = claim_run_dir(
+        run_dir or cfg.run_dir or None, base=Path("runs") / cfg.variant,
+        resuming=ckpt is not None, command=f"torchrl-maf {RECIPE}",
+    )  # fmt: skip
+    with claim as folder, quiet_storage_init():
+        return _train(cfg, str(cfg.variant), folder, ckpt)
 
 
-def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
+def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) -> dict:
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
-    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
-    print(f"run folder: {run_dir}")
 
     # ---- env, policy (make_actor's network as the TanhNormal's loc), critic
     ecfg = env_config(cfg)
@@ -178,6 +232,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         policy,
         frames_per_batch=p.frames_per_batch,
         total_frames=p.frames_per_batch * cfg.schedule.iterations,
+        reset_at_each_iter=p.reset_each_batch,
         auto_register_policy_transforms=False,
     )
     buffer = TensorDictReplayBuffer(
@@ -202,15 +257,56 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     )
     loss.make_value_estimator(ValueEstimators.GAE, gamma=p.gamma, lmbda=p.lmbda)
     optim = torch.optim.Adam(loss.parameters(), lr=p.lr)
-    logger = RunLogger(run_dir, exp_name=name, **OmegaConf.to_container(cfg.logger))
+
+    # ---- the run's state (on-policy: no batch data; the minibatch sampler's position), resume
+    state = TrainingState(
+        algorithm=PPOLearner(loss, optim), buffer=buffer.sampler, env=env, recipe=RECIPE,
+        keys=KEYS,
+    )  # fmt: skip
+    if ckpt is not None:
+        state.load_state_dict(ckpt, source=f"resume={str(cfg.resume)!r}")
+        collector.update_policy_weights_()
+        if not p.reset_each_batch:  # the scenarios in flight were not saved: fresh ones
+            collector.reset()
+        print(f"resuming {run_dir} at iteration {state.counters['iteration']} of "
+              f"{cfg.schedule.iterations}")  # fmt: skip
+    else:
+        print(f"run folder: {run_dir}")
+    write_text_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
+    counters = state.counters
+    logger = RunLogger(
+        run_dir, exp_name=name, resume_step=counters["iteration"] if ckpt is not None else None,
+        **OmegaConf.to_container(cfg.logger),
+    )  # fmt: skip
     tracker = EpisodeTracker(cfg.schedule.n_envs)
 
+    def export(evaluation: dict, runs: int) -> None:
+        export_policy(
+            run_dir / "policy.pt", actor=actor, actor_kwargs=actor_kwargs,
+            filter_name="identity", filt=filt, env_config=ecfg.to_dict(),
+            info={"algorithm": name, "eval": evaluation, "eval_runs": runs,
+                  "iterations": counters["iteration"],
+                  "schedule_iterations": int(cfg.schedule.iterations)}
+            | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
+        )  # fmt: skip
+
+    def save() -> None:  # the checkpoint (the state between two iterations) and the policy
+        plain = OmegaConf.to_container(cfg, resolve=True)
+        state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=True)
+        export({}, 0)
+
     # ---- the loop
-    bar = tqdm(total=cfg.schedule.iterations, disable=not cfg.progress_bar, desc=name,
-               dynamic_ncols=True)  # fmt: skip
-    t0, counters = time.time(), {"frames": 0, "episodes": 0, "updates": 0, "wall_s": 0.0}
-    for it, batch in enumerate(collector, start=1):
+    remaining = cfg.schedule.iterations - counters["iteration"]
+    if cfg.stop_after is not None:  # run only part of the schedule now (resume later)
+        remaining = min(remaining, int(cfg.stop_after))
+    bar = tqdm(total=cfg.schedule.iterations, initial=counters["iteration"],
+               disable=not cfg.progress_bar, desc=name, dynamic_ncols=True)  # fmt: skip
+    t_iter, saved = time.time(), ckpt is not None
+    for i, batch in enumerate(collector if remaining > 0 else []):
+        t_collect = time.time() - t_iter
         stats = tracker.update(batch)
+        if p.reset_each_batch:
+            tracker.reset()  # the next batch starts from fresh scenarios
         with torch.no_grad():
             loss.value_estimator(
                 batch,
@@ -218,7 +314,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
                 target_params=loss.target_critic_network_params,
             )
         buffer.extend(batch.reshape(-1))
-        losses = []
+        t0, losses = time.time(), []
         for _ in range(p.epochs * max(1, batch.numel() // p.minibatch_size)):
             out = loss(buffer.sample())
             total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
@@ -228,12 +324,9 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
             optim.step()
             losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
         collector.update_policy_weights_()
-        counters["frames"] += batch.numel()
-        counters["episodes"] += stats["episodes_done"]
-        counters["updates"] += len(losses)
-        counters["wall_s"] = round(time.time() - t0, 2)
-        row = {"iteration": it, **counters, **{k: stats[k] for k in STATS}}
-        row.update({k: float(v) for k, v in torch.stack(losses).mean(0).items()})
+        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
+        row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
+        it = counters["iteration"]
         logger.log(row, step=it)
         bar.update(1)
         live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
@@ -241,8 +334,16 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         bar.set_postfix(**live)
         if bar.disable:  # no bar: one line per iteration
             print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
+        saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
+        if saved:
+            save()
+        if i + 1 >= remaining:  # stop before the collector flies a batch we would not use
+            break
+        t_iter = time.time()
     bar.close()
     collector.shutdown()
+    if not saved:  # the last iteration's state, before the final evaluation
+        save()
 
     # ---- final evaluation of the deterministic policy (eval.json) and the policy file
     final, res = final_evaluation(
@@ -253,15 +354,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
         method=f"policy:{name}",
         out_dir=run_dir,
     )
-    export_policy(
-        run_dir / "policy.pt",
-        actor=actor,
-        actor_kwargs=actor_kwargs,
-        filter_name="identity",
-        filt=filt,
-        env_config=ecfg.to_dict(),
-        info={"algorithm": name, "eval": final, "eval_runs": cfg.eval.runs, **counters},
-    )
+    export(final, int(cfg.eval.runs))
     print(
         f"\nfinal evaluation: {cfg.eval.runs} scenarios of {cfg.env.preset} "
         f"(eval.seed={cfg.eval.seed}), 95 % Wilson intervals"
@@ -276,13 +369,13 @@ def _train(cfg: DictConfig, name: str, run_dir: Path) -> dict:
     overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True) or {}
     print("  " + evaluate_command(run_dir, preset=str(cfg.env.preset), overrides=overrides,
                                   runs=int(cfg.eval.runs)))  # fmt: skip
-    return {"eval": res, "run_dir": str(run_dir)}
+    return {"eval": res, "run_dir": str(run_dir), "counters": counters}
 
 
 @hydra.main(config_path=CONF, config_name="mappo", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
     try:
-        run(cfg)
+        run(cfg, set_keys=command_line_keys())
     except ValueError as err:
         print(f"torchrl-maf train-mappo: {err}", file=sys.stderr)
         sys.exit(2)

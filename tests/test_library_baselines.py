@@ -23,7 +23,7 @@ from torchrl_maf.evaluation.labels import method_key, method_label
 from torchrl_maf.evaluation.methods import policy_file
 from torchrl_maf.modules import make_actor
 from torchrl_maf.policies import POLICY_DIR, load_policy
-from torchrl_maf.training import read_progress
+from torchrl_maf.training import load_checkpoint, read_progress
 
 TINY = ["schedule.iterations=2", "schedule.n_envs=2", "env.preset=paper-n4", "eval.runs=3"]
 TINY += ["progress_bar=false", "figures=false"]
@@ -203,3 +203,87 @@ def test_mappo_policy_flies_the_exported_actor_deterministically():
     assert sample["agents", "action_log_prob"].shape[:2] == (5, 3)
     # one set of weights: training the policy trains the exported actor
     assert {id(p) for p in actor.parameters()} <= {id(p) for p in policy.parameters()}
+
+
+# ---- resume (issue 20, item 5): stop_after=1 of 2 iterations, then resume=RUN_DIR
+TIMING = {"wall_s", "fps", "ups"}  # seconds: never equal between two runs
+NAME = {"train-mappo": "mappo", "train-maddpg": "maddpg"}
+
+
+def _stop_and_resume(tmp_path, command, argv):
+    """The same tiny run twice: straight through, and stopped after 1 of 2 then resumed."""
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    argv = [*TINY, "logger.backend=csv", "network.num_cells=16", *argv]
+    assert cli([command, *argv, f"run_dir={straight}"]) == 0
+    assert cli([command, *argv, "stop_after=1", f"run_dir={resumed}"]) == 0
+    assert (
+        load_checkpoint(resumed, recipe=command, keys=_keys(command))["counters"]["iteration"] == 1
+    )
+    assert [r["iteration"] for r in read_progress(resumed)] == [1.0]
+    assert cli([command, f"resume={resumed}"]) == 0  # nothing else: the stored config
+    return straight, resumed
+
+
+def _keys(command):
+    return mappo.KEYS if command == "train-mappo" else maddpg.KEYS
+
+
+def _values(row):
+    return {k: v for k, v in row.items() if k not in TIMING}
+
+
+@pytest.mark.parametrize(
+    "command, argv",
+    [
+        ("train-mappo", [*PPO, "ppo.reset_each_batch=true"]),
+        ("train-maddpg", [*MADDPG, "ddpg.reset_each_batch=true", "checkpoint.save_buffer=true"]),
+    ],
+)
+def test_a_resumed_baseline_repeats_the_uninterrupted_run_bit_for_bit(tmp_path, command, argv):
+    """Every batch from fresh scenarios (reset_each_batch) and, for MADDPG, the replay buffer
+    saved: the state between two iterations is complete, so the resumed run logs the same
+    rows and ends with the same networks and optimiser states as the run never stopped."""
+    straight, resumed = _stop_and_resume(tmp_path, command, argv)
+    rows_a, rows_b = read_progress(straight), read_progress(resumed)
+    assert [r["iteration"] for r in rows_b] == [1.0, 2.0]  # each iteration once
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        assert _values(ra) == pytest.approx(_values(rb), nan_ok=True, rel=0, abs=0)
+    keys = _keys(command)
+    a, b = (load_checkpoint(d, recipe=command, keys=keys) for d in (straight, resumed))
+    assert {k: a["counters"][k] for k in a["counters"] if k != "wall_s"} == {
+        k: b["counters"][k] for k in b["counters"] if k != "wall_s"
+    }
+    for k, v in a["loss"].items():
+        assert torch.equal(v, b["loss"][k]), k
+    opts = ["optim"] if command == "train-mappo" else ["opt_actor", "opt_critic"]
+    for part in opts:
+        for i, st in a[part]["state"].items():
+            for k, v in st.items():
+                assert torch.equal(b[part]["state"][i][k], v), (part, i, k)
+    scalars = resumed / "logs" / NAME[command] / "scalars" / "iteration.csv"
+    assert [ln.split(",")[0] for ln in scalars.read_text().splitlines()] == ["1", "2"]
+    assert load_policy(resumed / "policy.pt").info["iterations"] == 2
+    assert not list(resumed.rglob("*.tmp"))
+
+
+@pytest.mark.parametrize(
+    "command, argv",
+    [("train-mappo", PPO), ("train-maddpg", [*MADDPG, "checkpoint.save_buffer=true"])],
+)
+def test_a_resumed_baseline_continues_from_fresh_scenarios_by_default(tmp_path, command, argv):
+    """By default (TorchRL's collector) scenarios carry over from one batch to the next; a
+    checkpoint does not hold the scenarios in flight, so the resumed run flies fresh ones
+    from the saved scenario stream: it continues the schedule (same iterations, frames and
+    updates, networks and optimisers from the checkpoint, each row once), but its batches
+    after the resume are other batches than the uninterrupted run's (docs/training.md)."""
+    straight, resumed = _stop_and_resume(tmp_path, command, argv)
+    rows_a, rows_b = read_progress(straight), read_progress(resumed)
+    assert [r["iteration"] for r in rows_b] == [1.0, 2.0]
+    assert _values(rows_a[0]) == pytest.approx(_values(rows_b[0]), nan_ok=True, rel=0, abs=0)
+    for k in ("iteration", "frames", "updates"):
+        assert rows_a[1][k] == rows_b[1][k], k
+    assert rows_b[1]["episodes"] >= rows_b[0]["episodes"]  # counted on from the checkpoint
+    ck = load_checkpoint(resumed, recipe=command, keys=_keys(command))
+    assert ck["counters"]["iteration"] == 2 and ck["counters"]["frames"] == rows_b[1]["frames"]
+    saved = (resumed / "config.yaml").read_text()  # the stored config, not the defaults
+    assert "iterations: 2" in saved and "stop_after: null" in saved and "runs: 3" in saved

@@ -1,13 +1,22 @@
 """The TorchRL baselines are first-class (issue 20, item 5): ``train-mappo`` / ``train-maddpg``
 show train's progress bar, write learning_curves.png with a caption true to the algorithm, take
-the same ``schedule.*`` keys, refuse bad keys in one line and end with train's table."""
+the same ``schedule.*`` keys, refuse bad keys in one line, end with train's table, and resume
+like train (``resume=RUN_DIR``, ``stop_after``, ``checkpoint.every``, the same one-line
+refusals)."""
 
 from __future__ import annotations
 
+import hashlib
+import shutil
+from pathlib import Path
+
 import pytest
+import torch
 
 from torchrl_maf import cli
 from torchrl_maf.plotting import run_label, training_note
+from torchrl_maf.training import TrainingState, load_checkpoint
+from torchrl_maf.training.checkpoint import ALGORITHM_KEYS, claim_run_dir, save_checkpoint
 
 TINY = ["schedule.iterations=2", "schedule.n_envs=2", "env.preset=paper-n4", "eval.runs=2"]
 TINY += ["logger.backend=none", "network.num_cells=16"]
@@ -66,3 +75,106 @@ def test_schedule_keys_and_one_line_errors(tmp_path, capsys, command, argv, word
     assert words in err and len(err.splitlines()) == 1, err
     assert "Could not override" not in err
     assert not run_dir.exists()
+
+
+# ---- resume like train (resume=RUN_DIR, stop_after, checkpoint.every): one-line refusals
+KEYS = {"train-mappo": ("loss", "optim"), "train-maddpg": ALGORITHM_KEYS}
+SIZES = {"train-mappo": PPO, "train-maddpg": MADDPG}
+CHANGED = {"train-mappo": ("ppo.lr=0.01", "ppo.lr: 0.0003 -> 0.01")}
+CHANGED["train-maddpg"] = ("critic=local", "critic: 'centralised' -> 'local'")
+
+
+def _snapshot(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """A train-mappo and a train-maddpg run stopped after 1 of 2 iterations, to copy."""
+    base = tmp_path_factory.mktemp("stopped")
+    for command, sizes in SIZES.items():
+        argv = [*TINY, *sizes, "progress_bar=false", "figures=false", "stop_after=1"]
+        assert cli.main([command, *argv, f"run_dir={base / command}"]) == 0
+    return base
+
+
+@pytest.mark.parametrize("command", list(SIZES))
+@pytest.mark.parametrize(
+    "case", ["no checkpoint", "other recipe", "train", "other version", "changed", "run_dir"]
+)
+def test_a_bad_resume_is_one_line_and_touches_nothing(stopped, tmp_path, capsys, command, case):
+    run = tmp_path / "run"
+    shutil.copytree(stopped / command, run)
+    ck = run / "checkpoint.pt"
+    good = torch.load(ck, weights_only=True)
+    argv, words = [f"resume={run}"], ""
+    if case == "no checkpoint":  # a run folder (or any folder) without checkpoint.pt
+        ck.unlink()
+        words = (
+            f"no such checkpoint file (expected a checkpoint.pt written by torchrl-maf {command}"
+        )
+    elif case == "other recipe":
+        other = next(c for c in SIZES if c != command)
+        shutil.copy(stopped / other / "checkpoint.pt", ck)
+        words = f"is a checkpoint of torchrl-maf {other}, not of torchrl-maf {command}"
+    elif case == "train":  # torchrl-maf train's checkpoints before the recipe entry
+        save_checkpoint(ck, {k: v for k, v in good.items() if k != "recipe"})
+        words = f"is a checkpoint of torchrl-maf train, not of torchrl-maf {command}"
+    elif case == "other version":
+        save_checkpoint(ck, {**good, "format_version": 99})
+        words = "format_version 99"
+    elif case == "changed":  # a key that may not change (only how it runs now may)
+        override, words = CHANGED[command]
+        argv += ["eval.runs=3", override]
+    else:
+        argv.append(f"run_dir={tmp_path / 'elsewhere'}")
+        words = "continues in its own run folder"
+    before = _snapshot(run)
+    assert cli.main([command, *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"torchrl-maf {command}: ") and len(err.splitlines()) == 1, err
+    assert words in err, err
+    assert _snapshot(run) == before
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_train_refuses_a_baselines_checkpoint_and_a_running_folder_is_held(stopped, capsys):
+    run = stopped / "train-mappo"
+    before = _snapshot(run)
+    assert cli.main(["train", f"resume={run}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "is a checkpoint of torchrl-maf train-mappo, not of torchrl-maf train" in err, err
+    with claim_run_dir(run, resuming=True):  # as if another process were running it
+        assert cli.main(["train-mappo", f"resume={run}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "in use by another running torchrl-maf train-mappo" in err and "\n" not in err
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("command", list(SIZES))
+@pytest.mark.parametrize("every, at", [(1, [1, 2, 3, 4]), (3, [2, 3, 4]), (0, [2, 4])])
+def test_checkpoints_every_n_iterations_and_at_the_stop(tmp_path, monkeypatch, command, every, at):
+    """``checkpoint.every=N``: a checkpoint after every N-th iteration and one after the last
+    iteration run now (before the final evaluation), atomically (no temporary file left)."""
+    saved = []
+    real = TrainingState.save
+
+    def save(self, path, **kw):
+        saved.append(int(self.counters["iteration"]))
+        real(self, path, **kw)
+
+    monkeypatch.setattr(TrainingState, "save", save)
+    run = tmp_path / "run"
+    argv = [*TINY, *SIZES[command], "progress_bar=false", "figures=false", "schedule.iterations=4"]
+    assert cli.main([command, *argv, f"checkpoint.every={every}", "stop_after=2"]
+                    + [f"run_dir={run}"]) == 0  # fmt: skip
+    assert cli.main([command, f"resume={run}", "stop_after=5"]) == 0  # the schedule stays 4
+    assert saved == at
+    ck = load_checkpoint(run, recipe=command, keys=KEYS[command])
+    assert ck["counters"]["iteration"] == 4 and ck["recipe"] == command
+    assert ck["config"]["checkpoint"]["every"] == every and ck["config"]["stop_after"] == 5
+    assert not list(run.rglob("*.tmp"))

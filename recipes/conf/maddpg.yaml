@@ -1,8 +1,10 @@
 # torchrl-maf train-maddpg (recipes/maddpg.py): TorchRL's DDPGLoss with the main recipe's
 # actor and critics (MADDPG: centralised critic; critic=local: independent critics), a library
-# baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, eval.json and policy.pt (evaluate
-# it again with torchrl-maf evaluate --methods policy:RUN_DIR/policy.pt). Override, e.g.
+# baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, checkpoint.pt, eval.json and
+# policy.pt (evaluate it again with torchrl-maf evaluate --methods policy:RUN_DIR/policy.pt).
+# Override, e.g.
 #   torchrl-maf train-maddpg critic=local env.preset=paper-n4 schedule.iterations=200
+#   torchrl-maf train-maddpg resume=runs/maddpg/<stamp>   # continue it there, stored config
 critic: centralised       # centralised (own obs and action, global state, every aircraft's
                           # action) | local (own obs and action)
 
@@ -26,6 +28,10 @@ ddpg:
   noise_init: 1.0         # exploration noise 1 -> 0.03 as in the paper
   noise_end: 0.03
   noise_steps: 200000     # frames over which the noise anneals
+  reset_each_batch: false # true: every batch starts from fresh scenarios (those in flight at
+                          # its end are dropped), so a resumed run with the saved buffer
+                          # repeats the uninterrupted one bit for bit; false (TorchRL's):
+                          # scenarios carry over between batches, a resumed run starts fresh ones
 
 schedule:                 # the same keys as torchrl-maf train's schedule
   iterations: 60          # collected batches (total frames = iterations x ddpg.frames_per_batch)
@@ -40,13 +46,22 @@ eval:
   runs: 100
   seed: 1000
 
+checkpoint:
+  every: 10               # iterations between periodic checkpoints (0: only the last one);
+                          # a killed run loses at most this many iterations
+  save_buffer: false      # include the replay buffer (large): needed for a bit-exact resume
+
 logger:
   backend: csv            # csv | wandb | none (progress.csv is always written)
   project: torchrl-maf
   wandb_mode: offline
 
+stop_after: null          # run at most this many iterations now (the schedule stays the same)
+resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
+                          # stored config (only stop_after, progress_bar, figures,
+                          # torch_threads, logger.*, checkpoint.*, eval.runs may change)
 run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>[-N]; a folder that
-                          # already holds a run is refused
+                          # already holds a run is refused (resume it instead)
 
 hydra:
   run:

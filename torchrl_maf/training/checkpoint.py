@@ -31,6 +31,7 @@ import torch
 from torchrl_maf._io import TMP_NAME, write_atomic, write_text_atomic
 
 __all__ = [
+    "ALGORITHM_KEYS",
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "RESUME_OVERRIDABLE",
@@ -49,17 +50,15 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "torchrl-maf-train-checkpoint"
 CHECKPOINT_VERSION = 1
-#: what a training checkpoint holds besides its format marker ("buffer" may be None)
-CHECKPOINT_KEYS = (
-    "loss",
-    "opt_actor",
-    "opt_critic",
-    "noise",
-    "counters",
-    "rng",
-    "buffer",
-    "config",
-)
+#: the algorithm's entries of a ``torchrl-maf train`` checkpoint (the default ``keys`` of
+#: :func:`save_training_checkpoint` / :func:`load_checkpoint`; another recipe names its own)
+ALGORITHM_KEYS = ("loss", "opt_actor", "opt_critic", "noise")
+#: the entries every training checkpoint holds besides the algorithm's ("buffer" may be None)
+COMMON_KEYS = ("counters", "rng", "buffer", "config")
+#: what a ``torchrl-maf train`` checkpoint holds besides its format marker
+CHECKPOINT_KEYS = ALGORITHM_KEYS + COMMON_KEYS
+#: the recipe a checkpoint without a ``recipe`` entry belongs to (the first to write them)
+DEFAULT_RECIPE = "train"
 COUNTER_KEYS = ("iteration", "frames", "episodes", "updates", "wall_s")
 #: config keys of one invocation: a resumed run takes them from this one, never from the stored
 INVOCATION_KEYS = ("resume", "run_dir", "stop_after")
@@ -117,19 +116,29 @@ def _unsafe_entry(obj: Any, where: str = "") -> tuple[str, str] | None:
     return where, type(obj).__name__
 
 
-def save_training_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
+def save_training_checkpoint(
+    path: str | Path,
+    state: dict[str, Any],
+    *,
+    recipe: str = DEFAULT_RECIPE,
+    keys: tuple[str, ...] = ALGORITHM_KEYS,
+) -> Path:
     """Save the state of a training run atomically, stamped with the checkpoint format.
 
     Args:
         path: the checkpoint file (``RUN_DIR/checkpoint.pt``).
-        state: every entry of :data:`CHECKPOINT_KEYS`, made of tensors and plain python values
-            only (what :func:`load_checkpoint` can read back without running code).
+        state: every entry of ``keys`` and :data:`COMMON_KEYS`, made of tensors and plain
+            python values only (what :func:`load_checkpoint` can read back without running
+            code).
+        recipe: the command that trains it (``train``, ``train-mappo``, ...), stored as
+            ``recipe``: only that command resumes it.
+        keys: the algorithm's entries of ``state`` (default: ``torchrl-maf train``'s).
 
     Raises:
         TypeError: an entry that safe loading would refuse (it would be written and then
             refused on resume; better to fail while the run that holds it is still alive).
     """
-    missing = [k for k in CHECKPOINT_KEYS if k not in state]
+    missing = [k for k in (*keys, *COMMON_KEYS) if k not in state]
     if missing:
         raise ValueError(f"a training checkpoint needs {missing}")
     bad = _unsafe_entry(state)
@@ -139,6 +148,7 @@ def save_training_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
             "dict, list, tuple, str, int, float, bool and None (weights-only loading)"
         )
     full = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **state}
+    full["recipe"] = str(recipe)
     return save_checkpoint(path, full)
 
 
@@ -179,24 +189,32 @@ def load_safely(path: str | Path, *, expected: str) -> Any:
         raise ValueError(f"{str(path)!r} is not {expected}: {why}") from None
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
+def load_checkpoint(
+    path: str | Path, *, recipe: str = DEFAULT_RECIPE, keys: tuple[str, ...] = ALGORITHM_KEYS
+) -> dict[str, Any]:
     """Load a checkpoint written by :func:`save_training_checkpoint`, safely and checked.
 
     Args:
         path: the checkpoint file, or the run folder that holds ``checkpoint.pt``.
+        recipe: the command that resumes it (``train``, ``train-mappo``, ...): a checkpoint
+            of another recipe is refused (one without a ``recipe`` entry is ``train``'s).
+        keys: the algorithm's entries the checkpoint must hold (default: ``train``'s).
 
     Raises:
         ValueError: (one line, naming the file) a missing, empty, truncated or foreign file, a
-            pickled payload, another format version, or a checkpoint that lacks an entry.
+            pickled payload, another format version, another recipe's checkpoint, or a
+            checkpoint that lacks an entry.
     """
     path = Path(path)
     if path.is_dir():
         path = path / "checkpoint.pt"
-    expected = "a torchrl-maf training checkpoint (the checkpoint.pt of a torchrl-maf train run)"
+    expected = (
+        f"a torchrl-maf training checkpoint (the checkpoint.pt of a torchrl-maf {recipe} run)"
+    )
     if not path.is_file():
         raise ValueError(
             f"resume={str(path)!r}: no such checkpoint file (expected a "
-            "checkpoint.pt written by torchrl-maf train, or its run folder)"
+            f"checkpoint.pt written by torchrl-maf {recipe}, or its run folder)"
         )
     state = load_safely(path, expected=expected)
     if not isinstance(state, dict):
@@ -216,7 +234,13 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{str(path)!r} is training checkpoint format_version {version!r}; this torchrl-maf "
             f"reads format_version {CHECKPOINT_VERSION}"
         )
-    missing = [k for k in CHECKPOINT_KEYS if k not in state]
+    other = state.get("recipe", DEFAULT_RECIPE)
+    if other != recipe:
+        raise ValueError(
+            f"{str(path)!r} is a checkpoint of torchrl-maf {other}, not of torchrl-maf "
+            f"{recipe}: resume it with torchrl-maf {other} resume=..."
+        )
+    missing = [k for k in (*keys, *COMMON_KEYS) if k not in state]
     counters = state.get("counters")
     if isinstance(counters, dict):
         missing += [f"counters.{k}" for k in COUNTER_KEYS if k not in counters]
@@ -225,7 +249,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         missing += [f"rng.{k}" for k in ("torch", "numpy", "python") if k not in rng]
     if missing:
         raise ValueError(f"{str(path)!r} is an incomplete training checkpoint: it lacks {missing}")
-    for key in ("loss", "opt_actor", "opt_critic", "noise", "counters", "rng", "config"):
+    for key in (*keys, "counters", "rng", "config"):
         if not isinstance(state[key], dict):
             raise ValueError(
                 f"{str(path)!r} is a damaged training checkpoint: {key!r} is a "
@@ -302,6 +326,7 @@ def resume_config(
     changed: list[str] | None = None,
     source: str = "the checkpoint",
     groups: tuple[str, ...] = (),
+    overridable: tuple[str, ...] = RESUME_OVERRIDABLE,
 ) -> dict[str, Any]:
     """The config a resumed run continues with: its stored one, bar :data:`RESUME_OVERRIDABLE`.
 
@@ -316,6 +341,8 @@ def resume_config(
         groups: hydra config groups (``algorithm``, ``filter``) whose stored node is taken
             whole: this invocation's default choice may be another member of the group, whose
             keys the stored run has no place for.
+        overridable: the keys that may change (default :data:`RESUME_OVERRIDABLE`, ``train``'s;
+            another recipe names its own).
 
     Returns:
         ``stored``, with :data:`INVOCATION_KEYS` and the overridable keys that were set taken
@@ -328,7 +355,7 @@ def resume_config(
     old, new = _leaves(stored), _leaves(current)
     diffs = []
     for key in sorted(set(old) | set(new)):
-        if _under(key, RESUME_OVERRIDABLE) or (changed is not None and not _under(key, changed)):
+        if _under(key, overridable) or (changed is not None and not _under(key, changed)):
             continue
         if changed is None and _under(key, groups) and key not in old:
             continue  # another member's key: the group's own leaves are compared
@@ -344,7 +371,7 @@ def resume_config(
         more = f" and {len(diffs) - 6} more" if len(diffs) > 6 else ""
         free = ", ".join(
             k + (".*" if k in ("logger", "checkpoint") else "")
-            for k in RESUME_OVERRIDABLE
+            for k in overridable
             if k not in ("resume", "run_dir")
         )
         raise ValueError(
@@ -355,7 +382,7 @@ def resume_config(
 
     def take(key: str) -> bool:  # from this invocation rather than the stored config
         return _under(key, INVOCATION_KEYS) or (
-            _under(key, RESUME_OVERRIDABLE) and (changed is None or _under(key, changed))
+            _under(key, overridable) and (changed is None or _under(key, changed))
         )
 
     out = copy.deepcopy(stored)
@@ -422,7 +449,7 @@ def remove_stale_tmp(run_dir: str | Path) -> list[Path]:
     return removed
 
 
-def _lock(run_dir: Path) -> int | None:
+def _lock(run_dir: Path, command: str = "torchrl-maf train") -> int | None:
     """An exclusive lock on the folder itself, held until the descriptor is closed.
 
     flock locks die with their process, SIGKILL included, so a killed run never blocks its
@@ -439,14 +466,18 @@ def _lock(run_dir: Path) -> int | None:
     except BlockingIOError:
         os.close(fd)
         raise ValueError(
-            f"run folder {str(run_dir)!r} is in use by another running torchrl-maf train"
+            f"run folder {str(run_dir)!r} is in use by another running {command}"
         ) from None
     return fd
 
 
 @contextlib.contextmanager
 def claim_run_dir(
-    run_dir: str | Path | None = None, *, base: str | Path = "runs", resuming: bool = False
+    run_dir: str | Path | None = None,
+    *,
+    base: str | Path = "runs",
+    resuming: bool = False,
+    command: str = "torchrl-maf train",
 ) -> Iterator[Path]:
     """Hold a run folder for the duration of a run.
 
@@ -455,6 +486,7 @@ def claim_run_dir(
         base: where fresh folders go.
         resuming: the run continues the folder's own checkpoint; otherwise a folder that
             already holds a run (:data:`RUN_FILES`) is refused rather than overwritten.
+        command: the command that runs in it, for the message when another one holds it.
 
     Yields:
         The folder, locked against other processes, with the temporary files of a killed save
@@ -467,7 +499,7 @@ def claim_run_dir(
     created = run_dir is None or not Path(run_dir).exists()
     path = new_run_dir(base) if run_dir is None else Path(run_dir)
     path.mkdir(parents=True, exist_ok=True)
-    fd = _lock(path)
+    fd = _lock(path, command)
     try:
         held = [n for n in RUN_FILES if (path / n).exists()]
         if held and not resuming:

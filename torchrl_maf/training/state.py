@@ -10,6 +10,9 @@ import torch
 from omegaconf import OmegaConf
 
 from .checkpoint import (
+    ALGORITHM_KEYS,
+    DEFAULT_RECIPE,
+    RESUME_OVERRIDABLE,
     load_checkpoint,
     resume_config,
     rng_state,
@@ -33,6 +36,9 @@ class TrainingState:
         algorithm: the :class:`~torchrl_maf.algorithms.Algorithm` being trained.
         buffer: the replay buffer.
         env: the training env (its scenario stream is part of the state).
+        recipe: the command whose checkpoints these are (default ``train``; only that command
+            resumes them, :func:`~torchrl_maf.training.checkpoint.load_checkpoint`).
+        keys: the entries of ``algorithm.state_dict()`` (default: ``train``'s algorithms').
 
     Example:
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -50,8 +56,17 @@ class TrainingState:
         (3, None)
     """
 
-    def __init__(self, *, algorithm, buffer, env) -> None:
+    def __init__(
+        self,
+        *,
+        algorithm,
+        buffer,
+        env,
+        recipe: str = DEFAULT_RECIPE,
+        keys: tuple[str, ...] = ALGORITHM_KEYS,
+    ) -> None:
         self.algorithm, self.buffer, self.env = algorithm, buffer, env
+        self.recipe, self.keys = str(recipe), tuple(keys)
         self.counters: dict[str, float] = {k: 0 for k in COUNTERS}
         self.counters["wall_s"] = 0.0
         #: the best periodic evaluation so far (:meth:`improved`), and at which iteration
@@ -91,7 +106,10 @@ class TrainingState:
         """Write the checkpoint atomically (:func:`save_training_checkpoint`), with the
         run's ``config`` (a plain dict) so ``resume=`` can check what may change."""
         save_training_checkpoint(
-            path, {**self.state_dict(with_buffer=with_buffer), "config": dict(config)}
+            path,
+            {**self.state_dict(with_buffer=with_buffer), "config": dict(config)},
+            recipe=self.recipe,
+            keys=self.keys,
         )
 
     def state_dict(self, *, with_buffer: bool) -> dict[str, Any]:
@@ -126,7 +144,17 @@ class TrainingState:
             ) from None
 
 
-def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
+def resume_run(
+    cfg,
+    run_dir,
+    set_keys,
+    *,
+    check,
+    recipe: str = DEFAULT_RECIPE,
+    keys: tuple[str, ...] = ALGORITHM_KEYS,
+    groups: tuple[str, ...] = ("algorithm", "filter"),
+    overridable: tuple[str, ...] = RESUME_OVERRIDABLE,
+) -> tuple[Any, dict, Any]:
     """The stored config, the checkpoint and the run folder of ``cfg.resume`` (a checkpoint
     or its run folder): the run continues in its own folder with its own config; only the
     keys of :data:`~torchrl_maf.training.checkpoint.RESUME_OVERRIDABLE` may differ.
@@ -136,16 +164,22 @@ def resume_run(cfg, run_dir, set_keys, *, check) -> tuple[Any, dict, Any]:
         run_dir: the run folder the caller asked for (must be the checkpoint's, or None).
         set_keys: the keys this invocation set (None: every key of ``cfg`` counts as set).
         check: validates the merged config (raises ValueError).
+        recipe: the command resuming it: another recipe's checkpoint is refused.
+        keys: the algorithm's entries the checkpoint must hold.
+        groups: the recipe's hydra config groups, taken whole from the stored config.
+        overridable: the keys that may change (the defaults: ``torchrl-maf train``'s).
     """
     path = Path(cfg.resume)
     folder, path = (path, path / "checkpoint.pt") if path.is_dir() else (path.parent, path)
-    ckpt = load_checkpoint(path)  # a one-line ValueError for anything but a training checkpoint
+    # a one-line ValueError for anything but a training checkpoint of this recipe
+    ckpt = load_checkpoint(path, recipe=recipe, keys=keys)
     merged = resume_config(
         ckpt["config"],
         OmegaConf.to_container(cfg, resolve=True),
         changed=set_keys,
         source=str(path),
-        groups=("algorithm", "filter"),
+        groups=groups,
+        overridable=overridable,
     )
     merged["resume"] = str(path)  # the file itself, for the messages and config.yaml
     cfg = OmegaConf.create(merged)
