@@ -340,17 +340,32 @@ class DDPGLagrangian(Algorithm):
             self.loss.lagrange.update(stats["los"])  # J_c: per-aircraft LOS rate
         self.noise.step(frames)
 
+    def actor_learns(self) -> bool:
+        """Whether this update steps the actor (a variant may train its critics first)."""
+        return True
+
+    def actor_regulariser(self, batch: TensorDictBase, out: TensorDictBase):
+        """An extra term of the actor's loss (None: none); may add diagnostics to ``out``."""
+        return None
+
     def update(self, batch: TensorDictBase) -> TensorDictBase:
         out = self.loss(batch)
-        total = out["loss_actor"] + out["loss_value"]
+        learns = self.actor_learns()
+        total = out["loss_actor"] + out["loss_value"] if learns else out["loss_value"]
         if self.loss.use_cost:
             total = total + out["loss_cost_value"]
+        extra = self.actor_regulariser(batch, out) if learns else None
+        if extra is not None:
+            total = total + extra
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         total.backward()
-        torch.nn.utils.clip_grad_norm_(self.actor_params, self.schedule.grad_clip, foreach=True)
-        torch.nn.utils.clip_grad_norm_(self.critic_params, self.schedule.grad_clip, foreach=True)
-        self.opt_actor.step()
+        clip = self.schedule.grad_clip
+        if learns:
+            torch.nn.utils.clip_grad_norm_(self.actor_params, clip, foreach=True)
+        torch.nn.utils.clip_grad_norm_(self.critic_params, clip, foreach=True)
+        if learns:
+            self.opt_actor.step()
         self.opt_critic.step()
         self.target_updater.step()
         return out.detach()

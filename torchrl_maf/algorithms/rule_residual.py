@@ -24,7 +24,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
@@ -153,30 +152,19 @@ class RuleResidualDDPG(DDPGLagrangian):
         super().on_batch(stats, frames)
         self.batches_seen += 1
 
-    def update(self, batch: TensorDictBase) -> TensorDictBase:
-        out = self.loss(batch)
-        total = out["loss_value"] + (out["loss_cost_value"] if self.loss.use_cost else 0.0)
-        train_actor = self.batches_seen > int(self.config.actor_warmup)
-        if train_actor:
-            total = total + out["loss_actor"]
-            w = float(self.config.rule_weight)
-            if w:
-                net = self.loss.actor_network
-                td = net(batch.select(*net.in_keys).copy())
-                active = batch.get(self.loss.tensor_keys.active).to(td.get(INTENT).dtype)
-                rule = (td.get(INTENT).pow(2) * active).sum() / active.sum().clamp(min=1.0)
-                total = total + w * rule
-                out.set("loss_rule", rule.detach())
-        self.opt_actor.zero_grad(set_to_none=True)
-        self.opt_critic.zero_grad(set_to_none=True)
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(self.critic_params, self.schedule.grad_clip, foreach=True)
-        self.opt_critic.step()
-        if train_actor:
-            torch.nn.utils.clip_grad_norm_(self.actor_params, self.schedule.grad_clip, foreach=True)
-            self.opt_actor.step()
-        self.target_updater.step()
-        return out.detach()
+    def actor_learns(self) -> bool:
+        return self.batches_seen > int(self.config.actor_warmup)
+
+    def actor_regulariser(self, batch: TensorDictBase, out: TensorDictBase):
+        w = float(self.config.rule_weight)
+        if not w:
+            return None
+        net = self.loss.actor_network
+        td = net(batch.select(*net.in_keys).copy())
+        active = batch.get(self.loss.tensor_keys.active).to(td.get(INTENT).dtype)
+        rule = (td.get(INTENT).pow(2) * active).sum() / active.sum().clamp(min=1.0)
+        out.set("loss_rule", rule.detach())
+        return w * rule
 
     def state_dict(self) -> dict[str, Any]:
         return super().state_dict() | {"batches_seen": int(self.batches_seen)}
