@@ -51,6 +51,15 @@ avoids them; they are for display and area checks.
 ``ADDWPT`` or ``DEST`` (``lat,lon``) of each aircraft its exit, through the same mapping;
 every other command is ignored (storms are not imported). Whatever cannot be mapped raises
 :class:`BlueSkyImportError`, one line naming the file and line.
+
+**Truncation.** The export's header gives ``n_aircraft`` and its last line is
+``# storm_airspace end: N commands``; the import of a file whose header has ``n_aircraft``
+requires that line and both counts, so an export cut short or lines lost or added are an
+error, not a scenario with fewer aircraft (files without ``n_aircraft``, written before it or
+by BlueSky, are read as they are).
+
+**Limits** (:mod:`._limits`): files of at most 16 MiB of UTF-8 text, lines (continuations
+joined) of at most 100 000 characters, values echoed in messages cut to 80 characters.
 """
 
 from __future__ import annotations
@@ -65,7 +74,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import AirspaceConfig, preset_config
+from ._limits import MAX_LINE_CHARS, echo, json_loads_limited, read_text_limited
+from .config import MAX_DT_S, MAX_EPISODE_STEPS, MAX_SIZE_NM, AirspaceConfig, preset_config
 from .scenario import Scenario, generate_scenario
 
 __all__ = [
@@ -94,6 +104,9 @@ FLIGHT_LEVEL = 200
 POLY_VERTICES = 24
 #: the comment line that carries the mapping and settings (read back by the import)
 HEADER_TAG = "# storm_airspace:"
+#: the last line of an exported file, ``# storm_airspace end: N commands``: required (with
+#: the count) where the header gives ``n_aircraft``, so a truncated export is refused
+END_TAG = "# storm_airspace end:"
 #: header format written by the export: 2 maps with :data:`EARTH_RADIUS_M` (1: ``rwgs84``)
 FORMAT = 2
 #: BlueSky's earth radius (m, ``aero.Rearth``): its position update and conflict detector
@@ -214,13 +227,13 @@ class LatLonMapping:
             isinstance(r, bool) or not isinstance(r, (int, float)) or not 6.3e6 <= r <= 6.4e6
         ):
             raise ValueError(
-                f"earth_radius_m={r!r} is invalid: expected an earth radius in [6.3e6, 6.4e6] m "
+                f"earth_radius_m={echo(r)} is invalid: expected an earth radius in [6.3e6, 6.4e6] m "
                 "or None"
             )
         for name in ("ref_lat", "ref_lon"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{name}={v!r} is invalid: expected a finite number")
+                raise ValueError(f"{name}={echo(v)} is invalid: expected a finite number")
         if not -80.0 <= self.ref_lat <= 80.0:
             raise ValueError(
                 f"ref_lat={self.ref_lat!r} is invalid: expected a latitude in [-80, 80]"
@@ -229,9 +242,12 @@ class LatLonMapping:
             raise ValueError(
                 f"ref_lon={self.ref_lon!r} is invalid: expected a longitude in [-180, 180]"
             )
-        w, h = (float(v) for v in self.size_nm)
+        try:
+            w, h = (float(v) for v in self.size_nm)
+        except (TypeError, ValueError, OverflowError):
+            w = h = math.nan
         if not (w > 0 and h > 0 and math.isfinite(w) and math.isfinite(h)):
-            raise ValueError(f"size_nm={self.size_nm!r} is invalid: expected two sides > 0 NM")
+            raise ValueError(f"size_nm={echo(self.size_nm)} is invalid: expected two sides > 0 NM")
         object.__setattr__(self, "size_nm", (w, h))
 
     @property
@@ -370,6 +386,8 @@ def scenario_to_scn(
         "dt_s": dt,
         "speed_kt": float(cfg.speed_kt),
         **(meta or {}),
+        # with the end line below: the import refuses a file cut short
+        "n_aircraft": scenario.n_aircraft,
     }
     lines = [
         "# BlueSky scenario written by storm_airspace.bluesky (torchrl-maf export-bluesky)",
@@ -428,6 +446,7 @@ def scenario_to_scn(
             events.append((t, len(events), cmd))
     events.sort(key=lambda e: (e[0], e[1]))
     lines += [f"{_stamp(t)}{cmd}" for t, _, cmd in events]
+    lines.append(f"{END_TAG} {len(events)} commands")
     return "\n".join(lines) + "\n"
 
 
@@ -461,17 +480,104 @@ def _float(text: str) -> float | None:
 
 
 def _parse_time(stamp: str) -> float | None:
-    """Seconds of ``H:M:S[.ss]`` (BlueSky's ``readscn``), None if it is not one."""
+    """Seconds of ``H:M:S[.ss]`` (BlueSky's ``readscn``), None if it is not one (or is too
+    large for a float: a 400-digit hour)."""
     parts = stamp.strip().split(":")
     if len(parts) != 3:
         return None
     try:
         h, m, s = int(parts[0]), int(parts[1]), float(parts[2])
-    except ValueError:
+        t = h * 3600.0 + m * 60.0 + s
+    except (ValueError, OverflowError):
         return None
-    if h < 0 or m < 0 or s < 0 or not math.isfinite(s):
+    if h < 0 or m < 0 or s < 0 or not math.isfinite(t):
         return None
-    return h * 3600.0 + m * 60.0 + s
+    return t
+
+
+def _name(path: Path) -> str:
+    """The file in a message: its path, or the path's repr where it holds a line break."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)
+
+
+def _w(word: str) -> str:
+    """A word of the file in a message: as it is, or its bounded repr if long or unprintable."""
+    return word if len(word) <= 40 and word.isprintable() else echo(word)
+
+
+@dataclass
+class _ScnFile:
+    """A ``.scn`` file read once: its commands, its header and its end line."""
+
+    name: str
+    #: (line number, time s, COMMAND, args) of each timed line
+    cmds: list[tuple[int, float, str, list[str]]]
+    #: the header's settings ({} without a header) and its line (0 without)
+    head: dict
+    head_line: int
+    #: (line number, text) of the last non-empty line where it is an end line, else None
+    end: tuple[int, str] | None
+    #: the number of the last non-empty line (0 in an empty file)
+    last: int
+
+
+def _read(path: str | Path) -> _ScnFile:
+    """Read and split a ``.scn`` file within the limits (see :func:`read_scn`)."""
+    path = Path(path)
+    name = _name(path)
+    try:
+        text = read_text_limited(path, what="BlueSky scenario")
+    except FileNotFoundError:
+        raise
+    except ValueError as err:  # too big, not a file, not UTF-8: one line naming it already
+        raise BlueSkyImportError(str(err)) from None
+    out: list[tuple[int, float, str, list[str]]] = []
+    head: dict = {}
+    head_line = last = start = size = 0
+    end: tuple[int, str] | None = None
+    parts: list[str] = []  # a line continued with '\\', joined once it ends (not quadratic)
+    for no, raw in enumerate(text.splitlines(), 1):
+        if len(raw) > MAX_LINE_CHARS:
+            raise BlueSkyImportError(
+                f"{name}:{no}: the line is {len(raw)} characters long; the limit is "
+                f"{MAX_LINE_CHARS}"
+            )
+        line = raw.strip()
+        if not line:
+            continue
+        last, end = no, None
+        if line.startswith("#"):
+            if not head_line and raw.startswith(HEADER_TAG):
+                head, head_line = _parse_header(name, no, raw), no
+            elif raw.startswith(END_TAG):
+                end = (no, raw)
+            continue
+        if not parts:
+            start, size = no, 0
+        size += len(line) + 1
+        if size > MAX_LINE_CHARS:
+            raise BlueSkyImportError(
+                f"{name}:{start}: the line continued from here is over {MAX_LINE_CHARS} "
+                "characters long, the limit"
+            )
+        if line.endswith("\\"):
+            parts.append(line[:-1].strip())
+            continue
+        parts.append(line)
+        line, parts = " ".join(parts), []
+        line = line.split("#")[0].strip()
+        stamp, gt, cmd = line.partition(">")
+        t = _parse_time(stamp) if gt else None
+        words = [w for w in _TOKEN.split(cmd.strip()) if w]
+        if t is None or not words:
+            raise BlueSkyImportError(
+                f"{name}:{start}: bad line {echo(raw.strip())}: expected 'HH:MM:SS.hh>COMMAND args'"
+            )
+        out.append((start, t, words[0].upper(), words[1:]))
+    if parts:
+        raise BlueSkyImportError(f"{name}:{start}: the last line ends in a continuation '\\'")
+    return _ScnFile(name, out, head, head_line, end, last)
 
 
 def read_scn(path: str | Path) -> list[tuple[int, float, str, list[str]]]:
@@ -480,51 +586,35 @@ def read_scn(path: str | Path) -> list[tuple[int, float, str, list[str]]]:
 
     Raises:
         FileNotFoundError: no file at ``path``.
-        BlueSkyImportError: a line without a ``H:M:S>`` time stamp or command.
+        BlueSkyImportError: (one line, ``FILE:LINE: why``) a line without a ``H:M:S>`` time
+            stamp or command, a line over 100 000 characters, a header comment that is not a
+            JSON object; or (``FILE: why``) a file over 16 MiB, not a file, not UTF-8 text.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"BlueSky scenario {str(path)!r} does not exist")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise BlueSkyImportError(f"{path}: could not be read: {err}") from None
-    out = []
-    pending, start = "", 0
-    for no, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        if not pending:
-            start = no
-        line = pending + line
-        if line.endswith("\\"):
-            pending = line[:-1].strip() + " "
-            continue
-        pending = ""
-        line = line.split("#")[0].strip()
-        stamp, gt, cmd = line.partition(">")
-        t = _parse_time(stamp) if gt else None
-        words = [w for w in _TOKEN.split(cmd.strip()) if w]
-        if t is None or not words:
-            raise BlueSkyImportError(
-                f"{path}:{start}: bad line {raw.strip()!r}: expected 'HH:MM:SS.hh>COMMAND args'"
-            )
-        out.append((start, t, words[0].upper(), words[1:]))
-    if pending:
-        raise BlueSkyImportError(f"{path}:{start}: the last line ends in a continuation '\\'")
-    return out
+    return _read(path).cmds
 
 
-def _header(path: Path) -> dict:
+def _parse_header(name: str, no: int, raw: str) -> dict:
+    """The settings of the header comment on line ``no``: a JSON object, else an error (the
+    tag says this module wrote the file, so an unreadable header is a damaged file)."""
+    where = f"{name}:{no}: the {HEADER_TAG!r} header"
     try:
-        for raw in path.read_text().splitlines():
-            if raw.startswith(HEADER_TAG):
-                d = json.loads(raw[len(HEADER_TAG) :])
-                return d if isinstance(d, dict) else {}
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return {}
-    return {}
+        d = json_loads_limited(raw[len(HEADER_TAG) :], where=where)
+    except ValueError as err:
+        raise BlueSkyImportError(str(err)) from None
+    if not isinstance(d, dict):
+        raise BlueSkyImportError(f"{where} is not a JSON object: {echo(d)}")
+    return d
+
+
+def _real(v: Any) -> Any:
+    """``float(v)`` where it converts (a header may write "52"), else ``v`` for the check."""
+    try:
+        return float(v)
+    except (TypeError, ValueError, OverflowError):
+        return v
+
+
+_END = re.compile(re.escape(END_TAG) + r" ([0-9]{1,9}) commands")
 
 
 def scn_to_scenario(
@@ -542,8 +632,9 @@ def scn_to_scenario(
     ``time / dt_s``; its one ``ADDWPT acid,lat,lon`` or ``DEST acid,lat,lon`` is its exit.
     Aircraft are numbered in ``CRE`` order (by time, then line), except in a file this
     module wrote (its header comment), where ``ACnnn`` is aircraft ``nnn`` again. Other
-    commands are ignored; the scenario has no storms. Mapping and step come from the arguments, else from the file's header comment (a
-    file this module wrote), else the defaults (200 x 200 NM, 52.0 N 4.0 E, 12 s).
+    commands are ignored; the scenario has no storms. Mapping and step come from the
+    arguments, else from the file's header comment (a file this module wrote), else the
+    defaults (200 x 200 NM, 52.0 N 4.0 E, 12 s).
 
     Args:
         path: the ``.scn`` file.
@@ -558,31 +649,95 @@ def scn_to_scenario(
             or non-numeric arguments or outside the box, a time that is not a multiple of the
             step, a duplicate aircraft, a waypoint for an aircraft never created (or before its
             ``CRE``), a named waypoint (not ``lat,lon``), an aircraft without a waypoint or with
-            more than one, an exit outside the box, or a scenario ours cannot fly.
+            more than one, an exit outside the box, or a scenario ours cannot fly; a header
+            that is not a JSON object or whose settings are out of range; in a file whose
+            header gives ``n_aircraft``, a missing or wrong end line or a count that does not
+            hold (a truncated or edited export); a line over the limits (:func:`read_scn`);
+            ``FILE: why`` for a file over 16 MiB or not UTF-8, a bad argument, or no ``CRE``.
     """
-    path = Path(path)
-    cmds = read_scn(path)
-    head = _header(path)
-    size = size_nm if size_nm is not None else head.get("size_nm", (200.0, 200.0))
-    # the header's radius; a format-1 header (none) mapped with rwgs84 (None here); a file
-    # without a header is BlueSky's own, in BlueSky's radius
-    radius = head.get("earth_radius_m") if head else EARTH_RADIUS_M
-    try:
-        mapping = LatLonMapping(
-            tuple(float(v) for v in size),
-            float(ref_lat if ref_lat is not None else head.get("ref_lat", REF_LAT)),
-            float(ref_lon if ref_lon is not None else head.get("ref_lon", REF_LON)),
-            radius,
-        )
-    except (TypeError, ValueError) as err:
-        raise BlueSkyImportError(f"{path}: {err}") from None
-    dt = float(dt_s if dt_s is not None else head.get("dt_s", AirspaceConfig().dt_s))
-    if not (math.isfinite(dt) and dt > 0):
-        raise BlueSkyImportError(f"{path}: dt_s={dt!r} is invalid: expected a number > 0")
-    w, h = mapping.size_nm
+    scn = _read(path)
+    name, cmds, head, hl = scn.name, scn.cmds, scn.head, scn.head_line
 
     def err(no: int, why: str) -> BlueSkyImportError:
-        return BlueSkyImportError(f"{path}:{no}: {why}")
+        return BlueSkyImportError(f"{name}:{no}: {why}" if no else f"{name}: {why}")
+
+    def setting(key: str, given: Any, default: Any) -> tuple[Any, int, str]:
+        """(value, the line to name: the header's or 0, the name in a message)."""
+        if given is not None:
+            return given, 0, key
+        if key in head:
+            return head[key], hl, f"header {key}"
+        return default, 0, key
+
+    fmt = head.get("format", 1)
+    if head and (isinstance(fmt, bool) or fmt not in range(1, FORMAT + 1)):
+        raise err(hl, f"header format={echo(fmt)}: this version reads formats 1 to {FORMAT}")
+    # the header's radius; a format-1 header (none) mapped with rwgs84 (None here); a file
+    # without a header is BlueSky's own, in BlueSky's radius
+    if head and fmt >= 2 and "earth_radius_m" not in head:
+        raise err(hl, f"header of format {fmt} without its earth_radius_m")
+    radius = head.get("earth_radius_m") if head else EARTH_RADIUS_M
+    size, size_line, size_key = setting("size_nm", size_nm, (200.0, 200.0))
+    try:
+        w, h = (float(v) for v in size)
+    except (TypeError, ValueError, OverflowError):
+        w = h = math.nan
+    if not (20.0 <= w <= MAX_SIZE_NM and 20.0 <= h <= MAX_SIZE_NM):  # NaN fails too
+        raise err(
+            size_line,
+            f"{size_key}={echo(size)} is invalid: expected two sides in [20, {MAX_SIZE_NM:g}] NM",
+        )
+    lat0, lat_line, _ = setting("ref_lat", ref_lat, REF_LAT)
+    lon0, lon_line, _ = setting("ref_lon", ref_lon, REF_LON)
+    try:
+        mapping = LatLonMapping((w, h), _real(lat0), _real(lon0), radius)
+    except (TypeError, ValueError) as e:
+        field = str(e).partition("=")[0]  # the messages start with the field's name
+        line = {"ref_lat": lat_line, "ref_lon": lon_line, "earth_radius_m": hl}.get(field, 0)
+        raise err(line, f"header {e}" if line else str(e)) from None
+    dt_v, dt_line, dt_key = setting("dt_s", dt_s, AirspaceConfig().dt_s)
+    dt = _real(dt_v)
+    if not (isinstance(dt, float) and math.isfinite(dt) and 0 < dt <= MAX_DT_S):
+        raise err(
+            dt_line, f"{dt_key}={echo(dt_v)} is invalid: expected a number in (0, {MAX_DT_S:g}] s"
+        )
+    try:
+        base = AirspaceConfig(dt_s=dt)
+    except ValueError as e:  # a step too short for the default family's routes
+        raise err(dt_line, f"{dt_key}={dt:g}: {e}") from None
+    if scn.end is not None and not hl:
+        raise err(
+            scn.end[0],
+            f"the export's end line without its {HEADER_TAG!r} header: the header was lost "
+            "(delete the end line too to read the file as BlueSky's, with the default mapping)",
+        )
+    # (format-1 files predate the count: one there is not the export's)
+    expect = head.get("n_aircraft") if fmt >= 2 else None
+    if expect is not None and (
+        isinstance(expect, bool) or not isinstance(expect, int) or expect < 1
+    ):
+        raise err(hl, f"header n_aircraft={echo(expect)} is invalid: expected an integer >= 1")
+    if expect is not None:
+        # the export's end line: without it the file was cut short, whatever still parses
+        if scn.end is None:
+            raise err(
+                scn.last,
+                f"the file ends without its '{END_TAG} N commands' line, which its header "
+                f"(line {hl}, n_aircraft) promises: it is truncated",
+            )
+        end_no, end_raw = scn.end
+        m = _END.fullmatch(end_raw.strip())
+        if m is None:
+            raise err(
+                end_no, f"bad end line {echo(end_raw.strip())}: expected '{END_TAG} N commands'"
+            )
+        if int(m.group(1)) != len(cmds):
+            raise err(
+                end_no,
+                f"the end line says {m.group(1)} commands, the file has {len(cmds)}: lines were "
+                "lost or added (after an edit, correct the count)",
+            )
+    w, h = mapping.size_nm
 
     def point(no: int, what: str, lat: float, lon: float) -> list[float]:
         p = mapping.to_xy(lat, lon)
@@ -599,26 +754,38 @@ def scn_to_scenario(
     for no, t, cmd, args in cmds:
         if cmd in ("CRE", "CREATE"):
             if len(args) < 4:
-                raise err(no, f"CRE needs acid,type,lat,lon; got {','.join(args)!r}")
+                raise err(no, f"CRE needs acid,type,lat,lon; got {echo(','.join(args))}")
             acid = args[0].upper()
-            lat, lon = _float(args[2]), _float(args[3])
+            lat, lon = _degrees(args[2], args[3])
             if lat is None or lon is None:
-                raise err(no, f"CRE {acid}: lat,lon {args[2]},{args[3]} are not decimal degrees")
+                raise err(
+                    no,
+                    f"CRE {_w(acid)}: lat,lon {_w(args[2])},{_w(args[3])} are not decimal "
+                    "degrees (a latitude in [-90, 90], a longitude in [-360, 360])",
+                )
             if acid in aircraft:
                 raise err(
-                    no, f"CRE {acid}: aircraft already created on line {aircraft[acid]['line']}"
+                    no,
+                    f"CRE {_w(acid)}: aircraft already created on line {aircraft[acid]['line']}",
                 )
-            step = round(t / dt)
+            q = t / dt
+            if not q < MAX_EPISODE_STEPS:  # also keeps round() below finite
+                raise err(
+                    no,
+                    f"CRE {_w(acid)} at {t:g} s: step {q:.6g} of {dt:g} s, beyond the longest "
+                    f"episode ({MAX_EPISODE_STEPS} steps)",
+                )
+            step = round(q)
             if abs(t - step * dt) > 5e-3 + 1e-9 * t:
                 raise err(
                     no,
-                    f"CRE {acid} at {t:g} s: not a multiple of the step {dt:g} s (ours enter at "
-                    "step starts)",
+                    f"CRE {_w(acid)} at {t:g} s: not a multiple of the step {dt:g} s (ours enter "
+                    "at step starts)",
                 )
             aircraft[acid] = {
                 "line": no,
                 "t": t,
-                "entry": point(no, f"CRE {acid}", lat, lon),
+                "entry": point(no, f"CRE {_w(acid)}", lat, lon),
                 "entry_step": int(step),
                 "wpts": [],
             }
@@ -627,46 +794,70 @@ def scn_to_scenario(
                 raise err(no, f"{cmd} without an aircraft")
             acid = args[0].upper()
             if acid not in aircraft:
-                raise err(no, f"{cmd} {acid}: unknown aircraft (no CRE {acid} before this line)")
+                raise err(
+                    no,
+                    f"{cmd} {_w(acid)}: unknown aircraft (no CRE {_w(acid)} before this line)",
+                )
             if t < aircraft[acid]["t"]:
                 raise err(
-                    no, f"{cmd} {acid} at {t:g} s: before its CRE at {aircraft[acid]['t']:g} s"
+                    no,
+                    f"{cmd} {_w(acid)} at {t:g} s: before its CRE at {aircraft[acid]['t']:g} s",
                 )
-            lat = _float(args[1]) if len(args) > 1 else None
-            lon = _float(args[2]) if len(args) > 2 else None
+            lat, lon = _degrees(*args[1:3]) if len(args) > 2 else (None, None)
             if lat is None or lon is None:
                 wp = ",".join(args[1:3]) or "nothing"
                 raise err(
                     no,
-                    f"{cmd} {acid}: waypoint {wp!r} is not lat,lon in decimal degrees (named "
-                    "waypoints and airports need BlueSky's navigation database)",
+                    f"{cmd} {_w(acid)}: waypoint {echo(wp)} is not lat,lon in decimal degrees "
+                    "(a latitude in [-90, 90], a longitude in [-360, 360]; named waypoints and "
+                    "airports need BlueSky's navigation database)",
                 )
-            aircraft[acid]["wpts"].append((no, point(no, f"{cmd} {acid} waypoint", lat, lon)))
+            aircraft[acid]["wpts"].append((no, point(no, f"{cmd} {_w(acid)} waypoint", lat, lon)))
+    if expect is not None and len(aircraft) != expect:
+        raise err(
+            hl,
+            f"the header says {expect} aircraft (n_aircraft), the file creates {len(aircraft)}: "
+            "lines were lost or added (after an edit, correct the count)",
+        )
     if not aircraft:
-        raise BlueSkyImportError(f"{path}: no CRE line: a scenario needs at least one aircraft")
+        raise err(0, "no CRE line: a scenario needs at least one aircraft")
     entries = []
     order = sorted(aircraft, key=lambda a: (aircraft[a]["t"], aircraft[a]["line"]))
-    if head and all(re.fullmatch(r"AC\d+", a) for a in order):
+    # (at most 9 digits: int() of a longer run could be slow or refused)
+    if head and all(re.fullmatch(r"AC[0-9]{1,9}", a) for a in order):
         order.sort(key=lambda a: int(a[2:]))
     for acid in order:
         a = aircraft[acid]
         if not a["wpts"]:
-            raise err(a["line"], f"CRE {acid}: no ADDWPT or DEST for it, so it has no exit")
+            raise err(a["line"], f"CRE {_w(acid)}: no ADDWPT or DEST for it, so it has no exit")
         if len(a["wpts"]) > 1:
-            lines = ", ".join(str(n) for n, _ in a["wpts"])
+            lines = ", ".join(str(n) for n, _ in a["wpts"][:10])
+            more = ", ..." if len(a["wpts"]) > 10 else ""
             raise err(
                 a["wpts"][1][0],
-                f"{acid} has {len(a['wpts'])} waypoints (lines {lines}): ours fly from entry "
-                "to one exit",
+                f"{_w(acid)} has {len(a['wpts'])} waypoints (lines {lines}{more}): ours fly "
+                "from entry to one exit",
             )
         entries.append(
             {"entry": a["entry"], "exit": a["wpts"][0][1], "entry_step": a["entry_step"]}
         )
     try:
         sc = Scenario.from_dict({"size_nm": [w, h], "aircraft": entries, "storms": []})
-        sc.config(AirspaceConfig(dt_s=dt))
+        sc.config(base)
     except ValueError as e:
-        names = order
-        msg = re.sub(r"aircraft\[(\d+)\]", lambda m: f"{names[int(m.group(1))]}", str(e))
-        raise BlueSkyImportError(f"{path}: {msg}") from None
+        # name the aircraft by its id and the line of its CRE
+        named = re.search(r"aircraft\[(\d+)\]", str(e))
+        line = aircraft[order[int(named.group(1))]]["line"] if named else 0
+        msg = re.sub(r"aircraft\[(\d+)\]", lambda m: _w(order[int(m.group(1))]), str(e))
+        raise err(line, msg) from None
     return sc
+
+
+def _degrees(lat: str, lon: str) -> tuple[float | None, float | None]:
+    """(lat, lon) in decimal degrees of two words, each None where it is not a number in
+    range (beyond it, the mapping's products could overflow)."""
+    la, lo = _float(lat), _float(lon)
+    return (
+        la if la is not None and abs(la) <= 90.0 else None,
+        lo if lo is not None and abs(lo) <= 360.0 else None,
+    )

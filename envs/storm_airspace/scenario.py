@@ -29,6 +29,10 @@ aircraft time to fly before the episode cap (``max_steps``, default ``150 * larg
 200``; checked when the scenario meets its config, :meth:`Scenario.config`), and never above
 9999; storm centre coordinates within 50 000 NM of the origin, velocity components at most
 2000 kt in magnitude, semi-axes in [0.001, 5000] NM, ``angle_deg`` in [-360, 360].
+
+Limits on the file (:mod:`._limits`, docs/environment.md): at most 16 MiB of UTF-8 text,
+64 levels of nesting, and in YAML at most 100 aliases and 100 000 values once aliases are
+expanded; an error echoes at most 80 characters of a value.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from ._limits import echo, json_loads_limited, read_text_limited, yaml_safe_load_limited
 from .config import MAX_EPISODE_STEPS, MAX_SIZE_NM, MAX_SPEED_KT, AirspaceConfig
 
 __all__ = [
@@ -64,12 +69,18 @@ _STORM_KEYS = ("center", "velocity_kt", "semi_major_nm", "semi_minor_nm", "angle
 
 
 def _vec(x: Any, where: str, n: int = 2, bound: float | None = None, unit: str = "") -> np.ndarray:
+    if isinstance(x, (list, tuple)) and (
+        len(x) != n or any(isinstance(v, (list, tuple, Mapping, set)) for v in x)
+    ):
+        # refused before numpy sees it: a nested list shared through YAML aliases (or built
+        # in Python) is small to hold and would be expanded into an array of billions
+        raise ValueError(f"scenario {where}: expected {n} finite numbers, got {echo(x)}")
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
-        raise ValueError(f"scenario {where}: expected {n} numbers, got {x!r}") from None
+        raise ValueError(f"scenario {where}: expected {n} numbers, got {echo(x)}") from None
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"scenario {where}: expected {n} finite numbers, got {x!r}")
+        raise ValueError(f"scenario {where}: expected {n} finite numbers, got {echo(x)}")
     if bound is not None and np.any(np.abs(arr) > bound):
         raise ValueError(
             f"scenario {where}={arr.tolist()}: expected {n} numbers in "
@@ -79,17 +90,32 @@ def _vec(x: Any, where: str, n: int = 2, bound: float | None = None, unit: str =
 
 
 def _num(x: Any, where: str, lo: float, hi: float, unit: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-        raise ValueError(f"scenario {where}: expected a finite number, got {x!r}")
+    # an int is compared as it is: math.isfinite(10**400) would raise OverflowError
+    if (
+        isinstance(x, bool)
+        or not isinstance(x, (int, float))
+        or (isinstance(x, float) and not math.isfinite(x))
+    ):
+        raise ValueError(f"scenario {where}: expected a finite number, got {echo(x)}")
     if not lo <= x <= hi:
-        raise ValueError(f"scenario {where}={x!r}: expected a number in [{lo:g}, {hi:g}] {unit}")
+        raise ValueError(
+            f"scenario {where}={echo(x)}: expected a number in [{lo:g}, {hi:g}] {unit}"
+        )
     return float(x)
 
 
+def _unknown(keys: Any, allowed: Any) -> list[str]:
+    """The keys of ``keys`` not in ``allowed``, as sorted names: strings as they are, other
+    keys (a YAML ``1:``, which does not sort with strings) as their bounded repr."""
+    return sorted(k if isinstance(k, str) else echo(k) for k in set(keys) - set(allowed))
+
+
 def _check_keys(entry: Mapping, allowed: tuple[str, ...], where: str) -> None:
-    unknown = sorted(str(k) for k in set(entry) - set(allowed))
+    unknown = _unknown(entry, allowed)
     if unknown:
-        raise ValueError(f"scenario {where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise ValueError(
+            f"scenario {where}: unknown key(s) {echo(unknown)}; allowed: {sorted(allowed)}"
+        )
 
 
 @dataclass
@@ -139,10 +165,10 @@ class Scenario:
         """Build and validate a scenario from the file format's dict; errors name the entry."""
         if not isinstance(d, Mapping):
             raise ValueError(f"scenario: expected a mapping at top level, got {type(d).__name__}")
-        unknown = sorted(set(d) - {"size_nm", "aircraft", "storms"})
+        unknown = _unknown(d, ("size_nm", "aircraft", "storms"))
         if unknown:
             raise ValueError(
-                f"scenario: unknown top-level keys {unknown}; allowed: "
+                f"scenario: unknown top-level keys {echo(unknown)}; allowed: "
                 "['aircraft', 'size_nm', 'storms']"
             )
         if "size_nm" not in d or "aircraft" not in d:
@@ -150,7 +176,7 @@ class Scenario:
         size = _vec(d["size_nm"], "size_nm")
         if np.any(size <= 0) or np.any(size > MAX_SIZE_NM):
             raise ValueError(
-                f"scenario size_nm={d['size_nm']!r}: expected sides in (0, {MAX_SIZE_NM:g}] NM"
+                f"scenario size_nm={echo(d['size_nm'])}: expected sides in (0, {MAX_SIZE_NM:g}] NM"
             )
         ac = d["aircraft"]
         if not isinstance(ac, list) or len(ac) == 0:
@@ -159,7 +185,7 @@ class Scenario:
         for i, a in enumerate(ac):
             where = f"aircraft[{i}]"
             if not isinstance(a, Mapping):
-                raise ValueError(f"scenario {where}: expected a mapping, got {a!r}")
+                raise ValueError(f"scenario {where}: expected a mapping, got {echo(a)}")
             _check_keys(a, _AIRCRAFT_KEYS, where)
             missing = {"entry", "exit"} - set(a)
             if missing:
@@ -178,7 +204,7 @@ class Scenario:
             if isinstance(st, bool) or not isinstance(st, int) or not 0 <= st < MAX_EPISODE_STEPS:
                 # the upper bound also keeps huge integers out of the int64 array below
                 raise ValueError(
-                    f"scenario {where}.entry_step={st!r}: expected an integer in "
+                    f"scenario {where}.entry_step={echo(st)}: expected an integer in "
                     f"[0, {MAX_EPISODE_STEPS - 1}], below the episode cap"
                 )
             entry.append(e)
@@ -191,7 +217,7 @@ class Scenario:
         for k, s in enumerate(storms):
             where = f"storms[{k}]"
             if not isinstance(s, Mapping):
-                raise ValueError(f"scenario {where}: expected a mapping, got {s!r}")
+                raise ValueError(f"scenario {where}: expected a mapping, got {echo(s)}")
             _check_keys(s, _STORM_KEYS, where)
             missing = {"center", "semi_major_nm", "semi_minor_nm"} - set(s)
             if missing:
@@ -329,7 +355,9 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises:
         FileNotFoundError: there is no file at ``path`` (the message names it).
         ValueError: (one line, naming the file) the file is not ``.yaml``, ``.yml`` or
-            ``.json``, cannot be read as text, cannot be parsed, or is not a valid scenario.
+            ``.json``, is larger than 16 MiB, cannot be read as UTF-8 text, cannot be parsed
+            (or nests, aliases or holds more than the limits of the module docstring), or is
+            not a valid scenario.
     """
     path = Path(path)
     name = repr(str(path))
@@ -339,34 +367,17 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ValueError(f"scenario file {name} is not a file (expected a .yaml or .json file)")
     if path.suffix not in (".yaml", ".yml", ".json"):
         raise ValueError(f"scenario file {name}: expected a .yaml, .yml or .json file")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise ValueError(f"scenario file {name} could not be read: {_one_line(err)}") from None
-    try:
-        if path.suffix == ".json":
-            d = json.loads(text)
-        else:
-            import yaml
-
-            d = yaml.safe_load(text)
-    except Exception as err:  # noqa: BLE001 - json.JSONDecodeError, yaml.YAMLError and friends
-        raise ValueError(f"scenario file {name} could not be parsed: {_one_line(err)}") from None
+    # the limits of ._limits: size before reading, nesting, aliases and values while parsing
+    text = read_text_limited(path, what="scenario file")
+    where = f"scenario file {name}"
+    if path.suffix == ".json":
+        d = json_loads_limited(text, where=where)
+    else:
+        d = yaml_safe_load_limited(text, where=where)
     try:
         return Scenario.from_dict(d)
     except ValueError as err:
         raise ValueError(f"scenario file {name}: {err}") from None
-
-
-def _one_line(err: BaseException) -> str:
-    """An exception as one line: YAML's parser errors span several (with a source excerpt)."""
-    problem, mark = getattr(err, "problem", None), getattr(err, "problem_mark", None)
-    if problem and mark is not None:  # yaml.MarkedYAMLError
-        context = getattr(err, "context", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}"
-        return f"{context + ': ' if context else ''}{problem} at {where}"
-    first = next((line.strip() for line in str(err).splitlines() if line.strip()), "")
-    return first or type(err).__name__
 
 
 def as_scenario(scenario: Any) -> Scenario | None:
@@ -383,7 +394,7 @@ def as_scenario(scenario: Any) -> Scenario | None:
     if isinstance(scenario, Mapping):
         return Scenario.from_dict(scenario)
     raise ValueError(
-        f"scenario={scenario!r} is invalid: expected a path to a YAML/JSON file, a dict in the "
+        f"scenario={echo(scenario)} is invalid: expected a path to a YAML/JSON file, a dict in the "
         "scenario file format, a storm_airspace.Scenario or None"
     )
 
