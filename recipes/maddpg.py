@@ -46,8 +46,11 @@ from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
     EpisodeTracker,
     RunLogger,
+    RunStopped,
+    StopSignals,
     TrainingState,
     final_evaluation,
+    one_line_errors,
     resume_run,
 )
 from torchrl_maf.training.checkpoint import ALGORITHM_KEYS, claim_run_dir, write_text_atomic
@@ -220,45 +223,56 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     bar = tqdm(total=cfg.schedule.iterations, initial=counters["iteration"],
                disable=not cfg.progress_bar, desc=name, dynamic_ncols=True)  # fmt: skip
     t_iter, saved = time.time(), ckpt is not None
-    for i, batch in enumerate(collector if remaining > 0 else []):
-        t_collect = time.time() - t_iter
-        stats = tracker.update(batch)
-        if d.reset_each_batch:
-            tracker.reset()  # the next batch starts from fresh scenarios
-        buffer.extend(batch.reshape(-1))
-        t0, losses = time.time(), []
-        for _ in range(d.updates_per_batch if len(buffer) >= d.batch_size else 0):
-            out = loss(buffer.sample())
-            # the actor loss reads detached critic parameters: one backward serves both
-            opt_critic.zero_grad()
-            opt_actor.zero_grad()
-            (out["loss_value"] + out["loss_actor"]).backward()
-            opt_critic.step()
-            opt_actor.step()
-            target.step()
-            losses.append(out.select("loss_actor", "loss_value").detach())
-        noise.step(batch.numel())
-        collector.update_policy_weights_()
-        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
-        row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
-        it = counters["iteration"]
-        logger.log(row, step=it)
-        bar.update(1)
-        live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
-                    los=f"{row['los']:.3f}")  # fmt: skip
-        bar.set_postfix(**live)
-        if bar.disable:  # no bar: one line per iteration
-            print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
-        saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
-        if saved:
-            save()
-        if i + 1 >= remaining:  # stop before the collector flies a batch we would not use
-            break
-        t_iter = time.time()
+    with StopSignals(command="torchrl-maf train-maddpg") as stop:
+        for i, batch in enumerate(collector if remaining > 0 else []):
+            t_collect = time.time() - t_iter
+            stats = tracker.update(batch)
+            if d.reset_each_batch:
+                tracker.reset()  # the next batch starts from fresh scenarios
+            buffer.extend(batch.reshape(-1))
+            t0, losses = time.time(), []
+            for _ in range(d.updates_per_batch if len(buffer) >= d.batch_size else 0):
+                out = loss(buffer.sample())
+                # the actor loss reads detached critic parameters: one backward serves both
+                opt_critic.zero_grad()
+                opt_actor.zero_grad()
+                (out["loss_value"] + out["loss_actor"]).backward()
+                opt_critic.step()
+                opt_actor.step()
+                target.step()
+                losses.append(out.select("loss_actor", "loss_value").detach())
+            noise.step(batch.numel())
+            collector.update_policy_weights_()
+            seconds = dict(
+                collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter
+            )
+            row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
+            it = counters["iteration"]
+            logger.log(row, step=it)
+            bar.update(1)
+            live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
+                        los=f"{row['los']:.3f}")  # fmt: skip
+            bar.set_postfix(**live)
+            if bar.disable:  # no bar: one line per iteration
+                print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
+            saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
+            if saved or stop.requested:  # SIGTERM / Ctrl-C: the checkpoint, then stop
+                save()
+                saved = True
+            if stop.requested or i + 1 >= remaining:  # (the collector flies no unused batch)
+                break
+            t_iter = time.time()
     bar.close()
     collector.shutdown()
     if not saved:  # the last iteration's state, before the final evaluation
         save()
+    if stop.requested:
+        raise RunStopped(
+            f"stopped by {stop.name} after iteration {counters['iteration']} of "
+            f"{cfg.schedule.iterations}; checkpoint {run_dir / 'checkpoint.pt'}; continue with: "
+            f"torchrl-maf train-maddpg resume={run_dir}",
+            status=stop.status,
+        )
 
     # ---- final evaluation (eval.json) and the policy file
     policy = TensorDictSequential(actor, filt)
@@ -290,11 +304,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
 
 @hydra.main(config_path=CONF, config_name="maddpg", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    try:
-        run(cfg, set_keys=command_line_keys())
-    except ValueError as err:
-        print(f"torchrl-maf train-maddpg: {err}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(one_line_errors("torchrl-maf train-maddpg", run, cfg, set_keys=command_line_keys()))
 
 
 def main(argv: list[str] | None = None) -> int:

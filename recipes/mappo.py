@@ -51,8 +51,11 @@ from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
     EpisodeTracker,
     RunLogger,
+    RunStopped,
+    StopSignals,
     TrainingState,
     final_evaluation,
+    one_line_errors,
     resume_run,
 )
 from torchrl_maf.training.checkpoint import claim_run_dir, write_text_atomic
@@ -302,48 +305,59 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     bar = tqdm(total=cfg.schedule.iterations, initial=counters["iteration"],
                disable=not cfg.progress_bar, desc=name, dynamic_ncols=True)  # fmt: skip
     t_iter, saved = time.time(), ckpt is not None
-    for i, batch in enumerate(collector if remaining > 0 else []):
-        t_collect = time.time() - t_iter
-        stats = tracker.update(batch)
-        if p.reset_each_batch:
-            tracker.reset()  # the next batch starts from fresh scenarios
-        with torch.no_grad():
-            loss.value_estimator(
-                batch,
-                params=loss.critic_network_params,
-                target_params=loss.target_critic_network_params,
+    with StopSignals(command="torchrl-maf train-mappo") as stop:
+        for i, batch in enumerate(collector if remaining > 0 else []):
+            t_collect = time.time() - t_iter
+            stats = tracker.update(batch)
+            if p.reset_each_batch:
+                tracker.reset()  # the next batch starts from fresh scenarios
+            with torch.no_grad():
+                loss.value_estimator(
+                    batch,
+                    params=loss.critic_network_params,
+                    target_params=loss.target_critic_network_params,
+                )
+            buffer.extend(batch.reshape(-1))
+            t0, losses = time.time(), []
+            for _ in range(p.epochs * max(1, batch.numel() // p.minibatch_size)):
+                out = loss(buffer.sample())
+                total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                optim.zero_grad()
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), p.max_grad_norm)
+                optim.step()
+                losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
+            collector.update_policy_weights_()
+            seconds = dict(
+                collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter
             )
-        buffer.extend(batch.reshape(-1))
-        t0, losses = time.time(), []
-        for _ in range(p.epochs * max(1, batch.numel() // p.minibatch_size)):
-            out = loss(buffer.sample())
-            total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-            optim.zero_grad()
-            total.backward()
-            torch.nn.utils.clip_grad_norm_(loss.parameters(), p.max_grad_norm)
-            optim.step()
-            losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
-        collector.update_policy_weights_()
-        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
-        row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
-        it = counters["iteration"]
-        logger.log(row, step=it)
-        bar.update(1)
-        live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
-                    los=f"{row['los']:.3f}")  # fmt: skip
-        bar.set_postfix(**live)
-        if bar.disable:  # no bar: one line per iteration
-            print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
-        saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
-        if saved:
-            save()
-        if i + 1 >= remaining:  # stop before the collector flies a batch we would not use
-            break
-        t_iter = time.time()
+            row = state.record(frames=batch.numel(), stats=stats, losses=losses, seconds=seconds)
+            it = counters["iteration"]
+            logger.log(row, step=it)
+            bar.update(1)
+            live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
+                        los=f"{row['los']:.3f}")  # fmt: skip
+            bar.set_postfix(**live)
+            if bar.disable:  # no bar: one line per iteration
+                print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)
+            saved = bool(cfg.checkpoint.every) and it % cfg.checkpoint.every == 0
+            if saved or stop.requested:  # SIGTERM / Ctrl-C: the checkpoint, then stop
+                save()
+                saved = True
+            if stop.requested or i + 1 >= remaining:  # (the collector flies no unused batch)
+                break
+            t_iter = time.time()
     bar.close()
     collector.shutdown()
     if not saved:  # the last iteration's state, before the final evaluation
         save()
+    if stop.requested:
+        raise RunStopped(
+            f"stopped by {stop.name} after iteration {counters['iteration']} of "
+            f"{cfg.schedule.iterations}; checkpoint {run_dir / 'checkpoint.pt'}; continue with: "
+            f"torchrl-maf train-mappo resume={run_dir}",
+            status=stop.status,
+        )
 
     # ---- final evaluation of the deterministic policy (eval.json) and the policy file
     final, res = final_evaluation(
@@ -374,11 +388,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
 
 @hydra.main(config_path=CONF, config_name="mappo", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    try:
-        run(cfg, set_keys=command_line_keys())
-    except ValueError as err:
-        print(f"torchrl-maf train-mappo: {err}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(one_line_errors("torchrl-maf train-mappo", run, cfg, set_keys=command_line_keys()))
 
 
 def main(argv: list[str] | None = None) -> int:

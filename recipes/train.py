@@ -37,16 +37,20 @@ from torchrl_maf.training import (
     EpisodeTracker,
     LeavePenalty,
     RunLogger,
+    RunStopped,
+    StopSignals,
     TrainingState,
     check_train_config,
     claim_run_dir,
     env_config,
     final_evaluation,
     make_collector,
+    one_line_errors,
     quiet_storage_init,
     resume_run,
     rollout_rates,
     sample_batches,
+    stopping,
     sync_policy,
     write_text_atomic,
 )  # fmt: skip
@@ -122,7 +126,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         total_frames=total_frames, postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),
         workers=int(cfg.collector.workers), backend=str(cfg.collector.backend),
         ray_init=OmegaConf.to_container(cfg.collector.ray_init), seed=int(cfg.seed),
-        sync=bool(cfg.collector.sync),
+        sync=bool(cfg.collector.sync), timeout=float(cfg.collector.timeout),
         start_iteration=ckpt["counters"]["iteration"] if ckpt is not None else 0,
     )  # fmt: skip
     buffer = TensorDictReplayBuffer(
@@ -161,7 +165,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         state.save(run_dir / "checkpoint.pt", config=plain, with_buffer=cfg.checkpoint.save_buffer)
         export(evaluation, runs)
 
-    # ---- the loop
+    # ---- the loop (SIGINT / SIGTERM: checkpoint at the end of the iteration, then stop; a dead
+    # collecting worker: checkpoint of the last whole iteration, then one line)
     remaining = s.iterations - counters["iteration"]
     if cfg.stop_after is not None:  # run only part of the schedule now (resume later)
         remaining = min(remaining, int(cfg.stop_after))
@@ -169,45 +174,54 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         total=s.iterations, initial=counters["iteration"], disable=not cfg.progress_bar,
         desc=method, dynamic_ncols=True,
     )  # fmt: skip
-    t_iter, losses = time.time(), []
-    for i, data in enumerate(collector if remaining > 0 else []):
-        t_collect = time.time() - t_iter
-        stats = tracker.update(data)  # Eq. 12 rewards and outcome rates of this batch
-        tracker.reset()  # the next batch starts from fresh scenarios
-        measured = stats  # J_c: the LOS rate of the batch's finished aircraft, or of what
-        if cfg.cost_measure == "deterministic":  # evaluation will fly
-            cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
-            measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
-        algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
-        flat = algo.replay_data(data).reshape(-1)  # n-step transitions with algorithm.n_steps
-        flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
-        buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
-        t0, losses = time.time(), []
-        if len(buffer) >= s.batch_size:
-            batches = sample_batches(buffer, s.updates_per_batch, s.batch_size)
-            losses = [algo.update(batch) for batch in batches]
-        sync_policy(collector)  # worker processes fly the updated weights and noise
-        seconds = dict(collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter)
-        row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)
-        row["cost_measured"] = measured["los"]
-        it = counters["iteration"]
-        if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
-            eval_env.set_seed(cfg.eval.seed)
-            ev = rollout_rates(algo.policy, eval_env)
-            row.update({f"eval_{k}": v for k, v in ev.items()})
-            if cfg.checkpoint.keep_best and state.improved(ev):
-                export(ev | {"iteration": it}, cfg.eval.runs, name="policy_best.pt")
-        logger.log(row, step=it)
-        bar.update(1)
-        bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
-                        los=f"{row['los']:.3f}", lam=f"{row['lagrangian']:.2f}")  # fmt: skip
-        if cfg.checkpoint.every and it % cfg.checkpoint.every == 0:
-            save({k[5:]: v for k, v in row.items() if k.startswith("eval_")}, cfg.eval.runs)
-        if i + 1 >= remaining:  # stop before the collector draws a batch we would not use
-            break
-        t_iter = time.time()
+    t_iter, losses, saved = time.time(), [], counters["iteration"]
+    with collector, StopSignals() as stop, stopping(save, state, run_dir, lambda: saved):
+        for i, data in enumerate(collector if remaining > 0 else []):
+            t_collect = time.time() - t_iter
+            stats = tracker.update(data)  # Eq. 12 rewards and outcome rates of this batch
+            tracker.reset()  # the next batch starts from fresh scenarios
+            measured = stats  # J_c: the LOS rate of the batch's finished aircraft, or of what
+            if cfg.cost_measure == "deterministic":  # evaluation will fly
+                cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
+                measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
+            algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
+            flat = algo.replay_data(data).reshape(-1)  # n-step transitions (algorithm.n_steps)
+            flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
+            buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
+            t0, losses = time.time(), []
+            if len(buffer) >= s.batch_size:
+                batches = sample_batches(buffer, s.updates_per_batch, s.batch_size)
+                losses = [algo.update(batch) for batch in batches]
+            sync_policy(collector)  # worker processes fly the updated weights and noise
+            seconds = dict(collect=t_collect, update=time.time() - t0,
+                           iteration=time.time() - t_iter)  # fmt: skip
+            row = state.record(frames=data.numel(), stats=stats, losses=losses, seconds=seconds)
+            row["cost_measured"] = measured["los"]
+            it = counters["iteration"]
+            if cfg.eval.every and it % cfg.eval.every == 0 and it < s.iterations:
+                eval_env.set_seed(cfg.eval.seed)
+                ev = rollout_rates(algo.policy, eval_env)
+                row.update({f"eval_{k}": v for k, v in ev.items()})
+                if cfg.checkpoint.keep_best and state.improved(ev):
+                    export(ev | {"iteration": it}, cfg.eval.runs, name="policy_best.pt")
+            logger.log(row, step=it)
+            bar.update(1)
+            bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
+                            los=f"{row['los']:.3f}", lam=f"{row['lagrangian']:.2f}")  # fmt: skip
+            if (cfg.checkpoint.every and it % cfg.checkpoint.every == 0) or stop.requested:
+                save({k[5:]: v for k, v in row.items() if k.startswith("eval_")}, cfg.eval.runs)
+                saved = it
+            if stop.requested or i + 1 >= remaining:  # (the collector draws no unused batch)
+                break
+            t_iter = time.time()
     bar.close()
-    collector.shutdown()
+    if stop.requested:
+        raise RunStopped(
+            f"stopped by {stop.name} after iteration {counters['iteration']} of {s.iterations}; "
+            f"checkpoint {run_dir / 'checkpoint.pt'}; continue with: torchrl-maf train "
+            f"resume={run_dir}",
+            status=stop.status,
+        )
 
     # ---- final evaluation (deterministic: with the escape turn), policy export, figures
     final, result = final_evaluation(
@@ -238,11 +252,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
 
 @hydra.main(config_path=CONF, config_name="train", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    try:
-        run(cfg, set_keys=command_line_keys())
-    except ValueError as err:  # a bad config value: one clear line, not a traceback
-        print(f"torchrl-maf train: {err}", file=sys.stderr)
-        sys.exit(2)
+    sys.exit(one_line_errors("torchrl-maf train", run, cfg, set_keys=command_line_keys()))
 
 
 def main(argv: list[str] | None = None) -> int:

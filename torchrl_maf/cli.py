@@ -75,8 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"torchrl-maf: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(SUBCOMMANDS[name][0])
-    rc = module.main(rest)
+    try:
+        module = importlib.import_module(SUBCOMMANDS[name][0])
+        rc = module.main(rest)
+    except KeyboardInterrupt:  # Ctrl-C in any command: one line, the shell's status
+        print(f"torchrl-maf {name}: interrupted", file=sys.stderr)
+        return 130
+    except OSError as err:  # what the OS refused: a full disk (torchrl_maf._io.WriteError), ...
+        print(f"torchrl-maf {name}: {err}", file=sys.stderr)
+        return 1
     return int(rc or 0)
 
 

@@ -34,6 +34,9 @@ collector:
   sync: true              # false: TorchRL's MultiAsyncCollector, workers in the background each
                           # flying whole batches while the trainer updates (local only; the
                           # batches fly one round of updates older weights; not bit-reproducible)
+  timeout: 300            # seconds any wait on a worker may last (start-up, a batch, a weight
+                          # sync); past it, or at once if a worker dies, the run saves its last
+                          # whole iteration and ends with one line (docs/training.md, "Failures")
 
 eval:
   every: 20               # iterations between deterministic evaluations (0: only at the end)

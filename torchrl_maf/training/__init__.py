@@ -9,7 +9,13 @@ from .checkpoint import (
     write_text_atomic,
 )
 from .checks import check_train_config, env_config
-from .collectors import make_collector, sync_policy, worker_seed
+from .collectors import (
+    CollectorError,
+    SupervisedCollector,
+    make_collector,
+    sync_policy,
+    worker_seed,
+)
 from .logging import RunLogger, quiet_storage_init, read_progress
 from .metrics import (
     EpisodeTracker,
@@ -19,8 +25,15 @@ from .metrics import (
 from .replay import sample_batches
 from .rewards import LEARNING_REWARD, LeavePenalty
 from .state import TrainingState, resume_run
+from .stopping import RunStopped, StopSignals, one_line_errors, stopping
 
 __all__ = [
+    "CollectorError",
+    "RunStopped",
+    "StopSignals",
+    "SupervisedCollector",
+    "one_line_errors",
+    "stopping",
     "LEARNING_REWARD",
     "LeavePenalty",
     "TrainingState",

@@ -81,11 +81,12 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
 
-    col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True}
+    col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True, "timeout": 300.0}
     col |= dict(cfg.get("collector") or {})
     check_collector(
-        workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"], sync=col["sync"]
-    )
+        workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"], sync=col["sync"],
+        timeout=col["timeout"],
+    )  # fmt: skip
     if not isinstance(col["ray_init"], Mapping):
         raise ValueError(
             f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "

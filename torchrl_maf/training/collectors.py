@@ -24,12 +24,29 @@ on a local Ray instance or on a cluster's nodes (docs/training.md has the comman
 Each worker draws its own scenarios and exploration noise (seed :func:`worker_seed`), so a
 run with ``W`` workers trains on other scenarios than the same run with one; with W and the
 seed fixed, the collected batches repeat (tested).
+
+**Failures.** :func:`make_collector` returns a :class:`SupervisedCollector`: every wait on a
+worker (start-up, a batch, the weight-sync acknowledgement, shutdown) is bounded by
+``timeout`` seconds, a dead worker ends the wait within about a second, and either raises one
+:class:`CollectorError` whose message names the worker, its pid, its exit status and the phase.
+TorchRL's own waits on a batch and at start-up poll the workers' health; its weight-sync
+acknowledgement (``SharedMemWeightSyncScheme._wait_for_ack``) is a ``Queue.get`` without a
+timeout, which :class:`SupervisedCollector` replaces by a polling wait of its own. A worker
+alive but silent past ``timeout`` is killed, which turns the wait into the dead-worker case.
+Used as a context manager, the collector and its workers are shut down however the block ends.
+Workers ignore SIGINT and SIGTERM: the trainer owns their lifetime (a Ctrl-C in a terminal
+reaches the whole process group, and the trainer's stop at the next iteration needs them).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
-from collections.abc import Callable
+import multiprocessing
+import queue
+import signal
+import threading
+from collections.abc import Callable, Iterator
 
 import torch
 from storm_airspace import AirspaceConfig
@@ -38,7 +55,15 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 
 from torchrl_maf.envs import StormAirspaceEnv
 
-__all__ = ["COLLECTOR_BACKENDS", "check_collector", "make_collector", "sync_policy", "worker_seed"]
+__all__ = [
+    "COLLECTOR_BACKENDS",
+    "CollectorError",
+    "SupervisedCollector",
+    "check_collector",
+    "make_collector",
+    "sync_policy",
+    "worker_seed",
+]
 
 #: where the collecting workers run (the recipe's ``collector.backend``)
 COLLECTOR_BACKENDS = ("local", "ray")
@@ -57,12 +82,19 @@ def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
 
 def _worker_env(config: dict, *, num_envs: int, seed: int) -> StormAirspaceEnv:
     """A worker's env; it also seeds the worker's torch generator (the exploration noise),
-    which a fresh worker process would otherwise draw at random."""
+    which a fresh worker process would otherwise draw at random. In a worker process it also
+    ignores SIGINT and SIGTERM: the trainer stops at a safe point and shuts its workers down
+    itself (a Ctrl-C reaches every process of the terminal's process group)."""
+    if multiprocessing.parent_process() is not None and threading.current_thread() is (
+        threading.main_thread()
+    ):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     torch.manual_seed(seed)
     return StormAirspaceEnv(config, num_envs=num_envs, seed=seed)
 
 
-def check_collector(*, workers, backend: str, n_envs: int, sync=True) -> None:
+def check_collector(*, workers, backend: str, n_envs: int, sync=True, timeout=60.0) -> None:
     """Raise a one-line ``ValueError`` naming a bad ``collector.*`` setting (the recipe's
     config check and :func:`make_collector` share it)."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -73,6 +105,10 @@ def check_collector(*, workers, backend: str, n_envs: int, sync=True) -> None:
         )
     if not isinstance(sync, bool):
         raise ValueError(f"collector.sync={sync!r} is invalid: expected true or false")
+    if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not timeout > 0:
+        raise ValueError(
+            f"collector.timeout={timeout!r} is invalid: expected a number of seconds > 0"
+        )
     if not sync:
         if backend != "local":
             raise ValueError(
@@ -100,7 +136,8 @@ def make_collector(
     seed: int = 0,
     start_iteration: int = 0,
     sync: bool = True,
-):
+    timeout: float = 300.0,
+) -> SupervisedCollector:
     """A collector whose every batch is ``env.num_envs`` fresh scenarios flown for one cap.
 
     Args:
@@ -126,6 +163,16 @@ def make_collector(
             background processes that each fly whole batches of ``env.num_envs`` scenarios
             and collect the next batch while the trainer updates (``workers = 1`` allowed;
             local backend only; runs do not repeat bit for bit).
+        timeout: the most seconds any wait on a worker may last (start-up, one batch, one
+            weight sync); past it the worker is killed and :class:`CollectorError` raised.
+
+    Returns:
+        A :class:`SupervisedCollector` around TorchRL's collector (iterate it, call
+        :func:`sync_policy` on it, use it as a context manager to shut it down).
+
+    Raises:
+        CollectorError: a worker failed or timed out during start-up (the workers already
+            started are shut down).
 
     Example:
         >>> from torchrl_maf.envs import StormAirspaceEnv
@@ -137,7 +184,21 @@ def make_collector(
         >>> col.shutdown()
     """
     n_envs = int(env.num_envs)
-    check_collector(workers=workers, backend=backend, n_envs=n_envs, sync=sync)
+    check_collector(workers=workers, backend=backend, n_envs=n_envs, sync=sync, timeout=timeout)
+    build = functools.partial(
+        _build_collector, env=env, policy=policy, frames_per_batch=frames_per_batch,
+        total_frames=total_frames, postproc=postproc, workers=workers, backend=backend,
+        ray_init=ray_init, seed=seed, start_iteration=start_iteration, sync=sync,
+    )  # fmt: skip
+    return SupervisedCollector.start(build, timeout=timeout)
+
+
+def _build_collector(
+    *, env, policy, frames_per_batch, total_frames, postproc, workers, backend, ray_init, seed,
+    start_iteration, sync,
+):  # fmt: skip
+    """TorchRL's collector for :func:`make_collector`'s arguments (checked there)."""
+    n_envs = int(env.num_envs)
     common = dict(
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
@@ -200,6 +261,252 @@ class _FlattenWorkers:
 
 def sync_policy(collector) -> None:
     """Send the trainer's policy weights to the collector's workers (nothing to do in-process:
-    the single collector steps the trainer's own policy object)."""
-    if not isinstance(collector, Collector):
+    the single collector steps the trainer's own policy object). On a
+    :class:`SupervisedCollector` the wait for the workers' acknowledgement is bounded."""
+    if isinstance(collector, SupervisedCollector):
+        collector.sync_policy()
+    elif not isinstance(collector, Collector):
         collector.update_policy_weights_()
+
+
+class CollectorError(RuntimeError):
+    """A collecting worker died, failed or stopped answering; the message is one line naming
+    the worker, its pid, its exit status and what the trainer was waiting for (``phase``:
+    ``start-up``, ``a batch`` or ``the weight-sync acknowledgement``)."""
+
+    def __init__(self, message: str, *, phase: str = "") -> None:
+        super().__init__(message)
+        self.phase = phase
+
+
+def _exit_status(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+class SupervisedCollector:
+    """A TorchRL collector whose waits on workers are bounded and whose workers are always shut
+    down (``with`` block); any failure of a worker is one :class:`CollectorError` line.
+
+    Made by :func:`make_collector`; iterate it like the collector it wraps (``.collector``),
+    whose other attributes it passes through.
+
+    Args:
+        collector: TorchRL's collector (``Collector``, ``MultiSyncCollector``,
+            ``MultiAsyncCollector`` or ``RayCollector``).
+        timeout: the most seconds one wait on the workers may last.
+
+    Example:
+        >>> from torchrl_maf.envs import StormAirspaceEnv
+        >>> env = StormAirspaceEnv(preset="paper-n4", num_envs=2, seed=0)
+        >>> with make_collector(env=env, policy=None, frames_per_batch=2 * 150,
+        ...                     total_frames=2 * 150, timeout=30) as col:
+        ...     [batch.batch_size for batch in col]
+        [torch.Size([2, 150])]
+    """
+
+    def __init__(self, collector, *, timeout: float = 300.0) -> None:
+        self.collector = collector
+        self.timeout = float(timeout)
+        self._expired: str | None = None  # the phase a deadline ran out in
+        self._closed = False
+        self._bound_weight_acks()
+
+    @classmethod
+    def start(cls, build: Callable[[], object], *, timeout: float) -> SupervisedCollector:
+        """Build a collector (``build()``) within ``timeout`` seconds; on any failure the worker
+        processes it started are killed and a one-line :class:`CollectorError` raised."""
+        before = set(multiprocessing.active_children())
+        seen: list = []  # the workers started so far (a dead one leaves active_children())
+        done = threading.Event()
+
+        def watch() -> None:
+            while not done.wait(0.05):
+                seen.extend(p for p in multiprocessing.active_children()
+                            if p not in before and p not in seen)  # fmt: skip
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        probe = cls.__new__(cls)  # a deadline before the object exists
+        probe._expired, probe.timeout = None, float(timeout)
+        try:
+            with probe._deadline("start-up", lambda: seen):
+                collector = build()
+        except (Exception, KeyboardInterrupt) as err:
+            done.set()
+            watcher.join()
+            seen.extend(p for p in multiprocessing.active_children()
+                        if p not in before and p not in seen)  # fmt: skip
+            dead = [(i, p) for i, p in enumerate(sorted(seen, key=lambda p: p.pid))
+                    if not p.is_alive()]  # fmt: skip
+            for p in seen:
+                if p.is_alive():
+                    p.kill()
+                p.join(timeout=5)
+            if isinstance(err, KeyboardInterrupt):
+                raise
+            if probe._expired:
+                why = f"did not start within collector.timeout={timeout:g} s"
+            elif dead:  # the first that failed (the others may have exited after it)
+                i, p = min(dead, key=lambda ip: (ip[1].exitcode == 0, ip[0]))
+                why = f"worker {i} (pid {p.pid}) {_exit_status(p.exitcode)} during start-up"
+            else:
+                why = f"start-up failed: {_first_line(err)}"
+            raise CollectorError(f"collector {why}", phase="start-up") from None
+        finally:
+            done.set()
+        return cls(collector, timeout=timeout)
+
+    # -- what the recipe calls
+
+    def __iter__(self) -> Iterator:
+        it = iter(self.collector)
+        while True:
+            try:
+                with self._deadline("a batch"):
+                    data = next(it)
+            except StopIteration:
+                return
+            except Exception as err:
+                if isinstance(self.collector, Collector) and not self._expired:
+                    raise  # in-process: the policy's or env's own error, not a worker's
+                raise self._failure("a batch", err) from None
+            yield data
+
+    def sync_policy(self) -> None:
+        """Send the policy weights to the workers, waiting at most ``timeout`` seconds."""
+        if isinstance(self.collector, Collector):
+            return  # in-process: the collector steps the trainer's own policy
+        try:
+            with self._deadline("the weight-sync acknowledgement"):
+                self.collector.update_policy_weights_()
+        except Exception as err:  # noqa: BLE001 - whatever a worker's death raises in TorchRL
+            raise self._failure("the weight-sync acknowledgement", err) from None
+
+    def shutdown(self) -> None:
+        """Stop the workers: TorchRL's shutdown (bounded), then a kill of any worker left."""
+        if self._closed:
+            return
+        self._closed = True
+        procs = self.procs
+        try:
+            if procs:
+                self.collector.shutdown(timeout=min(self.timeout, 10.0))
+            else:
+                self.collector.shutdown()
+        except Exception:  # noqa: BLE001 - a worker already dead; the kills below finish it
+            pass
+        for p in procs:
+            with contextlib.suppress(ValueError):  # a process TorchRL closed already
+                if p.is_alive():
+                    p.kill()
+                p.join(timeout=5)
+
+    def __enter__(self) -> SupervisedCollector:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.shutdown()
+
+    def __getattr__(self, name: str):  # only for names this class does not define
+        if name == "collector":
+            raise AttributeError(name)
+        return getattr(self.collector, name)
+
+    # -- how
+
+    @property
+    def procs(self) -> list:
+        """The worker processes (none for the in-process collector and for Ray actors)."""
+        return list(getattr(self.collector, "procs", None) or [])
+
+    def _dead(self):
+        """The worker that failed: the first dead one, one that failed before those that
+        exited cleanly (TorchRL stops the others once it sees one dead)."""
+        dead = []
+        for i, p in enumerate(self.procs):
+            with contextlib.suppress(ValueError):  # closed by TorchRL after a failure
+                if not p.is_alive():
+                    dead.append((p.exitcode == 0, i, p))
+        return min(dead, key=lambda d: d[:2])[1:] if dead else None
+
+    def _failure(self, phase: str, err: BaseException) -> CollectorError:
+        if self._expired:
+            msg = (
+                f"collector worker timed out: no answer within collector.timeout="
+                f"{self.timeout:g} s while the trainer waited for {self._expired}"
+            )
+        elif isinstance(err, CollectorError):
+            return err
+        else:
+            dead = getattr(err, "dead_worker", None) or self._dead()
+            if dead is not None:
+                i, p = dead
+                msg = (
+                    f"collector worker {i} (pid {p.pid}) {_exit_status(p.exitcode)} while the "
+                    f"trainer waited for {phase}"
+                )
+            else:
+                msg = f"collector failed while the trainer waited for {phase}: {_first_line(err)}"
+        self.shutdown()  # the other workers too, now
+        return CollectorError(msg, phase=phase)
+
+    @contextlib.contextmanager
+    def _deadline(self, phase: str, procs: Callable[[], list] | None = None):
+        """Kill the workers if the block outlasts ``timeout``: every TorchRL wait then sees a
+        dead worker and returns, so no wait outlives its bound by more than its poll period."""
+
+        def expire() -> None:
+            self._expired = phase
+            for p in (procs or (lambda: self.procs))():
+                with contextlib.suppress(ValueError, OSError):
+                    if p.is_alive():
+                        p.kill()
+
+        timer = threading.Timer(self.timeout, expire)
+        timer.daemon = True
+        timer.start()
+        try:
+            yield
+        finally:
+            timer.cancel()
+
+    def _bound_weight_acks(self) -> None:
+        """Replace the weight-sync scheme's unbounded acknowledgement wait by one that polls
+        the workers' health every second (TorchRL 0.14's ``_wait_for_ack`` blocks forever on a
+        worker that died)."""
+        schemes = getattr(self.collector, "_weight_sync_schemes", None) or {}
+        for scheme in schemes.values():
+            if isinstance(getattr(scheme, "_ack_queues", None), dict):
+                scheme._wait_for_ack = functools.partial(self._wait_for_ack, scheme)
+
+    def _wait_for_ack(self, scheme, worker_ids=None, timeout=None) -> None:
+        queues = scheme._ack_queues
+        if worker_ids is None:
+            worker_ids = list(queues)
+        elif isinstance(worker_ids, int):
+            worker_ids = [worker_ids]
+        for w in worker_ids:
+            while True:
+                try:
+                    queues[w].get(timeout=1.0)
+                    break
+                except queue.Empty:
+                    dead = self._dead()
+                    if dead is not None:
+                        err = RuntimeError("a worker died")
+                        err.dead_worker = dead
+                        raise err from None
+                    if self._expired:
+                        raise TimeoutError("weight sync") from None
+
+
+def _first_line(err: BaseException) -> str:
+    first = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), "")
+    return f"{type(err).__name__}: {first}" if first else type(err).__name__

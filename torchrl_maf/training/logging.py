@@ -8,9 +8,12 @@ import importlib
 import io
 import logging
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from torchrl_maf._io import WriteError
 
 from .checkpoint import write_text_atomic
 
@@ -147,6 +150,20 @@ class RunLogger:
             if len(keep) != len(lines):
                 write_text_atomic(path, "".join(ln + "\n" for ln in keep))
 
+    def _append(self, values: list) -> None:
+        """One row at the end of progress.csv; a write the OS refuses (a full disk) leaves the
+        file as it was and raises a one-line :class:`~torchrl_maf._io.WriteError`."""
+        buf = io.StringIO()
+        csv.writer(buf).writerow(values)
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("a", newline="") as f:
+                f.write(buf.getvalue())
+        except OSError as err:
+            with contextlib.suppress(OSError):
+                os.truncate(self.path, size)  # no half row
+            raise WriteError(self.path, err) from None
+
     def log(self, row: dict[str, Any], step: int) -> None:
         new = [k for k in row if k not in (self._fields or [])]
         if self._fields is None:
@@ -162,8 +179,7 @@ class RunLogger:
             w.writeheader()
             w.writerows(old)
             write_text_atomic(self.path, buf.getvalue())  # a kill here keeps the old file
-        with self.path.open("a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in self._fields])
+        self._append([row.get(k, "") for k in self._fields])
         if self.logger is not None:
             for k, v in row.items():
                 if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)):
