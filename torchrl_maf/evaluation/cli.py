@@ -6,7 +6,11 @@ Example::
         --runs 100 --out results/baselines --workers 2
 
 Every mistake in the arguments (an unknown method, preset or policy, a missing or broken
-scenario file, a count below 1) is one line on stderr and exit status 2, before any run.
+scenario file, a count below 1) is one line on stderr and exit status 2, before any run; so
+is a request this machine cannot hold (the memory estimate of ``plan_evaluation`` over what
+is available) or whose result file ``report`` would refuse to read (over
+``MAX_RESULT_BYTES``). Runs are flown in chunks (``--max-batch``, by default the runs whose
+estimated memory fits 512 MiB), so memory does not grow with ``--runs``.
 """
 
 from __future__ import annotations
@@ -60,6 +64,53 @@ def _count(value, what: str, *, lo: int) -> int:
     return v
 
 
+def _runs(text: str) -> int:
+    """``--runs``: an integer, also written ``1e6`` or ``1_000_000`` (a whole number only)."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"--runs={text!r} is invalid: expected an integer >= 1") from None
+    if not (v.is_integer() and v >= 1):  # inf and nan are not integers either
+        raise ValueError(f"--runs={text!r} is invalid: expected an integer >= 1")
+    return int(v)
+
+
+def _check_size(kind: str, name: str, args, overrides: dict, record: tuple, workers: int) -> None:
+    """Refuse, before any run, a setting this machine cannot hold or whose result file the
+    package would not read back (one line each: the estimate and the limit)."""
+    from .protocol import MAX_RESULT_BYTES, plan_evaluation, result_file_bytes
+
+    try:
+        plan = plan_evaluation(
+            preset=name if kind == "preset" else None,
+            scenario=args.scenario if kind == "scenario" else None,
+            config=overrides or None,
+            n_runs=args.runs,
+            max_batch=args.max_batch,
+            workers=workers,
+        )
+    except ValueError as err:  # the command's own prefix replaces the library's
+        raise ValueError(f"{name}: {str(err).removeprefix('evaluate: ')}") from None
+    cfg = plan.config
+    recorded = sum(1 for r in set(record) if r < args.runs)
+    size = result_file_bytes(
+        args.runs, cfg.n_aircraft, recorded=recorded, steps=cfg.episode_steps + 1
+    )
+    if size > MAX_RESULT_BYTES:
+        per_run = cfg.n_aircraft + 7
+        most = max((MAX_RESULT_BYTES - (size - args.runs * per_run)) // per_run, 0)
+        raise ValueError(
+            f"{name}: the result file of --runs {args.runs} would be about "
+            f"{size / 2**20:.0f} MiB ({per_run} bytes a run for the per-run outcomes), over "
+            f"the {MAX_RESULT_BYTES // 2**20} MiB that EvaluationResult.load and report read; "
+            f"fly at most about {most} runs per file"
+        )
+
+
 def _sigma(text: str) -> float:
     try:
         v = float(text)
@@ -111,7 +162,9 @@ def _parser() -> argparse.ArgumentParser:
         help="comma-separated position-noise levels (default: the preset's, 0)",
     )
     p.add_argument(
-        "--runs", type=int, default=100, help="scenarios per method and setting (default 100)"
+        "--runs",
+        default="100",
+        help="scenarios per method and setting (default 100; 1e6 is read as 1000000)",
     )
     p.add_argument(
         "--seed",
@@ -126,7 +179,15 @@ def _parser() -> argparse.ArgumentParser:
         "--max-batch",
         type=int,
         default=None,
-        help="runs side by side at most, the chunk size (default: all, or runs / workers)",
+        help="runs side by side at most, the chunk size (default: the runs whose estimated "
+        "memory fits 512 MiB, 4596 of paper-n8, 476 of scale-600, and at most runs / "
+        "workers); at sigma > 0 the chunk size decides the noise a run sees",
+    )
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="a progress bar of the runs on stderr (default: on when stderr is a terminal)",
     )
     p.add_argument(
         "--workers",
@@ -179,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         record = tuple(
             _count(x, "record-runs", lo=0) for x in args.record_runs.split(",") if x.strip()
         )
-        _count(args.runs, "runs", lo=1)
+        args.runs = _count(_runs(args.runs), "runs", lo=1)
         if args.max_batch is not None:
             _count(args.max_batch, "max-batch", lo=1)
         workers = _count(args.workers, "workers", lo=1)
@@ -189,10 +250,13 @@ def main(argv: list[str] | None = None) -> int:
         for kind, name in settings:  # every setting must take the overrides, before any run
             if kind == "preset":
                 preset_config(name, **overrides)
+        for kind, name in settings:  # and fit this machine and the result-file limit
+            _check_size(kind, name, args, overrides, record, workers)
     except (ValueError, OSError) as err:
         print(f"torchrl-maf evaluate: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
     for kind, name in settings:
         for sigma in sigmas:
             for m in methods:
@@ -209,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
                         method=m,
                         record_runs=record,
                         workers=workers,
+                        progress=progress,
                     )
                 except ValueError as err:  # e.g. an unknown policy:NAME, a bad scenario file
                     print(f"torchrl-maf evaluate: {m} on {name}: {err}", file=sys.stderr)

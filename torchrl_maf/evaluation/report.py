@@ -12,9 +12,12 @@ default): grouped bars per N, each sigma sweep, and the trajectories of one run 
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+
+from storm_airspace._limits import read_text_limited, yaml_safe_load_limited
 
 from torchrl_maf._text import ArgumentParser, plain
 
@@ -106,20 +109,45 @@ def _budget(path: Path) -> dict:
         return {}
     run = path.parent
     if "iterations" not in info and (run / "progress.csv").is_file():
-        import csv
-
-        with (run / "progress.csv").open() as f:
-            its = [r.get("iteration") for r in csv.DictReader(f)]
-        its = [float(i) for i in its if i not in (None, "")]
-        if its:
-            info["iterations"] = int(max(its))
+        its = _max_iteration(run / "progress.csv")
+        if its is not None:
+            info["iterations"] = its
     if "seed" not in info and (run / "config.yaml").is_file():
-        import yaml
-
-        seed = (yaml.safe_load((run / "config.yaml").read_text()) or {}).get("seed")
+        seed = _config_seed(run / "config.yaml")
         if seed is not None:
             info["seed"] = seed
     return info
+
+
+def _max_iteration(path: Path) -> int | None:
+    """The largest ``iteration`` of a run's ``progress.csv``, read a row at a time (the file
+    grows with the run); None where it has none or cannot be read: the budget line is a
+    courtesy, a broken file beside a policy must not stop the report."""
+    import csv
+
+    top = None
+    try:
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                i = row.get("iteration")
+                if i not in (None, ""):
+                    top = float(i) if top is None else max(top, float(i))
+    except (OSError, UnicodeDecodeError, ValueError, csv.Error):
+        return None
+    return int(top) if top is not None and math.isfinite(top) else None
+
+
+def _config_seed(path: Path):
+    """The ``seed`` of a run's ``config.yaml``, within the input-file limits of
+    ``storm_airspace._limits`` (size, nesting, aliases); None where it cannot be read."""
+    try:
+        cfg = yaml_safe_load_limited(
+            read_text_limited(path, what="run config"), where=f"run config {str(path)!r}"
+        )
+    except (OSError, ValueError):
+        return None
+    seed = cfg.get("seed") if isinstance(cfg, dict) else None
+    return seed if isinstance(seed, int) and not isinstance(seed, bool) else None
 
 
 def _budgets(results) -> list[str]:
@@ -443,10 +471,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         intro = args.intro
         if args.intro_file is not None:
-            f = Path(args.intro_file)
-            if not f.is_file():
-                raise ValueError(f"--intro-file {str(f)!r} does not exist")
-            intro = (intro + "\n\n" + f.read_text().strip()).strip()
+            try:  # at most 16 MiB of UTF-8 text, checked before reading
+                text = read_text_limited(args.intro_file, what="--intro-file")
+            except FileNotFoundError as err:
+                raise ValueError(str(err)) from None
+            intro = (intro + "\n\n" + text.strip()).strip()
         results = load_results(args.inputs)
         figs = None if args.no_figures else Path(args.figures or _default_figures(out))
         inputs = {Path(i).resolve() for i in args.inputs if Path(i).is_dir()}
