@@ -3,14 +3,19 @@
 A library baseline in the shape of TorchRL's sota-implementations/multiagent/maddpg_iddpg.py:
 env, actor and critic, exploration, collector, replay buffer, DDPGLoss with TD(0) targets and
 soft updates, then the loop. Unconstrained (the reward's LOS penalties are its only safety
-signal; the project's IDDPG-MAF is ``torchrl-maf train``). It shares the main recipe's
+signal; the project's IDDPG-MAF is ``torchrl-maf train``). ``filter=NAME`` flies it behind a
+filter like ``torchrl-maf train``, inside the policy the way DDPG's loss expects: actor ->
+noise -> filter in the collector, actor -> filter as the loss's actor, so the critic judges the
+filtered action the env executed and the actor's gradient goes through a differentiable
+filter (MAF-Net), as IDDPG-MAF's does (docs/training.md, "The library baselines behind a
+filter"). It shares the main recipe's
 plumbing: the networks are :func:`~torchrl_maf.modules.make_actor` (shared, tanh-bounded) and
 :func:`~torchrl_maf.modules.make_critic` (a Q critic per aircraft on its observation and
 action, the global state and every aircraft's action, ``critic=centralised``, or only its own,
 ``critic=local``); the run folder is claimed with ``claim_run_dir``; rows go to
 ``progress.csv`` (and ``logs/``, or wandb) through ``RunLogger``, so ``torchrl-maf plot-curves
 RUN_DIR`` draws them; the final score is ``eval.json`` and the policy ``policy.pt``
-(``export_policy``, actor -> identity filter), which ``torchrl-maf evaluate --methods
+(``export_policy``, actor -> filter), which ``torchrl-maf evaluate --methods
 policy:RUN_DIR/policy.pt`` scores again. It resumes like ``torchrl-maf train``: a
 ``checkpoint.pt`` (``TrainingState``: loss with its targets, both optimisers, the noise, the
 counters, every RNG, and with ``checkpoint.save_buffer=true`` the replay buffer) every
@@ -18,6 +23,7 @@ counters, every RNG, and with ``checkpoint.save_buffer=true`` the replay buffer)
 
     torchrl-maf train-maddpg                                  # MADDPG, paper-n8
     torchrl-maf train-maddpg critic=local env.preset=paper-n4
+    torchrl-maf train-maddpg filter=maf                       # runs/maddpg+maf/<stamp>
     torchrl-maf train-maddpg resume=runs/maddpg/<stamp>       # continue a run in its own folder
 """
 
@@ -33,14 +39,21 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
-from torchrl_maf_recipes.mappo import RESUME_OVERRIDABLE, check_resume_keys
+from torchrl_maf_recipes.mappo import (
+    RESUME_OVERRIDABLE,
+    build_filter,
+    check_filter,
+    check_resume_keys,
+    with_filter,
+)
 from tqdm import tqdm
 
+from torchrl_maf.algorithms import store_configs
 from torchrl_maf.envs import StormAirspaceEnv, make_config
-from torchrl_maf.filters import make_filter
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
@@ -62,6 +75,7 @@ from torchrl_maf.training.logging import (
 )
 
 CONF = str(Path(__file__).resolve().parent / "conf")
+store_configs()  # the registered filters, as the hydra config group ``filter``
 A = "agents"
 RECIPE = "train-maddpg"
 KEYS = ALGORITHM_KEYS  # the learner's checkpoint entries: loss, opt_actor, opt_critic, noise
@@ -104,8 +118,14 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_filter(cfg)  # filter.name, its options, train_escape
     check_resume_keys(cfg)  # checkpoint.every, stop_after, resume, run_dir
     env_config(cfg)  # unknown or bad AirspaceConfig fields
+
+
+def algorithm_name(cfg: DictConfig) -> str:
+    """``maddpg`` (centralised critic) or ``iddpg_torchrl`` (``critic=local``)."""
+    return "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
 
 
 def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> dict:
@@ -115,10 +135,10 @@ def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> 
     ckpt = None
     if cfg.resume:
         cfg, ckpt, run_dir = resume_run(
-            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS, groups=(),
-            overridable=RESUME_OVERRIDABLE,
+            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS,
+            groups=("filter",), overridable=RESUME_OVERRIDABLE,
         )  # fmt: skip
-    name = "maddpg" if cfg.critic == "centralised" else "iddpg_torchrl"
+    name = with_filter(algorithm_name(cfg), cfg)  # maddpg, iddpg_torchrl+maf, ...
     claim = claim_run_dir(
         run_dir or cfg.run_dir or None, base=Path("runs") / name, resuming=ckpt is not None,
         command=f"torchrl-maf {RECIPE}",
@@ -147,7 +167,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
         state_dim=env.observation_spec["state"].shape[-1],
         centralised=cfg.critic == "centralised",
     )
-    filt = make_filter("identity", config=ecfg)  # unconstrained: the exported policy has none
+    filt, f_opts = build_filter(cfg, ecfg)
     d = cfg.ddpg
     noise = AdditiveGaussianModule(
         spec=env.full_action_spec_unbatched[A, "action"],
@@ -158,7 +178,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     )
     collector = Collector(
         env,
-        TensorDictSequential(actor, noise),
+        TensorDictSequential(actor, noise, filt),  # the noise before the filter, as train's
         frames_per_batch=d.frames_per_batch,
         total_frames=d.frames_per_batch * cfg.schedule.iterations,
         reset_at_each_iter=d.reset_each_batch,
@@ -168,8 +188,17 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
         storage=LazyTensorStorage(d.buffer_size), batch_size=d.batch_size
     )
 
-    # ---- loss: per-aircraft reward and flags (each aircraft's own flight ends when it finishes)
-    loss = DDPGLoss(actor_network=actor, value_network=critic, delay_value=True, loss_function="l2")
+    # ---- loss: per-aircraft reward and flags (each aircraft's own flight ends when it finishes).
+    # Its actor is actor -> filter: the critic learns Q of the filtered action the env flew
+    # (what the buffer holds under ("agents", "action")), and the actor loss differentiates
+    # Q(s, filter(actor(s))) through a differentiable filter
+    loss = DDPGLoss(
+        actor_network=TensorDictSequential(actor, filt), value_network=critic, delay_value=True,
+        loss_function="l2",
+    )  # fmt: skip
+    # TorchRL runs a loss under DETERMINISTIC; this one sees the filter as it was collected
+    # (RANDOM: without the escape turn when train_escape=false), as train's loss does
+    loss.deterministic_sampling_mode = ExplorationType.RANDOM
     loss.set_keys(
         state_action_value=(A, "state_action_value"),
         reward=(A, "reward"),
@@ -178,7 +207,8 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=d.gamma)
     target = SoftUpdate(loss, tau=d.tau)
-    opt_actor = torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=d.lr_actor)
+    learned = [p for p in loss.actor_network_params.flatten_keys().values() if p.requires_grad]
+    opt_actor = torch.optim.Adam(learned, lr=d.lr_actor)  # the actor's, not a frozen filter's
     opt_critic = torch.optim.Adam(loss.value_network_params.flatten_keys().values(), lr=d.lr_critic)
 
     # ---- the run's state (the replay buffer only with checkpoint.save_buffer), resume
@@ -204,8 +234,9 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     def export(evaluation: dict, runs: int) -> None:
         export_policy(
             run_dir / "policy.pt", actor=actor, actor_kwargs=actor_kwargs,
-            filter_name="identity", filt=filt, env_config=ecfg.to_dict(),
-            info={"algorithm": name, "eval": evaluation, "eval_runs": runs,
+            filter_name=str(cfg.filter.name), filt=filt, env_config=ecfg.to_dict(),
+            filter_options=f_opts,
+            info={"algorithm": algorithm_name(cfg), "method": name, "eval": evaluation, "eval_runs": runs,
                   "iterations": counters["iteration"],
                   "schedule_iterations": int(cfg.schedule.iterations)}
             | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},

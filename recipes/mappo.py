@@ -1,8 +1,13 @@
 """MAPPO and IPPO from TorchRL's ClipPPOLoss on StormAirspaceEnv (``torchrl-maf train-mappo``).
 
 A library baseline in the shape of TorchRL's sota-implementations/multiagent/mappo_ippo.py:
-env, policy, critic, collector, ClipPPOLoss with GAE, the loop. Unconstrained (the reward's
-LOS penalties are its only safety signal). It shares the main recipe's plumbing: the run
+env, policy, critic, collector, ClipPPOLoss with GAE, the loop. Unconstrained by default (the
+reward's LOS penalties are its only safety signal); ``cost_critic=true`` trains the Lagrangian
+PPO (:class:`~torchrl_maf.objectives.PPOLagrangianLoss`: a cost value head, a cost advantage,
+the multiplier on the batch's LOS rate), and ``filter=NAME`` flies it behind a filter like
+``torchrl-maf train`` (the filter is part of the environment for PPO: the env executes the
+filtered action, the loss keeps the sampled action and its log-probability; docs/training.md,
+"The library baselines behind a filter"). It shares the main recipe's plumbing: the run
 folder (``claim_run_dir``), ``progress.csv`` and ``logs/`` (or wandb) through ``RunLogger``, so
 ``torchrl-maf plot-curves RUN_DIR`` draws them, the final score ``eval.json`` and a policy file
 ``policy.pt`` (``export_policy``), which ``torchrl-maf evaluate --methods
@@ -23,6 +28,8 @@ Networks, and why two are the recipe's own:
 
     torchrl-maf train-mappo                                  # MAPPO, paper-n8, ~30 iterations
     torchrl-maf train-mappo variant=ippo env.preset=paper-n4 schedule.iterations=100
+    torchrl-maf train-mappo filter=maf                       # runs/mappo+maf/<stamp>
+    torchrl-maf train-mappo cost_critic=true filter=maf      # runs/mappo_lag+maf/<stamp>
     torchrl-maf train-mappo resume=runs/mappo/<stamp>        # continue a run in its own folder
 """
 
@@ -44,9 +51,11 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
 from tqdm import tqdm
 
+from torchrl_maf.algorithms import filter_options, make_lagrange, store_configs
 from torchrl_maf.envs import StormAirspaceEnv, make_config
-from torchrl_maf.filters import make_filter
+from torchrl_maf.filters import RAW_ACTION_KEY, make_filter
 from torchrl_maf.modules import make_actor
+from torchrl_maf.objectives import PPOLagrangianLoss
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
     EpisodeTracker,
@@ -67,10 +76,17 @@ from torchrl_maf.training.logging import (
 )
 
 CONF = str(Path(__file__).resolve().parent / "conf")
+store_configs()  # the registered filters, as the hydra config group ``filter``
 A = "agents"
 RECIPE = "train-mappo"
+#: the key the loss reads the action from: the one the policy sampled (the filter keeps it
+#: there and writes what the env executes to ("agents", "action"))
+SAMPLED_ACTION = RAW_ACTION_KEY
 #: the learner's entries of this recipe's checkpoint (TrainingState adds counters, RNG, ...)
 KEYS = ("loss", "optim")
+#: the loss terms logged per iteration (the Lagrangian PPO's cost critic and mean A_c too)
+LOGGED_LOSSES = ("loss_objective", "loss_critic", "loss_entropy", "loss_cost_critic",
+                 "cost_advantage")  # fmt: skip
 #: what a resumed run may change (how it runs now, not what it trains)
 RESUME_OVERRIDABLE = ("resume", "run_dir", "stop_after", "progress_bar", "figures",
                       "torch_threads", "logger", "checkpoint", "eval.runs")  # fmt: skip
@@ -80,10 +96,14 @@ class PPOLearner:
     """What a resumed run restores of the learner (:class:`TrainingState`'s algorithm): the
     loss (policy, its scale, critic) and the optimiser."""
 
-    log_values: dict = {}  # no multiplier, no exploration noise
-
     def __init__(self, loss: ClipPPOLoss, optim: torch.optim.Optimizer) -> None:
         self.loss, self.optim = loss, optim
+
+    @property
+    def log_values(self) -> dict[str, float]:
+        """The multiplier of the Lagrangian PPO (no exploration noise either way)."""
+        lag = getattr(self.loss, "lagrange", None)
+        return {} if lag is None else {"lagrangian": float(lag.value)}
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
@@ -128,9 +148,11 @@ def make_policy(actor: TensorDictModule, spec) -> ProbabilisticActor:
     )
 
 
-def make_value(env: StormAirspaceEnv, cfg: DictConfig) -> TensorDictModule:
+def make_value(
+    env: StormAirspaceEnv, cfg: DictConfig, out_key=(A, "state_value")
+) -> TensorDictModule:
     """MAPPO: V of each aircraft from the global state (and its one-hot); IPPO: from its own
-    observation. One shared MLP either way."""
+    observation. One shared MLP either way (``out_key``: the reward's value, or the cost's)."""
     mappo = cfg.variant == "mappo"
     key = "state" if mappo else (A, "observation")
     n_in = env.observation_spec[key].shape[-1] + (env.n_agents if mappo else 0)
@@ -145,11 +167,54 @@ def make_value(env: StormAirspaceEnv, cfg: DictConfig) -> TensorDictModule:
         activation_class=torch.nn.Tanh,
     )
     net = torch.nn.Sequential(StateToAgents(env.n_agents), mlp) if mappo else mlp
-    return TensorDictModule(net, in_keys=[key], out_keys=[(A, "state_value")])
+    return TensorDictModule(net, in_keys=[key], out_keys=[out_key])
 
 
 def env_config(cfg: DictConfig):
     return make_config(preset=cfg.env.preset, **(OmegaConf.to_container(cfg.env.overrides) or {}))
+
+
+def with_filter(name: str, cfg: DictConfig) -> str:
+    """A baseline run's name: ``name``, then ``+FILTER`` unless it flies the identity (the
+    recipes' default), like :func:`torchrl_maf.training.checks.run_name`."""
+    filt = str(cfg.filter.name)
+    return name if filt == "identity" else f"{name}+{filt}"
+
+
+def algorithm_name(cfg: DictConfig) -> str:
+    """``mappo`` / ``ippo``, then ``_lag`` with the cost critic (``mappo_lag``)."""
+    return str(cfg.variant) + ("_lag" if cfg.cost_critic else "")
+
+
+def run_name(cfg: DictConfig) -> str:
+    """The algorithm, then ``+FILTER`` (``mappo_lag+maf``): the run folder, the method."""
+    return with_filter(algorithm_name(cfg), cfg)
+
+
+def build_filter(cfg: DictConfig, ecfg):
+    """The filter of ``filter=NAME`` with its options; its escape turn while exploring is
+    ``train_escape`` (evaluation always flies it), as in ``torchrl-maf train``."""
+    opts = {k: v for k, v in cfg.filter.items() if k != "name"}
+    with torch.random.fork_rng():  # a loaded filter must not shift the networks' init
+        filt = make_filter(str(cfg.filter.name), config=ecfg, **opts)
+    if hasattr(filt, "explore_escape"):
+        filt.explore_escape = bool(cfg.train_escape)
+    return filt, {k: v for k, v in opts.items() if k != "path"}
+
+
+def check_filter(cfg: DictConfig) -> None:
+    """``filter.name`` registered, its options its factory's, ``train_escape`` a bool."""
+    filt = dict(OmegaConf.to_container(cfg.filter, resolve=True) or {})
+    known = filter_options(filt.get("name"))  # a ValueError names the registered filters
+    unknown = sorted(set(filt) - {"name"} - set(known))
+    if unknown:
+        raise ValueError(
+            f"filter {filt['name']!r} has no option(s) {unknown}; its options: {sorted(known)}"
+        )
+    if not isinstance(cfg.get("train_escape"), bool):
+        raise ValueError(
+            f"train_escape={cfg.get('train_escape')!r} is invalid: expected true or false"
+        )
 
 
 def check_config(cfg: DictConfig) -> None:
@@ -167,13 +232,27 @@ def check_config(cfg: DictConfig) -> None:
         v = OmegaConf.select(cfg, key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise ValueError(f"{key}={v!r} is invalid: expected an integer >= 1")
-    for key in ("progress_bar", "figures", "ppo.reset_each_batch"):
+    for key in ("progress_bar", "figures", "ppo.reset_each_batch", "cost_critic"):
         if not isinstance(OmegaConf.select(cfg, key), bool):
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_filter(cfg)
+    make_multiplier(cfg)  # cost_limit and the lagrange block
     check_resume_keys(cfg)
     env_config(cfg)  # unknown or bad AirspaceConfig fields
+
+
+def make_multiplier(cfg: DictConfig):
+    """The Lagrange multiplier of ``lagrange.*`` on the LOS rate with limit ``cost_limit``."""
+    limit = cfg.get("cost_limit")
+    ok = isinstance(limit, (int, float)) and not isinstance(limit, bool) and 0 <= limit < 1
+    if not ok:
+        raise ValueError(f"cost_limit={limit!r} is invalid: expected 0 <= value < 1 (a LOS rate)")
+    try:
+        return make_lagrange(OmegaConf.to_container(cfg.lagrange), cost_limit=float(limit))
+    except ValueError as err:  # its messages name train's algorithm.lagrange block
+        raise ValueError(str(err).replace("algorithm.lagrange", "lagrange")) from None
 
 
 def check_resume_keys(cfg: DictConfig) -> None:
@@ -198,15 +277,16 @@ def run(cfg: DictConfig, run_dir=None, *, set_keys: list[str] | None = None) -> 
     ckpt = None
     if cfg.resume:
         cfg, ckpt, run_dir = resume_run(
-            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS, groups=(),
-            overridable=RESUME_OVERRIDABLE,
+            cfg, run_dir, set_keys, check=check_config, recipe=RECIPE, keys=KEYS,
+            groups=("filter",), overridable=RESUME_OVERRIDABLE,
         )  # fmt: skip
+    name = run_name(cfg)  # mappo, ippo_lag, mappo+maf, ...
     claim = claim_run_dir(
-        run_dir or cfg.run_dir or None, base=Path("runs") / cfg.variant,
+        run_dir or cfg.run_dir or None, base=Path("runs") / name,
         resuming=ckpt is not None, command=f"torchrl-maf {RECIPE}",
     )  # fmt: skip
     with claim as folder, quiet_storage_init():
-        return _train(cfg, str(cfg.variant), folder, ckpt)
+        return _train(cfg, name, folder, ckpt)
 
 
 def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) -> dict:
@@ -226,13 +306,17 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     actor = make_actor(**actor_kwargs)  # tanh(mlp(obs)): the exported, deterministic policy
     policy = make_policy(actor, env.full_action_spec_unbatched[A, "action"])
     critic = make_value(env, cfg)
-    filt = make_filter("identity", config=ecfg)  # unconstrained: the exported policy has none
+    if cfg.cost_critic:  # (built only then: the default run's networks start as before)
+        cost_critic = make_value(env, cfg, out_key=PPOLagrangianLoss.default_keys.cost_value)
+    # the filter after the sampled action: it keeps that under SAMPLED_ACTION (the loss's
+    # action, whose log-prob the policy wrote) and gives the env the filtered one
+    filt, f_opts = build_filter(cfg, ecfg)
 
     # ---- collector, buffer, loss (per-aircraft reward and done flags)
     p = cfg.ppo
     collector = Collector(
         env,
-        policy,
+        TensorDictSequential(policy, filt),
         frames_per_batch=p.frames_per_batch,
         total_frames=p.frames_per_batch * cfg.schedule.iterations,
         reset_at_each_iter=p.reset_each_batch,
@@ -243,16 +327,17 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
         sampler=SamplerWithoutReplacement(),
         batch_size=p.minibatch_size,
     )
-    loss = ClipPPOLoss(
-        actor_network=policy,
-        critic_network=critic,
-        clip_epsilon=p.clip_epsilon,
-        entropy_coeff=p.entropy_coef,
-        normalize_advantage=False,
-    )
+    ppo_kw = dict(clip_epsilon=p.clip_epsilon, entropy_coeff=p.entropy_coef,
+                  normalize_advantage=False)  # fmt: skip
+    if cfg.cost_critic:  # OmniSafe's PPOLag: (A_r - lambda A_c) / (1 + lambda)
+        loss = PPOLagrangianLoss(
+            policy, critic, cost_critic, lagrange=make_multiplier(cfg), **ppo_kw
+        )
+    else:
+        loss = ClipPPOLoss(actor_network=policy, critic_network=critic, **ppo_kw)
     loss.set_keys(
         reward=(A, "reward"),
-        action=(A, "action"),
+        action=SAMPLED_ACTION,
         sample_log_prob=(A, "action_log_prob"),
         value=(A, "state_value"),
         done=(A, "done"),
@@ -286,8 +371,9 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     def export(evaluation: dict, runs: int) -> None:
         export_policy(
             run_dir / "policy.pt", actor=actor, actor_kwargs=actor_kwargs,
-            filter_name="identity", filt=filt, env_config=ecfg.to_dict(),
-            info={"algorithm": name, "eval": evaluation, "eval_runs": runs,
+            filter_name=str(cfg.filter.name), filt=filt, env_config=ecfg.to_dict(),
+            filter_options=f_opts,
+            info={"algorithm": algorithm_name(cfg), "method": name, "eval": evaluation, "eval_runs": runs,
                   "iterations": counters["iteration"],
                   "schedule_iterations": int(cfg.schedule.iterations)}
             | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
@@ -311,22 +397,29 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
             stats = tracker.update(batch)
             if p.reset_each_batch:
                 tracker.reset()  # the next batch starts from fresh scenarios
-            with torch.no_grad():
-                loss.value_estimator(
-                    batch,
-                    params=loss.critic_network_params,
-                    target_params=loss.target_critic_network_params,
-                )
+            if cfg.cost_critic:
+                if stats["aircraft_done"]:  # J_c: the batch's per-aircraft LOS rate, as train's
+                    loss.lagrange.update(stats["los"])
+                loss.estimate(batch)  # the reward's and the cost's GAE
+            else:
+                with torch.no_grad():
+                    loss.value_estimator(
+                        batch,
+                        params=loss.critic_network_params,
+                        target_params=loss.target_critic_network_params,
+                    )
             buffer.extend(batch.reshape(-1))
             t0, losses = time.time(), []
             for _ in range(p.epochs * max(1, batch.numel() // p.minibatch_size)):
                 out = loss(buffer.sample())
                 total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                if cfg.cost_critic:
+                    total = total + out["loss_cost_critic"]
                 optim.zero_grad()
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(loss.parameters(), p.max_grad_norm)
                 optim.step()
-                losses.append(out.select("loss_objective", "loss_critic", "loss_entropy").detach())
+                losses.append(out.select(*LOGGED_LOSSES, strict=False).detach())
             collector.update_policy_weights_()
             seconds = dict(
                 collect=t_collect, update=time.time() - t0, iteration=time.time() - t_iter
@@ -337,6 +430,8 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
             bar.update(1)
             live = dict(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
                         los=f"{row['los']:.3f}")  # fmt: skip
+            if cfg.cost_critic:
+                live["lam"] = f"{row['lagrangian']:.2f}"
             bar.set_postfix(**live)
             if bar.disable:  # no bar: one line per iteration
                 print(f"it {it:4d}  " + "  ".join(f"{k} {v}" for k, v in live.items()), flush=True)

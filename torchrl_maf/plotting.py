@@ -74,10 +74,18 @@ def run_label(run_dir: str | Path) -> str:
 
         return run_name(cfg)
     if kind == "mappo":
-        return str(cfg.get("variant") or "mappo")
+        name = str(cfg.get("variant") or "mappo") + ("_lag" if cfg.get("cost_critic") else "")
+        return name + _filter_suffix(cfg)
     if kind == "maddpg":
-        return "maddpg" if cfg.get("critic") == "centralised" else "iddpg_torchrl"
+        name = "maddpg" if cfg.get("critic") == "centralised" else "iddpg_torchrl"
+        return name + _filter_suffix(cfg)
     return run_dir.name
+
+
+def _filter_suffix(cfg: dict) -> str:
+    """``+FILTER`` for a library baseline flown behind a filter (their default: none)."""
+    f = str((cfg.get("filter") or {}).get("name", "identity"))
+    return "" if f == "identity" else f"+{f}"
 
 
 def training_note(run_dir: str | Path) -> str:
@@ -99,18 +107,22 @@ def training_note(run_dir: str | Path) -> str:
             f"training: flown with {noise} behind the {f} filter, {escape} its escape turn; "
             + _EVAL_NOTE.format(filt=f", the full {f} filter")
         )
+    f = str((cfg.get("filter") or {}).get("name", "identity"))
+    behind = "no filter" if f == "identity" else f"behind the {f} filter"
     if kind == "mappo":
+        loss = "a Lagrangian ClipPPOLoss with a cost critic" if cfg.get("cost_critic") else (
+            "ClipPPOLoss")  # fmt: skip
         return (
-            f"training: {str(cfg.get('variant', 'mappo')).upper()} (TorchRL ClipPPOLoss, GAE), "
-            "flown with its stochastic policy (TanhNormal, learned scale), no filter; "
-            + _EVAL_NOTE.format(filt=" (tanh of the loc), no filter")
+            f"training: {str(cfg.get('variant', 'mappo')).upper()} (TorchRL {loss}, GAE), "
+            f"flown with its stochastic policy (TanhNormal, learned scale), {behind}; "
+            + _EVAL_NOTE.format(filt=" (tanh of the loc), " + behind)
         )
     if kind == "maddpg":
         d = cfg.get("ddpg") or {}
         return (
             "training: TorchRL DDPGLoss, flown with exploration noise (sigma annealed "
-            f"{d.get('noise_init', 1.0):g} -> {d.get('noise_end', 0.03):g}), no filter; "
-            + _EVAL_NOTE.format(filt=", no filter")
+            f"{d.get('noise_init', 1.0):g} -> {d.get('noise_end', 0.03):g}), {behind}; "
+            + _EVAL_NOTE.format(filt=", " + behind)
         )
     return TRAINING_NOTE
 

@@ -1,12 +1,21 @@
 # torchrl-maf train-maddpg (recipes/maddpg.py): TorchRL's DDPGLoss with the main recipe's
 # actor and critics (MADDPG: centralised critic; critic=local: independent critics), a library
 # baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, checkpoint.pt, eval.json and
-# policy.pt (evaluate it again with torchrl-maf evaluate --methods policy:RUN_DIR/policy.pt).
+# policy.pt (actor and filter: evaluate it again with torchrl-maf evaluate --methods
+# policy:RUN_DIR/policy.pt).
 # Override, e.g.
 #   torchrl-maf train-maddpg critic=local env.preset=paper-n4 schedule.iterations=200
 #   torchrl-maf train-maddpg resume=runs/maddpg/<stamp>   # continue it there, stored config
+#   torchrl-maf train-maddpg filter=maf                    # behind MAF-Net: runs/maddpg+maf/
+defaults:
+  - filter: identity      # any registered filter (train's group): identity | projection |
+                          # maf | maf_h1 | ...; its options as filter.* (filter.path=FILE)
+  - _self_
+
 critic: centralised       # centralised (own obs and action, global state, every aircraft's
                           # action) | local (own obs and action)
+train_escape: false       # the filter's escape turn while collecting and in the loss
+                          # (evaluation always flies it), as in torchrl-maf train
 
 env:
   preset: paper-n8
@@ -60,8 +69,9 @@ stop_after: null          # run at most this many iterations now (the schedule s
 resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
                           # stored config (only stop_after, progress_bar, figures,
                           # torch_threads, logger.*, checkpoint.*, eval.runs may change)
-run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>[-N]; a folder that
-                          # already holds a run is refused (resume it instead)
+run_dir: null             # null: a fresh runs/<name>[+<filter>]/<YYYYmmdd-HHMMSS>[-N] (name:
+                          # maddpg, iddpg_torchrl); a folder that already holds a run is
+                          # refused (resume it instead)
 
 hydra:
   run:

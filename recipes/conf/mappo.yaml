@@ -1,10 +1,31 @@
 # torchrl-maf train-mappo (recipes/mappo.py): TorchRL's ClipPPOLoss (MAPPO / IPPO), a library
 # baseline. Writes RUN_DIR/progress.csv, logs/, config.yaml, checkpoint.pt, eval.json and
-# policy.pt (its deterministic actor: evaluate it again with torchrl-maf evaluate --methods
-# policy:RUN_DIR/policy.pt). Override, e.g.
+# policy.pt (its deterministic actor and its filter: evaluate it again with torchrl-maf
+# evaluate --methods policy:RUN_DIR/policy.pt). Override, e.g.
 #   torchrl-maf train-mappo variant=ippo env.preset=paper-n4 schedule.iterations=200
 #   torchrl-maf train-mappo resume=runs/mappo/<stamp>   # continue it there, stored config
+#   torchrl-maf train-mappo filter=maf cost_critic=true  # PPO-Lagrangian behind MAF-Net
+defaults:
+  - filter: identity      # any registered filter (train's group): identity | projection |
+                          # maf | maf_h1 | ...; its options as filter.* (filter.path=FILE)
+  - _self_
+
 variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
+train_escape: false       # the filter's escape turn while collecting (evaluation always flies
+                          # it), as in torchrl-maf train
+cost_critic: false        # true: Lagrangian PPO (OmniSafe's PPOLag): a cost value head, a cost
+                          # GAE advantage A_c, the surrogate on (A_r - lambda A_c) / (1 + lambda)
+cost_limit: 0.01          # with cost_critic: the limit on the batch's per-aircraft LOS rate
+lagrange:                 # with cost_critic: the multiplier, train's algorithm.lagrange block
+  type: dual              # dual (projected dual ascent) | pid (Stooke et al. 2020)
+  lr: 0.5                 # dual: step per collected batch, on the LOS-rate error
+  init: 0.0               # dual: starting lambda
+  kp: 0.05                # pid: proportional gain (on the EMA of the error)
+  ki: 0.01                # pid: integral gain
+  kd: 0.05                # pid: derivative gain (rising cost only)
+  ema_alpha: 0.1          # pid: smoothing of the error and of the cost
+  delay: 10               # pid: updates back for the derivative
+  max_value: 20.0         # both: upper bound of lambda
 
 env:
   preset: paper-n8
@@ -55,8 +76,9 @@ stop_after: null          # run at most this many iterations now (the schedule s
 resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
                           # stored config (only stop_after, progress_bar, figures,
                           # torch_threads, logger.*, checkpoint.*, eval.runs may change)
-run_dir: null             # null: a fresh runs/<name>/<YYYYmmdd-HHMMSS>[-N]; a folder that
-                          # already holds a run is refused (resume it instead)
+run_dir: null             # null: a fresh runs/<name>[+<filter>]/<YYYYmmdd-HHMMSS>[-N] (name:
+                          # mappo, ippo, mappo_lag, ...); a folder that already holds a run is
+                          # refused (resume it instead)
 
 hydra:
   run:

@@ -41,6 +41,8 @@ _LABELS = {
     "iddpg_torchrl": "DDPG, local critics (TorchRL)",
     "mappo": "MAPPO (TorchRL)",
     "ippo": "IPPO (TorchRL)",
+    "mappo_lag": "MAPPO-Lagrangian (TorchRL PPO + cost critic)",
+    "ippo_lag": "IPPO-Lagrangian (TorchRL PPO + cost critic)",
 }
 #: filter names as report labels show them after a method's (``NAME+FILTER``)
 FILTER_LABELS = {
@@ -61,7 +63,9 @@ _ORDER = [
     "maddpg",
     "iddpg_torchrl",
     "mappo",
+    "mappo_lag",
     "ippo",
+    "ippo_lag",
     "ddpg",
     "iddpg",
     "iddpg_maf",

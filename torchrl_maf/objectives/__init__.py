@@ -1,9 +1,10 @@
 """Losses, Lagrange multipliers, n-step targets and the soft target update for safe
-multi-agent DDPG."""
+multi-agent DDPG, and the Lagrangian PPO of the library baselines."""
 
 from .ddpg_lagrangian import DDPGLagrangianLoss
 from .lagrange import LagrangeMultiplier, PIDLagrangeMultiplier
 from .multistep import STEPS_TO_NEXT_OBS, NStepReturns
+from .ppo_lagrangian import PPOLagrangianLoss
 from .target_update import ForeachSoftUpdate
 
 __all__ = [
@@ -12,5 +13,6 @@ __all__ = [
     "LagrangeMultiplier",
     "NStepReturns",
     "PIDLagrangeMultiplier",
+    "PPOLagrangianLoss",
     "STEPS_TO_NEXT_OBS",
 ]
