@@ -23,8 +23,8 @@ from storm_airspace.bluesky import preset_scenarios
 
 import torchrl_maf
 from torchrl_maf._text import ArgumentParser
-from torchrl_maf.bluesky_crosscheck import mvp_crosscheck, our_mvp_heading, straight_crosscheck
-from torchrl_maf.bluesky_driver import start_bluesky
+from torchrl_maf.bluesky.crosscheck import mvp_crosscheck, our_mvp_heading, straight_crosscheck
+from torchrl_maf.bluesky.driver import start_bluesky
 from torchrl_maf.planners import mvp
 
 

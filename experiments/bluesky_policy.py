@@ -2,7 +2,7 @@
 
 The same scenarios (``--preset``, ``--seed``, ``--runs``: the ones ``torchrl-maf evaluate``
 flies) three ways: in our simulator (``torchrl_maf.evaluation.evaluate``), in BlueSky through
-:func:`torchrl_maf.bluesky_driver.fly_in_bluesky` (box centred at 0 N 0 E), and through the
+:func:`torchrl_maf.bluesky.driver.fly_in_bluesky` (box centred at 0 N 0 E), and through the
 same driver with our own kinematics (``FlatTraffic``, the control: it must give evaluate's
 counts). Rates with 95 % Wilson intervals; per-aircraft agreement of BlueSky's outcomes
 with ours. Needs bluesky-simulator.
@@ -25,7 +25,7 @@ from storm_airspace.bluesky import preset_scenarios
 
 import torchrl_maf
 from torchrl_maf._text import ArgumentParser
-from torchrl_maf.bluesky_driver import FlatTraffic, fly_in_bluesky, start_bluesky
+from torchrl_maf.bluesky.driver import FlatTraffic, fly_in_bluesky, start_bluesky
 from torchrl_maf.evaluation import OUTCOME_KEYS, evaluate, wilson_interval
 from torchrl_maf.policies import load_pretrained_policy
 

@@ -55,6 +55,7 @@ from torchrl_maf.training import (
     write_text_atomic,
 )  # fmt: skip
 from torchrl_maf.training.checks import run_name
+from torchrl_maf.training.collectors import ITERATION_SEED_STRIDE
 from torchrl_maf.training.logging import evaluate_command, evaluation_table
 
 CONF = str(Path(__file__).resolve().parent / "conf")
@@ -182,7 +183,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             tracker.reset()  # the next batch starts from fresh scenarios
             measured = stats  # J_c: the LOS rate of the batch's finished aircraft, or of what
             if cfg.cost_measure == "deterministic":  # evaluation will fly
-                cost_env.set_seed(cfg.seed + 7919 * (counters["iteration"] + 1))  # resume-safe
+                cost_env.set_seed(cfg.seed + ITERATION_SEED_STRIDE * (counters["iteration"] + 1))
                 measured = stats | {"los": rollout_rates(algo.policy, cost_env)["los"]}
             algo.on_batch(measured, frames=data.numel())  # the multiplier on J_c, noise annealing
             flat = algo.replay_data(data).reshape(-1)  # n-step transitions (algorithm.n_steps)

@@ -1,4 +1,4 @@
-"""BlueSky scenario export and import (issue 14 items 1-2): pure text, no BlueSky needed."""
+"""BlueSky scenario export and import: pure text, no BlueSky needed."""
 
 from __future__ import annotations
 
@@ -280,7 +280,7 @@ def test_format_1_files_import_with_the_wgs84_radius(tmp_path):
 
 
 def test_flat_traffic_driver_reproduces_our_evaluation():
-    from torchrl_maf.bluesky_driver import FlatTraffic, fly_in_bluesky
+    from torchrl_maf.bluesky.driver import FlatTraffic, fly_in_bluesky
     from torchrl_maf.evaluation import evaluate
     from torchrl_maf.planners import MVPPolicy
     from torchrl_maf.policies import load_pretrained_policy
@@ -301,8 +301,8 @@ def test_flat_traffic_driver_reproduces_our_evaluation():
 def test_driver_inputs_and_errors(monkeypatch):
     import sys
 
-    import torchrl_maf.bluesky_driver as drv
-    from torchrl_maf.bluesky_driver import BlueSkyUnavailable, FlatTraffic, policy_input
+    import torchrl_maf.bluesky.driver as drv
+    from torchrl_maf.bluesky.driver import BlueSkyUnavailable, FlatTraffic, policy_input
 
     cfg, scs = preset_scenarios("paper-n4", 0, 2)
     sim = AirspaceSim(cfg, scenario=scs[0])
@@ -322,7 +322,7 @@ def test_driver_inputs_and_errors(monkeypatch):
 
 
 def test_los_pairs_follow_our_rules():
-    from torchrl_maf.bluesky_crosscheck import flying_mask, los_pairs, without_storms
+    from torchrl_maf.bluesky.crosscheck import flying_mask, los_pairs, without_storms
 
     cfg = AirspaceConfig(size_nm=(100.0, 100.0), n_aircraft=3, entry_spread_steps=0)
     # aircraft 0 and 1 close at steps 1-2; aircraft 1 reaches its exit at step 1, so only

@@ -21,13 +21,13 @@ pytest.importorskip(
 from storm_airspace import FINAL_OUTCOMES, Outcome  # noqa: E402
 from storm_airspace.bluesky import preset_scenarios  # noqa: E402
 
-from torchrl_maf.bluesky_crosscheck import (  # noqa: E402
+from torchrl_maf.bluesky.crosscheck import (  # noqa: E402
     HEAD_ON_M,
     mvp_crosscheck,
     our_mvp_heading,
     straight_crosscheck,
 )
-from torchrl_maf.bluesky_driver import (  # noqa: E402
+from torchrl_maf.bluesky.driver import (  # noqa: E402
     BlueSkyTraffic,
     FlatTraffic,
     fly_in_bluesky,
@@ -111,8 +111,9 @@ def test_mvp_at_first_detection_commands_the_same_track(paper_n8):
 
 
 def test_mvp_head_on_guard_is_the_one_difference(paper_n8):
-    # run 23 of paper-n8 seed 0 (issue 14's measurement): a near head-on pair whose predicted
-    # miss distance (9.7 m) lies between our default guard (1e-3 NM, 1.85 m) and BlueSky's
+    # run 23 of paper-n8 seed 0 (the one docs/bluesky.md names): a near head-on pair whose
+    # predicted miss distance (9.7 m) lies between our default guard (1e-3 NM, 1.85 m) and
+    # BlueSky's
     assert mvp.BLUESKY_HEAD_ON_NM == pytest.approx(HEAD_ON_M / 1852.0)
     cfg, _ = paper_n8
     _, scs = preset_scenarios("paper-n8", 0, 24)

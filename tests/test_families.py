@@ -10,9 +10,11 @@ import pytest
 from storm_airspace import (
     PAPER_FAMILY,
     PRESETS,
+    SCENARIO_FAMILIES,
     STRESS_FAMILY,
     AirspaceConfig,
     AirspaceSim,
+    Preset,
     Scenario,
     config_family,
     parse_overrides,
@@ -52,7 +54,6 @@ def test_documented_family_values_and_paper_numbers():
         storm_test="circle",
     )
     assert STRESS_FAMILY["time_budget"] is None and STRESS_FAMILY["storm_test"] == "ellipse"
-    assert len(PRESETS) == 16
     c = preset_config("paper-n8")
     # what the paper states (line 241): 200 NM, 400 kt, 12 s, 150 steps, 5 NM, 10-25 NM, 50-90 kt
     assert (c.size_nm, c.speed_kt, c.dt_s, c.episode_steps, c.separation_nm) == (
@@ -64,6 +65,39 @@ def test_documented_family_values_and_paper_numbers():
     )
     assert c.storm_semi_major_nm == (10.0, 25.0) and c.storm_speed_kt == (50.0, 90.0)
     assert preset_config("scale-600").n_aircraft == 45
+
+
+def test_every_preset_carries_a_known_family_that_its_config_flies():
+    # the paper's Tables 2 and 3 in both readings are shipped; more presets may be added
+    assert {_name(f, s) for f in ("paper", "stress") for s in SETTINGS} <= set(PRESETS)
+    for name, preset in PRESETS.items():
+        assert preset.family in SCENARIO_FAMILIES, name
+        assert config_family(preset_config(name)) == preset.family, name
+    assert {p.family for p in PRESETS.values()} == {"paper", "stress"}
+
+
+def test_a_preset_registered_at_run_time_has_its_family():
+    PRESETS["paper-n10"] = Preset("paper", {"n_aircraft": 10})
+    try:
+        assert PRESETS["paper-n10"].family == "paper"
+        cfg = preset_config("paper-n10", n_storms=2)
+        assert (cfg.n_aircraft, cfg.n_storms, config_family(cfg)) == (10, 2, "paper")
+    finally:
+        PRESETS.pop("paper-n10")
+
+
+@pytest.mark.parametrize(
+    "family, settings, word",
+    [
+        ("paperish", {}, "paperish"),  # an unknown family
+        ("paper", {"n_aircrafts": 10}, "n_aircrafts"),  # an unknown field
+        ("paper", {"storm_test": "ellipse"}, "storm_test"),  # the family's own choice
+    ],
+)
+def test_a_preset_that_cannot_be_what_it_says_is_refused(family, settings, word):
+    with pytest.raises(ValueError, match=word) as err:
+        Preset(family, settings)
+    assert "\n" not in str(err.value)
 
 
 def test_paper_family_leaves_every_aircraft_its_time_budget():

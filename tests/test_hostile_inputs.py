@@ -37,7 +37,7 @@ from storm_airspace.bluesky import (
     scn_to_scenario,
 )
 
-from torchrl_maf import bluesky_import
+from torchrl_maf.bluesky import import_ as bluesky_import
 
 #: a message may name the file and add this much
 MAX_EXTRA = 400

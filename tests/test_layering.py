@@ -48,12 +48,13 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("policies", ("torchrl_maf.policies",)),
     # evaluation owns the rollouts; training's periodic and final evaluations call it
     # BlueSky interop flies policies in another simulator: an evaluation of its own
-    ("evaluation", ("torchrl_maf.evaluation", "torchrl_maf.bluesky_driver",
-                    "torchrl_maf.bluesky_crosscheck")),
+    # (the package's __init__ imports nothing; its commands sit with the commands)
+    ("evaluation", ("torchrl_maf.evaluation", "torchrl_maf.bluesky",
+                    "torchrl_maf.bluesky.driver", "torchrl_maf.bluesky.crosscheck")),
     ("training", ("torchrl_maf.training", "torchrl_maf.algorithms")),
     ("commands", ("torchrl_maf.cli", "torchrl_maf.bench", "torchrl_maf.demo",
-                  "torchrl_maf.plotting", "torchrl_maf.bluesky_export",
-                  "torchrl_maf.bluesky_import", "torchrl_maf.bluesky_fly",
+                  "torchrl_maf.plotting", "torchrl_maf.bluesky.export",
+                  "torchrl_maf.bluesky.import_", "torchrl_maf.bluesky.fly",
                   "torchrl_maf_recipes")),
 ]  # fmt: skip
 RANK = {prefix: i for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes}
@@ -65,8 +66,7 @@ TORCH_MODULES = ("torch", "tensordict", "torchrl")
 #: the one sanctioned upward import: the package root's documented front door to the shipped
 #: policies (``torchrl_maf.load_pretrained_policy`` / ``list_pretrained``), imported when called
 ALLOWED_UPWARD = {("torchrl_maf", "torchrl_maf.policies")}
-#: known violations being removed elsewhere: none left (issue 12 removed the last ones:
-#: evaluation's policy loader moved below it, to torchrl_maf.policies)
+#: known violations being removed elsewhere: none left
 KNOWN_UPWARD: dict[tuple[str, str], str] = {}
 KNOWN_CYCLES: dict[frozenset, str] = {}
 

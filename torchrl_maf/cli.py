@@ -31,9 +31,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("torchrl_maf.evaluation.cli", "score methods with the evaluation protocol"),
     "report": ("torchrl_maf.evaluation.report", "tables and figures from result JSONs"),
     "plot-curves": ("torchrl_maf.plotting", "learning curves of a training run"),
-    "export-bluesky": ("torchrl_maf.bluesky_export", "preset scenarios as BlueSky .scn"),
-    "import-bluesky": ("torchrl_maf.bluesky_import", "a BlueSky .scn as a scenario file"),
-    "fly-bluesky": ("torchrl_maf.bluesky_fly", "fly methods in BlueSky beside our simulator"),
+    "export-bluesky": ("torchrl_maf.bluesky.export", "preset scenarios as BlueSky .scn"),
+    "import-bluesky": ("torchrl_maf.bluesky.import_", "a BlueSky .scn as a scenario file"),
+    "fly-bluesky": ("torchrl_maf.bluesky.fly", "fly methods in BlueSky beside our simulator"),
 }
 
 

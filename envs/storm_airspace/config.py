@@ -21,6 +21,8 @@ from .outcomes import OUTCOMES
 __all__ = [
     "AirspaceConfig",
     "PRESETS",
+    "Preset",
+    "SCENARIO_FAMILIES",
     "preset_config",
     "OUTCOMES",
     "MAX_SIZE_NM",
@@ -29,7 +31,6 @@ __all__ = [
     "STORM_TESTS",
     "PAPER_FAMILY",
     "STRESS_FAMILY",
-    "PRESET_FAMILIES",
     "config_family",
     "parse_overrides",
     "REMOVED_FIELDS",
@@ -402,9 +403,10 @@ class AirspaceConfig:
         return cls().replace(**dict(d))
 
 
-#: Fields removed after measurements showed they gave nothing (issue 12), with the value that
-#: made each a no-op (its old default). Stored configs may still hold them; the measurements
-#: are reproducible at commit ``ed36d61``.
+#: Fields removed after measurements showed they gave nothing (docs/environment.md names them
+#: and the measurements), with the value that made each a no-op (its old default). Stored
+#: configs may still hold them, so that value still loads; any other is refused, naming the
+#: commit that still has the field.
 REMOVED_FIELDS: dict[str, Any] = {"obs_action_mask": False, "mask_storm_lookahead_nm": None}
 
 
@@ -446,30 +448,84 @@ STRESS_FAMILY: dict[str, Any] = dict(
 )
 
 
-def _scale_preset(size: float, n: int, n_storms: int, family: dict) -> dict:
-    return dict(
+#: The known scenario families by name: the values each gives the choices the paper leaves
+#: unstated. A preset names one (:attr:`Preset.family`); :func:`config_family` tells them apart
+#: in a stored config. A new reading is a new entry here.
+SCENARIO_FAMILIES: dict[str, dict[str, Any]] = {"paper": PAPER_FAMILY, "stress": STRESS_FAMILY}
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named scenario setting: the family it reads the paper in, and its own fields.
+
+    The family is data, not read from the preset's name, so a preset registered at run time
+    carries one like the shipped ones.
+
+    Args:
+        family: a key of :data:`SCENARIO_FAMILIES`.
+        settings: AirspaceConfig fields over the defaults, beyond the family's own choices
+            (which a preset may not change: that would be another family).
+
+    Example:
+        >>> p = Preset("paper", {"n_aircraft": 10})
+        >>> p.family, p.fields["n_aircraft"], p.fields["storm_test"]
+        ('paper', 10, 'circle')
+    """
+
+    family: str
+    settings: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.family not in SCENARIO_FAMILIES:
+            raise ValueError(
+                f"Preset family {self.family!r} is unknown; allowed: {sorted(SCENARIO_FAMILIES)}"
+            )
+        settings = dict(self.settings)  # a copy: the caller's dict may change later
+        names = {f.name for f in dataclasses.fields(AirspaceConfig) if not f.name.startswith("_")}
+        bad = sorted(set(settings) - names)
+        if bad:
+            raise ValueError(f"Preset settings: unknown AirspaceConfig field(s) {bad}")
+        clash = sorted(set(settings) & set(SCENARIO_FAMILIES[self.family]))
+        if clash:
+            raise ValueError(
+                f"Preset settings {clash} are the {self.family} family's own choices; "
+                "a preset may not change them"
+            )
+        object.__setattr__(self, "settings", settings)
+
+    @property
+    def fields(self) -> dict[str, Any]:
+        """The AirspaceConfig fields the preset sets: its family's choices, then its own."""
+        return {**SCENARIO_FAMILIES[self.family], **self.settings}
+
+    def config(self, **overrides: Any) -> AirspaceConfig:
+        """The preset's config, with optional field overrides."""
+        return AirspaceConfig().replace(**{**self.fields, **overrides})
+
+
+def _scale_preset(size: float, n: int, n_storms: int, family: str) -> Preset:
+    return Preset(
         family,
-        size_nm=(size, size),
-        n_aircraft=n,
-        n_storms=n_storms,
-        entry_spread_steps=int(40 * size / 200),
+        dict(
+            size_nm=(size, size),
+            n_aircraft=n,
+            n_storms=n_storms,
+            entry_spread_steps=int(40 * size / 200),
+        ),
     )
 
 
 #: Table 3 of the paper: box side (NM), aircraft, and our storm count (not stated).
 _SCALES = ((200, 5, 3), (300, 12, 5), (400, 20, 6), (500, 30, 8), (600, 45, 9))
 
-#: Named scenario families: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper in
-#: the paper's reading, and the same settings in the stress reading (``stress-*``).
-PRESETS: dict[str, dict] = {
-    **{f"paper-n{n}": dict(PAPER_FAMILY, n_aircraft=n) for n in (4, 6, 8)},
-    **{f"scale-{s}": _scale_preset(s, n, k, PAPER_FAMILY) for s, n, k in _SCALES},
-    **{f"stress-n{n}": dict(STRESS_FAMILY, n_aircraft=n) for n in (4, 6, 8)},
-    **{f"stress-scale-{s}": _scale_preset(s, n, k, STRESS_FAMILY) for s, n, k in _SCALES},
-}
-#: Preset family of each preset name: ``"paper"`` or ``"stress"``.
-PRESET_FAMILIES: dict[str, str] = {
-    name: ("stress" if name.startswith("stress-") else "paper") for name in PRESETS
+#: Named scenario settings: Table 2 (``paper-n*``) and Table 3 (``scale-*``) of the paper in
+#: the paper's reading, and the same settings in the stress reading (``stress-*``). Add an
+#: entry (a :class:`Preset`) to make a name known to every command.
+PRESETS: dict[str, Preset] = {
+    **{f"paper-n{n}": Preset("paper", dict(n_aircraft=n)) for n in (4, 6, 8)},
+    **{f"scale-{s}": _scale_preset(s, n, k, "paper") for s, n, k in _SCALES},
+    **{f"stress-n{n}": Preset("stress", dict(n_aircraft=n)) for n in (4, 6, 8)},
+    **{f"stress-scale-{s}": _scale_preset(s, n, k, "stress") for s, n, k in _SCALES},
 }
 
 
@@ -525,8 +581,9 @@ def _field_value(key: str, text: str, f: dataclasses.Field) -> Any:
 def config_family(config: AirspaceConfig | Mapping[str, Any]) -> str:
     """Which reading of the unstated scenario choices a config uses.
 
-    ``"paper"`` or ``"stress"`` when its storm placement, route lengths and time budget are
-    those of :data:`PAPER_FAMILY` or :data:`STRESS_FAMILY`, else ``"custom"``. Results store
+    The name of the first family of :data:`SCENARIO_FAMILIES` (``"paper"``, ``"stress"``)
+    whose storm placement, route lengths, time budget and storm test it has, else
+    ``"custom"``. Results store
     their config, so a result written when ``paper-n8`` still meant the stress reading is
     labelled by what it flew, not by its preset name.
 
@@ -535,7 +592,7 @@ def config_family(config: AirspaceConfig | Mapping[str, Any]) -> str:
         ('paper', 'stress')
     """
     cfg = config if isinstance(config, AirspaceConfig) else AirspaceConfig.from_dict(config)
-    for name, fam in (("paper", PAPER_FAMILY), ("stress", STRESS_FAMILY)):
+    for name, fam in SCENARIO_FAMILIES.items():
         if all(_same(getattr(cfg, k), v) for k, v in fam.items()):
             return name
     return "custom"
@@ -567,8 +624,8 @@ def preset_config(name: str, **overrides: Any) -> AirspaceConfig:
         True
     """
     if not isinstance(name, str) or name not in PRESETS:
-        families = sorted(set(PRESET_FAMILIES.values()))
         raise ValueError(
-            f"unknown preset {name!r}; allowed: {sorted(PRESETS)} (families: {families})"
+            f"unknown preset {name!r}; allowed: {sorted(PRESETS)} "
+            f"(families: {sorted(SCENARIO_FAMILIES)})"
         )
-    return AirspaceConfig().replace(**{**PRESETS[name], **overrides})
+    return PRESETS[name].config(**overrides)

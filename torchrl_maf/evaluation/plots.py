@@ -6,14 +6,13 @@ from pathlib import Path
 
 import numpy as np
 from storm_airspace import FINAL_OUTCOMES, Outcome
-from storm_airspace.render import Recording
-from storm_airspace.render import plot_trajectories as plot_trajectories_of
+from storm_airspace.render import Recording, plot_trajectories
 
 from .labels import PAPER_PRESETS, family, method_label, sweeps
 from .labels import method_order as _order
 from .protocol import EvaluationResult
 
-__all__ = ["draw_figures", "plot_bars_by_n", "plot_sigma_sweep", "plot_trajectories"]
+__all__ = ["draw_figures", "plot_bars_by_n", "plot_sigma_sweep", "plot_trajectory_panels"]
 
 _RATES = [
     ("aircraft_los", "Aircraft LOS", "#d62728"),
@@ -143,14 +142,16 @@ def _draw_run(ax, tr: dict, label: str, config: dict) -> None:
     )
     counts = rec.outcome_counts()
     summary = ", ".join(f"{counts[o.key]} {o.label}" for o in FINAL_OUTCOMES if counts[o.key])
-    plot_trajectories_of(rec, ax, title=f"{label}\n{summary}", legend=False)
+    plot_trajectories(rec, ax, title=f"{label}\n{summary}", legend=False)
     ax.title.set_fontsize(9)
 
 
-def plot_trajectories(
+def plot_trajectory_panels(
     results: list[EvaluationResult], path: Path, title: str, run: str = "0"
 ) -> Path | None:
-    """One panel per method: the tracks of one recorded run, storms over time."""
+    """One panel per method: the same recorded run, each drawn by the simulator's one
+    trajectory plotter (:func:`storm_airspace.render.plot_trajectories`); None when no result
+    recorded ``run``."""
     plt = _plt()
     rows = [
         r
@@ -231,7 +232,7 @@ def draw_figures(
         run = _pick_run(rows) if rows else None
         if run is not None:
             title = f"Run {run} of {trajectory_preset}, seed {rows[0].seed}"
-            p = plot_trajectories(
+            p = plot_trajectory_panels(
                 rows, out / f"trajectories__{trajectory_preset}.png", title, run=run
             )
             if p is not None:

@@ -57,6 +57,7 @@ from torchrl_maf.envs import StormAirspaceEnv
 
 __all__ = [
     "COLLECTOR_BACKENDS",
+    "ITERATION_SEED_STRIDE",
     "CollectorError",
     "SupervisedCollector",
     "check_collector",
@@ -68,6 +69,13 @@ __all__ = [
 #: where the collecting workers run (the recipe's ``collector.backend``)
 COLLECTOR_BACKENDS = ("local", "ray")
 
+#: Seed offsets of the scenarios a run draws: per collecting worker, and per training iteration
+#: (a resumed run's workers; the recipe's deterministic J_c scenarios of each iteration), so a
+#: resumed run draws what the uninterrupted one would. Both are primes: no worker's offset
+#: equals an iteration's below 104,729 iterations.
+WORKER_SEED_STRIDE = 104729
+ITERATION_SEED_STRIDE = 7919
+
 
 def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
     """The scenario seed of worker ``worker`` for a run (or a resumed part of it) that starts
@@ -77,7 +85,11 @@ def worker_seed(seed: int, worker: int, start_iteration: int = 0) -> int:
         >>> worker_seed(0, 0), worker_seed(0, 1), worker_seed(1, 0)
         (104729, 209458, 104730)
     """
-    return int(seed) + 104729 * (int(worker) + 1) + 7919 * int(start_iteration)
+    return (
+        int(seed)
+        + WORKER_SEED_STRIDE * (int(worker) + 1)
+        + ITERATION_SEED_STRIDE * int(start_iteration)
+    )
 
 
 def _worker_env(config: dict, *, num_envs: int, seed: int) -> StormAirspaceEnv:

@@ -1,4 +1,4 @@
-"""Cross-checks of our simulator and our MVP against BlueSky (issue 14 item 3).
+"""Cross-checks of our simulator and our MVP against BlueSky.
 
 * :func:`straight_crosscheck`: the same storm-free scenarios flown straight in both
   simulators (ours: no heading change from the heading to the exit; BlueSky: its autopilot
@@ -11,7 +11,7 @@
 
 docs/bluesky.md gives the measured agreement and the command that measured it
 (experiments/bluesky_crosscheck.py); tests/test_bluesky_crosscheck.py holds the targets.
-BlueSky is imported only when a check runs (:func:`torchrl_maf.bluesky_driver.start_bluesky`).
+BlueSky is imported only when a check runs (:func:`torchrl_maf.bluesky.driver.start_bluesky`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from storm_airspace import AirspaceConfig, AirspaceSim, Outcome, Scenario
 
-from torchrl_maf.bluesky_driver import BlueSkyTraffic
+from torchrl_maf.bluesky.driver import BlueSkyTraffic
 from torchrl_maf.planners import MVPPolicy
 from torchrl_maf.planners._common import decode_state
 

@@ -1,7 +1,7 @@
 """Fly our scenarios in BlueSky, in-process, and let a policy of ours steer BlueSky's aircraft.
 
-Three pieces, for issue 14's cross-checks and its "trained policy inside BlueSky"
-(docs/bluesky.md is the user guide):
+Three pieces, for the cross-checks of our dynamics and our MVP against BlueSky's and for
+flying a trained policy inside BlueSky (docs/bluesky.md is the user guide):
 
 * :func:`start_bluesky`: BlueSky headless in this process (``bs.init(mode='sim',
   detached=True)``), in a temporary working folder, with the settings a faithful run needs
@@ -130,7 +130,7 @@ def start_bluesky(*, workdir: str | Path | None = None):
         wd.mkdir(parents=True, exist_ok=True)
         # BlueSky reads the config file as Python: its defaults first, then ours on top
         text = (files("bluesky.resources") / "default.cfg").read_text()
-        text += "\n# torchrl_maf.bluesky_driver\n" + "".join(
+        text += "\n# torchrl_maf.bluesky.driver\n" + "".join(
             f"{k} = {v!r}\n" for k, v in BLUESKY_SETTINGS.items()
         )
         cfg_file = wd / "torchrl_maf_settings.cfg"

@@ -6,7 +6,7 @@ Example::
 
 For each method (the names of ``torchrl-maf evaluate``: ``straight``, ``mvp``,
 ``policy:NAME``, ``policy:FILE``), the same scenarios of ``--preset`` and ``--seed`` are flown
-twice through :func:`torchrl_maf.bluesky_driver.fly_in_bluesky`: in BlueSky (the box centred
+twice through :func:`torchrl_maf.bluesky.driver.fly_in_bluesky`: in BlueSky (the box centred
 at ``--ref-lat``/``--ref-lon``), and with our own kinematics in the same loop (the control,
 which gives ``torchrl-maf evaluate``'s counts). It prints the per-aircraft rates of both with
 95 % Wilson intervals and how many aircraft end the same way; ``--out`` writes them as JSON.
@@ -24,7 +24,7 @@ import numpy as np
 from storm_airspace.bluesky import preset_scenarios
 
 from torchrl_maf._text import ArgumentParser, plain
-from torchrl_maf.bluesky_driver import BlueSkyUnavailable, FlatTraffic, fly_in_bluesky
+from torchrl_maf.bluesky.driver import BlueSkyUnavailable, FlatTraffic, fly_in_bluesky
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.evaluation import OUTCOME_KEYS, wilson_interval
 from torchrl_maf.evaluation.methods import resolve_method
