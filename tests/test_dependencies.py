@@ -75,6 +75,8 @@ def test_every_import_is_a_declared_dependency(where):
         for mod in _imports(path):
             if mod in sys.stdlib_module_names or mod in OWN or mod == "__future__":
                 continue
+            if (path.parent / f"{mod}.py").is_file():
+                continue  # a script's sibling module (experiments/ imports its neighbours)
             owners = {_norm(d) for d in dists.get(mod, [])}
             if not owners and OPTIONAL.get(mod) in declared:
                 continue  # an extra that is declared but not installed here

@@ -15,15 +15,23 @@ filter added nothing (docs/results/learning.md):
   learning reward for every step the filter changed the heading, so the actor learns to ask
   for what the filter would allow.
 
+``bc_start`` starts the actor from a cloned one instead of the rule (a policy file of the
+same network, e.g. ``experiments/fmt_demos.py bc``: behaviour cloning of FMT* demonstrations,
+:mod:`torchrl_maf.training.demonstrations`); the rule term then pulls toward that actor's
+intent, frozen at the start, instead of toward intent 0.
+
 Everything else (TD(0) critics, the cost critic and the Lagrange multiplier, soft targets,
 the recipe) is :class:`~torchrl_maf.algorithms.DDPGLagrangian`'s.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 
@@ -51,6 +59,9 @@ class RuleResidualConfig(DDPGLagrangianConfig):
             critic that is still wrong cannot pull the actor far from the rule.
         actor_warmup: collected batches during which only the critics learn (the actor
             flies the rule, with noise, while its critics learn what the noise does).
+        bc_start: a policy file of the same actor (same network, ``residual_deg`` and
+            observation layout) whose weights start the actor; the rule term then pulls
+            toward its intent (frozen) instead of toward 0. None: start as the rule.
 
     Example:
         >>> RuleResidualConfig(name="iddpg_rr", cost_critic=True).residual_deg
@@ -63,9 +74,13 @@ class RuleResidualConfig(DDPGLagrangianConfig):
     intervention_penalty: float = 0.0
     rule_weight: float = 1.0
     actor_warmup: int = 10
+    bc_start: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        b = self.bc_start
+        if b is not None and (not isinstance(b, str) or not b):
+            raise _err("algorithm.bc_start", b, "a policy file path or null")
         w = self.rule_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= w < float("inf"):
             raise _err("algorithm.rule_weight", w, "a number >= 0")
@@ -100,6 +115,8 @@ class RuleResidualDDPG(DDPGLagrangian):
 
     config_class = RuleResidualConfig
     noise_key = INTENT
+    #: frozen intent module of the ``bc_start`` actor (None: the rule term pulls toward 0)
+    _anchor: TensorDictModule | None = None
 
     @property
     def sigma_scale(self) -> float:
@@ -137,7 +154,37 @@ class RuleResidualDDPG(DDPGLagrangian):
         cost = None
         if self.config.cost_critic:
             cost = make_critic(out_key=STATE_ACTION_COST_VALUE, **critic_kw)
+        self._anchor = None
+        if self.config.bc_start is not None:
+            self._anchor = self._load_start(actor, Path(self.config.bc_start))
         return {"actor": actor, "critic": make_critic(**critic_kw), "cost_critic": cost}
+
+    def _load_start(self, actor, path: Path) -> TensorDictModule:
+        """Load ``path``'s actor weights into ``actor``; returns a frozen copy of its intent
+        module (the rule term's anchor). One-line ValueError for a file that does not fit."""
+        from torchrl_maf.policies import load_policy
+
+        where = f"algorithm.bc_start={str(path)!r}"
+        try:
+            src = load_policy(path).actor
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
+        head = src[1].module if len(src) == 2 else None
+        residual = getattr(head, "residual", None)
+        if residual != float(self.config.residual_deg):
+            raise ValueError(
+                f"{where}: not a rule-residual actor with residual_deg="
+                f"{self.config.residual_deg:g} (it has {residual!r})"
+            )
+        try:
+            actor.load_state_dict(src.state_dict())
+        except RuntimeError as err:
+            why = " ".join(str(err).split())[:200]
+            raise ValueError(f"{where}: its actor does not fit this network ({why})") from None
+        anchor = copy.deepcopy(actor[0])
+        for p in anchor.parameters():
+            p.requires_grad_(False)
+        return anchor
 
     def make_exploration_policy(self) -> TensorDictModule:
         intent, head = self.actor[0], self.actor[1]
@@ -161,8 +208,13 @@ class RuleResidualDDPG(DDPGLagrangian):
             return None
         net = self.loss.actor_network
         td = net(batch.select(*net.in_keys).copy())
-        active = batch.get(self.loss.tensor_keys.active).to(td.get(INTENT).dtype)
-        rule = (td.get(INTENT).pow(2) * active).sum() / active.sum().clamp(min=1.0)
+        intent = td.get(INTENT)
+        if self._anchor is not None:  # toward the cloned start, not toward the rule
+            with torch.no_grad():
+                ref = self._anchor(batch.select(*self._anchor.in_keys).copy()).get(INTENT)
+            intent = intent - ref
+        active = batch.get(self.loss.tensor_keys.active).to(intent.dtype)
+        rule = (intent.pow(2) * active).sum() / active.sum().clamp(min=1.0)
         out.set("loss_rule", rule.detach())
         return w * rule
 

@@ -17,3 +17,4 @@ sigma_scale: 0.25           # exploration noise in units of the schedule's sigma
 intervention_penalty: 0.0   # learning-reward charge per step the filter changed the heading
 rule_weight: 1.0            # actor-loss weight of mean(intent^2): stay near the rule
 actor_warmup: 10            # collected batches in which only the critics learn
+bc_start: null              # policy file whose actor starts this one (rule term pulls to it)
