@@ -208,7 +208,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             logger.log(row, step=it)
             bar.update(1)
             bar.set_postfix(R=f"{row['episode_reward']:.1f}", reach=f"{row['reached']:.2f}",
-                            los=f"{row['los']:.3f}", lam=f"{row['lagrangian']:.2f}")  # fmt: skip
+                            los=f"{row['los']:.3f}", **algo.postfix(row))  # fmt: skip
             if (cfg.checkpoint.every and it % cfg.checkpoint.every == 0) or stop.requested:
                 save({k[5:]: v for k, v in row.items() if k.startswith("eval_")}, cfg.eval.runs)
                 saved = it

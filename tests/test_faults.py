@@ -127,13 +127,27 @@ def test_the_collector_is_shut_down_however_the_block_ends():
 
 
 def test_a_first_signal_asks_to_stop_a_second_stops_at_once():
-    with StopSignals(command="test") as stop:
-        assert not stop.requested
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stop.requested and stop.status == 130 and stop.name == "SIGINT"
-        with pytest.raises(KeyboardInterrupt):
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # CI may ignore it
+    try:
+        with StopSignals(command="test") as stop:
+            assert not stop.requested
             os.kill(os.getpid(), signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+            assert stop.requested and stop.status == 130 and stop.name == "SIGINT"
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a background job's: it stays ignored
+        with StopSignals(command="test"):
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def _foreground() -> None:
+    """In the child before exec: SIGINT and SIGTERM as in a terminal's foreground job (a CI
+    runner may have started the tests with SIGINT ignored, which a child would inherit)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
 
 
 # ---- failed writes
@@ -215,7 +229,7 @@ def _train(run_dir, *extra):
          "schedule.updates_per_batch=20", "checkpoint.every=1000", "eval.every=0",
          f"run_dir={run_dir}", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
-        start_new_session=True,
+        start_new_session=True, preexec_fn=_foreground,
     )  # fmt: skip
 
 

@@ -1,9 +1,10 @@
 """Algorithms as units: a typed config and a class per family, registered by name.
 
 The recipe (recipes/train.py) asks :func:`make_algorithm` for the loss, optimisers, policies
-and update step; adding an algorithm is one file with an :class:`Algorithm` subclass and its
-config, plus :func:`register_algorithm` (or a yaml file under recipes/conf/algorithm/ naming
-its ``family``). See docs/architecture.md.
+and update step; adding an algorithm is one file with an :class:`Algorithm` subclass (a
+variant of a family overrides its build hooks) and its config, registered with
+:func:`register_family`, plus :func:`register_algorithm` or a yaml file under
+recipes/conf/algorithm/ naming its ``family``. See docs/architecture.md.
 
 Example:
     >>> from torchrl_maf.algorithms import algorithm_config
@@ -21,6 +22,7 @@ from .registry import (
     filter_options,
     make_algorithm,
     register_algorithm,
+    register_family,
     store_configs,
 )
 from .rule_residual import RuleResidualConfig, RuleResidualDDPG
@@ -42,5 +44,6 @@ __all__ = [
     "make_lagrange",
     "make_networks",
     "register_algorithm",
+    "register_family",
     "store_configs",
 ]

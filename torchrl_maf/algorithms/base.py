@@ -144,6 +144,11 @@ class Algorithm(abc.ABC):
         """Scalars to log after each batch (e.g. lambda, sigma)."""
         return {}
 
+    def postfix(self, row: Mapping[str, Any]) -> dict[str, str]:
+        """This algorithm's entries of the progress bar, formatted from a logged ``row``
+        (which holds :attr:`log_values`); the recipe shows them after its own."""
+        return {}
+
     @property
     def actor_kwargs(self) -> dict[str, Any]:
         """The :func:`~torchrl_maf.modules.make_actor` arguments that rebuild the actor

@@ -23,7 +23,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
@@ -42,6 +42,7 @@ from torchrl_maf.objectives import (
 )
 
 from .base import Algorithm, AlgorithmConfig, ScheduleConfig, _err
+from .registry import register_family
 
 __all__ = ["DDPGLagrangian", "DDPGLagrangianConfig", "LagrangeConfig", "make_lagrange"]
 
@@ -198,6 +199,7 @@ def make_networks(
     }
 
 
+@register_family("ddpg")
 class DDPGLagrangian(Algorithm):
     """The DDPG family on :class:`~torchrl_maf.objectives.DDPGLagrangianLoss`.
 
@@ -250,47 +252,19 @@ class DDPGLagrangian(Algorithm):
             )
         self.n_agents = int(env.n_agents)
         self.obs_dim = int(env.observation_spec[OBS].shape[-1])
+        # the build steps in this order (the networks draw their initial weights first, so a
+        # variant that keeps make_networks starts from the same weights); each is a hook
         nets = self.make_networks(env)
         self.actor = nets["actor"]  # observation -> action: what a policy file holds
         self.policy = TensorDictSequential(self.actor, filter)
-        self.noise = AdditiveGaussianModule(
-            spec=env.full_action_spec_unbatched[ACTION],
-            sigma_init=float(schedule.sigma_init) * self.sigma_scale,
-            sigma_end=float(schedule.sigma_end) * self.sigma_scale,
-            annealing_num_steps=int(schedule.anneal_frames),
-            action_key=self.noise_key,
-        )
+        self.noise = self.make_noise(env)
         self.exploration_policy = self.make_exploration_policy()
-
-        lagrange = None
-        if config.cost_critic:
-            lagrange = make_lagrange(config.lagrange, cost_limit=float(cost_limit))
-        self.loss = DDPGLagrangianLoss(
-            self.loss_actor_network(),
-            nets["critic"],
-            nets["cost_critic"],
-            lagrange=lagrange,
-        )
-        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=float(schedule.gamma))
-        # TorchRL runs a loss under DETERMINISTIC by default; this one evaluates the policy as
-        # it was collected (RANDOM), so a filter with explore_escape off learns without its
-        # escape turn, as it flew (the noise module is not part of the loss's actor)
-        self.loss.deterministic_sampling_mode = ExplorationType.RANDOM
-        self.target_updater = ForeachSoftUpdate(self.loss, tau=float(schedule.tau))
-        loss = self.loss
-        self.actor_params = [
-            p for p in loss.actor_network_params.values(True, True) if p.requires_grad
-        ]
-        self.critic_params = list(loss.value_network_params.values(True, True))
-        if loss.use_cost:
-            self.critic_params += list(loss.cost_network_params.values(True, True))
-        # foreach: one kernel per step for all tensors (CPU defaults to a Python loop)
-        self.opt_actor = torch.optim.Adam(
-            self.actor_params, lr=float(schedule.lr_actor), foreach=True
-        )
-        self.opt_critic = torch.optim.Adam(
-            self.critic_params, lr=float(schedule.lr_critic), foreach=True
-        )
+        self.loss = self.make_loss(nets, lagrange=self.make_multiplier(cost_limit=cost_limit))
+        self.target_updater = self.make_target_updater()
+        self.actor_params = self.actor_parameters()
+        self.critic_params = self.critic_parameters()
+        self.opt_actor = self.make_optimiser(self.actor_params, lr=float(schedule.lr_actor))
+        self.opt_critic = self.make_optimiser(self.critic_params, lr=float(schedule.lr_critic))
 
     # ---- hooks: what a variant of the family changes (see algorithms/rule_residual.py)
     #: the key the exploration noise perturbs (the actor's output the critics judge)
@@ -307,9 +281,66 @@ class DDPGLagrangian(Algorithm):
             **self._net_kw,
         )
 
+    def make_noise(self, env) -> AdditiveGaussianModule:
+        """The exploration noise on :attr:`noise_key`, annealed over the schedule's frames."""
+        s = self.schedule
+        return AdditiveGaussianModule(
+            spec=env.full_action_spec_unbatched[ACTION],
+            sigma_init=float(s.sigma_init) * self.sigma_scale,
+            sigma_end=float(s.sigma_end) * self.sigma_scale,
+            annealing_num_steps=int(s.anneal_frames),
+            action_key=self.noise_key,
+        )
+
     def make_exploration_policy(self) -> TensorDictModule:
         """What the collector flies: actor, noise, filter."""
         return TensorDictSequential(self.actor, self.noise, self.filter)
+
+    def make_multiplier(self, *, cost_limit: float):
+        """The Lagrange multiplier of the cost term (``config.lagrange``), None without a
+        cost critic. A variant with another multiplier returns any object with ``value``
+        (a detached scalar tensor), ``update(J_c)`` and ``state_dict`` (a module)."""
+        if not self.config.cost_critic:
+            return None
+        return make_lagrange(self.config.lagrange, cost_limit=float(cost_limit))
+
+    #: the loss :meth:`make_loss` builds: ``(actor, critic, cost_critic, *, lagrange)``, e.g.
+    #: a subclass of DDPGLagrangianLoss with another actor objective or target
+    loss_class: ClassVar[type[DDPGLagrangianLoss]] = DDPGLagrangianLoss
+
+    def make_loss(self, nets: Mapping[str, Any], *, lagrange) -> DDPGLagrangianLoss:
+        """The TorchRL loss on :meth:`loss_actor_network` and the critics, with its TD(0)
+        value estimator and sampling mode set."""
+        loss = self.loss_class(
+            self.loss_actor_network(), nets["critic"], nets["cost_critic"], lagrange=lagrange
+        )
+        loss.make_value_estimator(ValueEstimators.TD0, gamma=float(self.schedule.gamma))
+        # TorchRL runs a loss under DETERMINISTIC by default; this one evaluates the policy as
+        # it was collected (RANDOM), so a filter with explore_escape off learns without its
+        # escape turn, as it flew (the noise module is not part of the loss's actor)
+        loss.deterministic_sampling_mode = ExplorationType.RANDOM
+        return loss
+
+    def make_target_updater(self):
+        """The target-network update :meth:`update` steps after each gradient step."""
+        return ForeachSoftUpdate(self.loss, tau=float(self.schedule.tau))
+
+    def actor_parameters(self) -> list[torch.nn.Parameter]:
+        """The tensors the actor optimiser steps (the loss's trainable actor parameters; a
+        frozen filter inside the loss's actor is left out)."""
+        return [p for p in self.loss.actor_network_params.values(True, True) if p.requires_grad]
+
+    def critic_parameters(self) -> list[torch.nn.Parameter]:
+        """The tensors the critic optimiser steps: reward critic, then cost critic."""
+        params = list(self.loss.value_network_params.values(True, True))
+        if self.loss.use_cost:
+            params += list(self.loss.cost_network_params.values(True, True))
+        return params
+
+    def make_optimiser(self, params: list[torch.nn.Parameter], *, lr: float):
+        """One parameter group's optimiser (Adam)."""
+        # foreach: one kernel per step for all tensors (CPU defaults to a Python loop)
+        return torch.optim.Adam(params, lr=lr, foreach=True)
 
     def loss_actor_network(self) -> TensorDictModule:
         """The module the actor loss differentiates and the critics judge: actor -> filter,
@@ -387,6 +418,9 @@ class DDPGLagrangian(Algorithm):
     @property
     def log_values(self) -> dict[str, float]:
         return {"lagrangian": float(self.loss.lagrangian), "sigma": float(self.noise.sigma)}
+
+    def postfix(self, row: Mapping[str, Any]) -> dict[str, str]:
+        return {"lam": f"{row['lagrangian']:.2f}"}
 
     @property
     def actor_kwargs(self) -> dict[str, Any]:

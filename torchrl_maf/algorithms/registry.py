@@ -1,6 +1,7 @@
 """Algorithm families by name, and their configs in hydra's ConfigStore.
 
-A family is an :class:`~torchrl_maf.algorithms.Algorithm` subclass with its typed config;
+A family is an :class:`~torchrl_maf.algorithms.Algorithm` subclass with its typed config,
+registered where it is defined with the :func:`register_family` decorator;
 ``algorithm.family`` in a config picks it. :func:`store_configs` puts every family's config
 schema (``algorithm/<family>_schema``), every registered algorithm without a yaml file
 (``algorithm/<name>``) and every registered filter (``filter/<name>``, its options from the
@@ -20,8 +21,6 @@ from hydra.core.config_store import ConfigStore
 from torchrl_maf.filters import FILTERS
 
 from .base import Algorithm, AlgorithmConfig
-from .ddpg import DDPGLagrangian
-from .rule_residual import RuleResidualDDPG
 
 __all__ = [
     "FAMILIES",
@@ -30,17 +29,48 @@ __all__ = [
     "filter_options",
     "make_algorithm",
     "register_algorithm",
+    "register_family",
     "store_configs",
 ]
 
-#: family name -> Algorithm subclass (``algorithm.family``)
-FAMILIES: dict[str, type[Algorithm]] = {"ddpg": DDPGLagrangian, "rule_residual": RuleResidualDDPG}
+#: family name -> Algorithm subclass (``algorithm.family``); filled by :func:`register_family`
+#: as each family's module is imported (the package imports the shipped ones)
+FAMILIES: dict[str, type[Algorithm]] = {}
 #: algorithm name -> its config, for algorithms registered from code (no yaml file); the
 #: shipped ones are yaml files under recipes/conf/algorithm/
 ALGORITHMS: dict[str, AlgorithmConfig] = {}
 
 # factory keyword arguments that are wiring, not options a config sets
 _NOT_OPTIONS = {"config", "in_keys", "out_keys", "device", "kwargs"}
+
+
+def register_family(name: str, *, overwrite: bool = False):
+    """Class decorator: make ``algorithm.family=name`` build the decorated Algorithm subclass.
+
+    Raises:
+        ValueError: ``name`` is another class's family (and not ``overwrite``), or the class
+            is no Algorithm.
+
+    Example:
+        >>> from torchrl_maf.algorithms import DDPGLagrangian
+        >>> @register_family("doc_ddpg", overwrite=True)
+        ... class DocDDPG(DDPGLagrangian):
+        ...     pass
+        >>> FAMILIES.pop("doc_ddpg") is DocDDPG
+        True
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"family name {name!r} is invalid: expected a non-empty string")
+
+    def decorate(cls: type[Algorithm]) -> type[Algorithm]:
+        if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
+            raise ValueError(f"{cls!r} for family {name!r} is not an Algorithm subclass")
+        if name in FAMILIES and FAMILIES[name] is not cls and not overwrite:
+            raise ValueError(f"family {name!r} is already {FAMILIES[name].__name__}")
+        FAMILIES[name] = cls
+        return cls
+
+    return decorate
 
 
 def register_algorithm(
@@ -70,9 +100,7 @@ def register_algorithm(
     if name in ALGORITHMS and not overwrite:
         raise ValueError(f"algorithm {name!r} is already registered; pass overwrite=True")
     family = getattr(config, "family", None) or name
-    if family in FAMILIES and FAMILIES[family] is not cls and not overwrite:
-        raise ValueError(f"family {family!r} is already {FAMILIES[family].__name__}")
-    FAMILIES[family] = cls
+    register_family(family, overwrite=overwrite)(cls)
     if config is None:
         config = cls.config_class(name=name, family=family)
     ALGORITHMS[name] = config

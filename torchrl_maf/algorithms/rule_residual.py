@@ -40,6 +40,7 @@ from torchrl_maf.modules import make_actor, make_critic
 
 from .base import _err
 from .ddpg import DDPGLagrangian, DDPGLagrangianConfig
+from .registry import register_family
 
 __all__ = ["RuleResidualDDPG", "RuleResidualConfig"]
 
@@ -97,6 +98,7 @@ class RuleResidualConfig(DDPGLagrangianConfig):
         self.residual_deg = float(self.residual_deg)
 
 
+@register_family("rule_residual")
 class RuleResidualDDPG(DDPGLagrangian):
     """The DDPG family with the goal-naming actor of :mod:`torchrl_maf.modules.rule_residual`.
 

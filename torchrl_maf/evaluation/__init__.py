@@ -2,15 +2,9 @@
 
 from .methods import METHODS, available_methods, register_method, resolve_method
 from .paired import paired_difference, per_run_rates
-from .protocol import (
-    EPISODE_KEYS,
-    FORMAT,
-    OUTCOME_KEYS,
-    EvaluationResult,
-    episode_outcomes,
-    evaluate,
-    wilson_interval,
-)
+from .protocol import evaluate
+from .result import EPISODE_KEYS, FORMAT, OUTCOME_KEYS, EvaluationResult
+from .stats import episode_outcomes, wilson_interval
 
 __all__ = [
     "EPISODE_KEYS",

@@ -38,16 +38,10 @@ from torchrl.objectives.value import TD0Estimator
 from torchrl_maf import keys
 
 from .lagrange import LagrangeMultiplier, PIDLagrangeMultiplier
+from .masked import loss_mask, masked_mean
 from .multistep import STEPS_TO_NEXT_OBS
 
 __all__ = ["DDPGLagrangianLoss"]
-
-
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    # mean over the active entries; an all-inactive batch gives 0 rather than NaN. A float
-    # mask is a weighted mask (see _weights)
-    m = mask.to(x.dtype)
-    return (x * m).sum() / m.sum().clamp(min=1e-8 if mask.is_floating_point() else 1.0)
 
 
 class DDPGLagrangianLoss(LossModule):
@@ -271,59 +265,80 @@ class DDPGLagrangianLoss(LossModule):
             return torch.zeros(())
         return self.lagrange.value
 
+    def network_in_keys(self) -> set[NestedKey]:
+        """The keys the actor and the critics read (of a state: prefix ``"next"`` for the
+        next one's)."""
+        keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
+        if self.use_cost:
+            keys |= set(self.cost_network.in_keys)
+        return keys
+
+    def next_values(self, next_td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The target networks' ``Q_r`` and ``Q_c`` (None without a cost critic) of the next
+        state and the target actor's action there, without gradient: the values the TD(0)
+        targets bootstrap from. A variant of the targets (TD3's twin minimum and smoothed
+        target action) overrides this."""
+        k = self.tensor_keys
+        # the keys the networks read only (cheaper than the estimator's own step_mdp of the
+        # whole batch)
+        keys = self.network_in_keys()
+        td = self._net("actor_network", "target")(next_td.select(*keys, strict=False).copy())
+        q_r = self._net("value_network", "target")(td).get(k.state_action_value)
+        q_c = None
+        if self.use_cost:
+            q_c = self._net("cost_network", "target")(td).get(k.cost_value)
+        return q_r, q_c
+
     def _targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
         if self._value_estimator is None:
             self.make_value_estimator(gamma=self.gamma)
-        k = self.tensor_keys
-        nxt = tensordict.get("next")
         with torch.no_grad():
-            # the next state's values with the target networks, on the keys they read only
-            # (cheaper than the estimator's own step_mdp of the whole batch), then the
-            # estimators' TD(0) targets from them
-            keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
-            if self.use_cost:
-                keys |= set(self.cost_network.in_keys)
-            td = self._net("actor_network", "target")(nxt.select(*keys, strict=False).copy())
-            q_r = self._net("value_network", "target")(td).get(k.state_action_value)
+            q_r, q_c = self.next_values(tensordict.get("next"))
             y_r = self._value_estimator.value_estimate(tensordict, next_value=q_r)
             y_c = None
             if self.use_cost:
-                q_c = self._net("cost_network", "target")(td).get(k.cost_value)
                 y_c = self._cost_estimator.value_estimate(tensordict, next_value=q_c)
         return y_r, y_c
 
-    def _critic_loss(self, name, key, tensordict, target, mask):
+    def critic_loss(
+        self,
+        name: str,
+        key: NestedKey,
+        tensordict: TensorDictBase,
+        target: torch.Tensor,
+        mask: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Critic ``name``'s (``value_network`` or ``cost_network``) masked regression loss
+        on ``target``, and its prediction at ``key`` (for the diagnostics)."""
         net = self._net(name)
         pred = net(tensordict.select(*net.in_keys, strict=False).copy()).get(key)
         err = distance_loss(pred, target, loss_function=self.loss_function)
-        return _masked_mean(err, mask), pred
+        return masked_mean(err, mask), pred
 
     def _weights(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The loss mask: the active flags, times ``loss_weight`` when the batch has one."""
         k = self.tensor_keys
-        mask = tensordict.get(k.active)
-        w = tensordict.get(k.loss_weight, None)
-        return mask if w is None else mask.to(w.dtype) * w
+        return loss_mask(tensordict, active_key=k.active, weight_key=k.loss_weight)
 
     def loss_value(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
         """The reward-critic loss (and the cost-critic loss when enabled)."""
         k = self.tensor_keys
         mask = self._weights(tensordict)
         y_r, y_c = self._targets(tensordict)
-        loss_r, pred_r = self._critic_loss(
+        loss_r, pred_r = self.critic_loss(
             "value_network", k.state_action_value, tensordict, y_r, mask
         )
         out = {
             "loss_value": loss_r,
-            "pred_value": _masked_mean(pred_r.detach(), mask),
-            "target_value": _masked_mean(y_r, mask),
+            "pred_value": masked_mean(pred_r.detach(), mask),
+            "target_value": masked_mean(y_r, mask),
         }
         if self.use_cost:
-            loss_c, pred_c = self._critic_loss("cost_network", k.cost_value, tensordict, y_c, mask)
+            loss_c, pred_c = self.critic_loss("cost_network", k.cost_value, tensordict, y_c, mask)
             out.update(
                 loss_cost_value=loss_c,
-                pred_cost_value=_masked_mean(pred_c.detach(), mask),
-                target_cost_value=_masked_mean(y_c, mask),
+                pred_cost_value=masked_mean(pred_c.detach(), mask),
+                target_cost_value=masked_mean(y_c, mask),
             )
         return out
 
@@ -332,18 +347,16 @@ class DDPGLagrangianLoss(LossModule):
         critic (then also ``actor_cost_value``, Q_c of the policy's action)."""
         k = self.tensor_keys
         mask = self._weights(tensordict)
-        keys = set(self.actor_network.in_keys) | set(self.value_network.in_keys)
-        if self.use_cost:
-            keys |= set(self.cost_network.in_keys)
+        keys = self.network_in_keys()
         td = self._net("actor_network")(tensordict.select(*keys, strict=False).detach().copy())
         # critics are read with detached parameters: the actor loss trains the actor only
         q_r = self._net("value_network", "frozen")(td).get(k.state_action_value)
         if not self.use_cost:
-            return {"loss_actor": _masked_mean(-q_r, mask)}
+            return {"loss_actor": masked_mean(-q_r, mask)}
         q_c = self._net("cost_network", "frozen")(td).get(k.cost_value)
         lam = self.lagrangian.to(q_r.dtype)
-        loss = _masked_mean((-q_r + lam * q_c) / (1.0 + lam), mask)
-        return {"loss_actor": loss, "actor_cost_value": _masked_mean(q_c.detach(), mask)}
+        loss = masked_mean((-q_r + lam * q_c) / (1.0 + lam), mask)
+        return {"loss_actor": loss, "actor_cost_value": masked_mean(q_c.detach(), mask)}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """All loss terms and diagnostics (:attr:`out_keys`), as a TensorDict of scalars."""

@@ -1,13 +1,6 @@
 """Training infrastructure: checkpoints, logging, the training loop pieces the recipes wire."""
 
-from .checkpoint import (
-    claim_run_dir,
-    load_checkpoint,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
-    write_text_atomic,
-)
+from .checkpoint import load_checkpoint, save_checkpoint, write_text_atomic
 from .checks import check_train_config, env_config
 from .collectors import (
     CollectorError,
@@ -24,6 +17,8 @@ from .metrics import (
 )
 from .replay import sample_batches
 from .rewards import LEARNING_REWARD, LeavePenalty
+from .rng import rng_state, set_rng_state
+from .rundir import claim_run_dir
 from .state import TrainingState, resume_run
 from .stopping import RunStopped, StopSignals, one_line_errors, stopping
 

@@ -43,7 +43,9 @@ class StopSignals:
     (and prints one line), a second raises ``KeyboardInterrupt`` at once.
 
     Handlers are installed only in the main thread (Python allows no other) and the previous
-    ones are restored on exit.
+    ones are restored on exit. A signal the process was started to ignore stays ignored (a
+    shell starts its background jobs with SIGINT ignored, so a Ctrl-C meant for the foreground
+    does not stop them).
 
     Args:
         command: the command name for the printed line.
@@ -92,6 +94,8 @@ class StopSignals:
     def __enter__(self) -> StopSignals:
         if threading.current_thread() is threading.main_thread():
             for sig in self.SIGNALS:
+                if signal.getsignal(sig) is signal.SIG_IGN:
+                    continue  # started to ignore it (SIGINT of a shell's background job): keep
                 self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
