@@ -57,6 +57,7 @@ from torchrl_maf.training import (
 from torchrl_maf.training.checks import run_name
 from torchrl_maf.training.collectors import ITERATION_SEED_STRIDE
 from torchrl_maf.training.logging import evaluate_command, evaluation_table
+from torchrl_maf.training.ttq import first_hit, hit_line, resolve_target
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 store_configs()  # the registered algorithms and filters, as hydra config groups
@@ -146,6 +147,15 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     logger = RunLogger(run_dir, exp_name=method, resume_step=resume_step,
                        **cfg.logger)  # fmt: skip
     eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
+    # time to quality: the target goal reach (a method's is flown now, on eval_env's scenarios)
+    target_spec = cfg.eval.get("target_reach")
+    target = resolve_target(target_spec, config=ecfg, runs=cfg.eval.runs, seed=cfg.eval.seed)
+    target_label = str(target_spec) if isinstance(target_spec, str) else ""
+    if target is not None and state.ttq is not None:  # resumed after the first hit
+        print(hit_line(state.ttq, target=target, label=target_label))
+    elif target is not None:
+        how = f" ({target_label} on the same {cfg.eval.runs} scenarios)" if target_label else ""
+        print(f"time to quality: target goal reach {target:.3f}{how}")
     if cfg.cost_measure == "deterministic":  # scenarios for J_c, reseeded every iteration
         cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
     tracker = EpisodeTracker(s.n_envs)
@@ -158,8 +168,12 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             info={"algorithm": str(cfg.algorithm.name), "method": method, "eval": evaluation,
                   "eval_runs": runs, "iterations": counters["iteration"],
                   "schedule_iterations": int(s.iterations), "seed": int(cfg.seed)}
-            | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")},
+            | {k: counters[k] for k in ("frames", "episodes", "updates", "wall_s")}
+            | ({} if target is None else {"time_to_quality": time_to_quality()}),
         )  # fmt: skip
+
+    def time_to_quality() -> dict:  # the first hit, or the target not reached (yet)
+        return dict(state.ttq or {"target": target, "iteration": None}, label=target_label)
 
     def save(evaluation: dict, runs: int) -> None:  # the checkpoint and the small policy file
         plain = OmegaConf.to_container(cfg, resolve=True)
@@ -203,6 +217,11 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
                 eval_env.set_seed(cfg.eval.seed)
                 ev = rollout_rates(algo.policy, eval_env)
                 row.update({f"eval_{k}": v for k, v in ev.items()})
+                if target is not None and state.ttq is None and ev["reached"] >= target:
+                    state.ttq = first_hit([row], target)  # kept by checkpoints (resume)
+                    row.update(ttq_iteration=it, ttq_frames=state.ttq["frames"],
+                               ttq_minutes=state.ttq["minutes"])  # fmt: skip
+                    tqdm.write(hit_line(state.ttq, target=target, label=target_label))
                 if cfg.checkpoint.keep_best and state.improved(ev):
                     export(ev | {"iteration": it}, cfg.eval.runs, name="policy_best.pt")
             logger.log(row, step=it)
@@ -235,6 +254,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         f"(eval.seed={cfg.eval.seed}), 95 % Wilson intervals"
     )
     print(evaluation_table(result))
+    if target is not None:
+        print("  " + hit_line(state.ttq, target=target, label=target_label))
     if cfg.figures:
         from torchrl_maf.plotting import plot_curves  # matplotlib only when figures are on
 

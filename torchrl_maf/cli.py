@@ -23,7 +23,7 @@ import sys
 #: subcommand -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("torchrl_maf.demo", "roll out a scripted policy, print metrics, write the figure"),
-    "bench": ("torchrl_maf.bench", "speed benchmarks: env, filter, train, eval, sim"),
+    "bench": ("torchrl_maf.bench", "speed benchmarks: env, filter, train, eval, sim, ttq"),
     "pretrain-filter": ("torchrl_maf_recipes.pretrain_filter", "pre-train MAF-Net (hydra)"),
     "train": ("torchrl_maf_recipes.train", "train IDDPG-MAF and baselines (hydra)"),
     "train-mappo": ("torchrl_maf_recipes.mappo", "TorchRL's MAPPO / IPPO on the same env (hydra)"),

@@ -43,6 +43,10 @@ eval:
   runs: 20                # scenarios per periodic evaluation
   final_runs: 100         # scenarios of the final evaluation (the paper's 100 runs)
   seed: 1000              # evaluation scenarios are fixed by this seed
+  target_reach: null      # time to quality: a goal-reach rate in [0, 1], or a method (e.g.
+                          # straight+maf: its goal reach on these eval.runs scenarios of
+                          # eval.seed, flown once at the start); the first periodic evaluation
+                          # at or above it is logged (ttq_* columns) and kept in policy.pt
 
 checkpoint:
   every: 20               # iterations between periodic checkpoints (0: only the final one);

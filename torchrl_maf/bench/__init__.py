@@ -21,6 +21,7 @@ BENCHES: dict[str, str] = {
     "train": "torchrl_maf.bench.train",
     "eval": "torchrl_maf.bench.eval",
     "sim": "torchrl_maf.bench.sim",
+    "ttq": "torchrl_maf.bench.ttq",
 }
 
 

@@ -11,7 +11,9 @@ LazyTensorStorage buffer):
   rates above; with ``--async`` (``collector.sync=false``) the batch is collected in a
   background process while the trainer updates, so only the measured time counts.
 
-Quote medians: on a shared machine single repeats are noisy.
+Quote medians: on a shared machine single repeats are noisy. Time to quality is not measured
+here (a few short repeats say nothing about quality): ``torchrl-maf bench ttq RUN_DIR`` reads
+it from a finished run's periodic evaluations.
 """
 
 from __future__ import annotations

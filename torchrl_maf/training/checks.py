@@ -18,6 +18,7 @@ from torchrl_maf.envs import make_config
 
 from .collectors import check_collector
 from .logging import check_logger_backend
+from .ttq import check_target_reach
 
 __all__ = ["COST_MEASURES", "check_train_config", "default_filter", "env_config", "run_name"]
 
@@ -98,6 +99,12 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _int(ev, "eval", "runs", lo=1)
     _int(ev, "eval", "final_runs", lo=1)
     _int(ev, "eval", "seed", lo=0)
+    check_target_reach(ev.get("target_reach"))  # null, a rate in [0, 1] or a method name
+    if ev.get("target_reach") is not None and ev["every"] == 0:
+        raise ValueError(
+            f"eval.target_reach={ev['target_reach']!r} needs periodic evaluations: "
+            "eval.every=0 has none (set eval.every >= 1)"
+        )
     ck = cfg["checkpoint"]
     _int(ck, "checkpoint", "every", lo=0)
     _bool(ck, "checkpoint", "save_buffer")

@@ -71,6 +71,9 @@ class TrainingState:
         self.counters["wall_s"] = 0.0
         #: the best periodic evaluation so far (:meth:`improved`), and at which iteration
         self.best: dict[str, float] = {"score": float("-inf"), "iteration": 0}
+        #: the first periodic evaluation at ``eval.target_reach`` (:mod:`.ttq`), None before;
+        #: checkpointed so that a resumed run keeps its first hit
+        self.ttq: dict[str, float] | None = None
 
     def improved(self, evaluation: Mapping[str, float]) -> bool:
         """Whether a periodic evaluation beats every earlier one (score: goal reach minus the
@@ -114,13 +117,16 @@ class TrainingState:
 
     def state_dict(self, *, with_buffer: bool) -> dict[str, Any]:
         """The checkpoint's content (the recipe adds its config)."""
-        return {
+        out = {
             **self.algorithm.state_dict(),
             "counters": dict(self.counters),
             "rng": rng_state(self.env),
             "buffer": self.buffer.state_dict() if with_buffer else None,
             "best": dict(self.best),
         }
+        if self.ttq is not None:  # only runs with eval.target_reach that reached it
+            out["time_to_quality"] = dict(self.ttq)
+        return out
 
     def load_state_dict(self, state: Mapping[str, Any], *, source: str = "checkpoint") -> None:
         """Restore :meth:`state_dict` (a buffer only if one was saved).
@@ -136,6 +142,8 @@ class TrainingState:
             self.counters.update({k: state["counters"][k] for k in COUNTERS})
             if "best" in state:  # checkpoints before keep_best have none
                 self.best = {k: float(state["best"][k]) for k in ("score", "iteration")}
+            if state.get("time_to_quality") is not None:  # older checkpoints have none
+                self.ttq = dict(state["time_to_quality"])
         except (RuntimeError, KeyError, TypeError, ValueError, IndexError) as err:
             # the configs agree, so only a damaged or hand-made file gets here
             first = " ".join(str(err).split())[:200] or type(err).__name__
