@@ -60,7 +60,6 @@ from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
     EpisodeTracker,
     RunLogger,
-    RunStopped,
     StopSignals,
     TrainingState,
     final_evaluation,
@@ -447,12 +446,8 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     if not saved:  # the last iteration's state, before the final evaluation
         save()
     if stop.requested:
-        raise RunStopped(
-            f"stopped by {stop.name} after iteration {counters['iteration']} of "
-            f"{cfg.schedule.iterations}; checkpoint {run_dir / 'checkpoint.pt'}; continue with: "
-            f"torchrl-maf train-mappo resume={run_dir}",
-            status=stop.status,
-        )
+        raise stop.stopped(iteration=counters["iteration"],
+                           iterations=cfg.schedule.iterations, run_dir=run_dir)  # fmt: skip
 
     # ---- final evaluation of the deterministic policy (eval.json) and the policy file
     final, res = final_evaluation(

@@ -37,7 +37,6 @@ from torchrl_maf.training import (
     EpisodeTracker,
     LeavePenalty,
     RunLogger,
-    RunStopped,
     StopSignals,
     TrainingState,
     check_train_config,
@@ -236,12 +235,8 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             t_iter = time.time()
     bar.close()
     if stop.requested:
-        raise RunStopped(
-            f"stopped by {stop.name} after iteration {counters['iteration']} of {s.iterations}; "
-            f"checkpoint {run_dir / 'checkpoint.pt'}; continue with: torchrl-maf train "
-            f"resume={run_dir}",
-            status=stop.status,
-        )
+        raise stop.stopped(iteration=counters["iteration"], iterations=s.iterations,
+                           run_dir=run_dir)  # fmt: skip
 
     # ---- final evaluation (deterministic: with the escape turn), policy export, figures
     final, result = final_evaluation(

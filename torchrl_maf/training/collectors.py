@@ -50,6 +50,7 @@ from collections.abc import Callable, Iterator
 
 import torch
 from storm_airspace import AirspaceConfig
+from storm_airspace._limits import one_line
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 
@@ -520,5 +521,4 @@ class SupervisedCollector:
 
 
 def _first_line(err: BaseException) -> str:
-    first = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), "")
-    return f"{type(err).__name__}: {first}" if first else type(err).__name__
+    return f"{type(err).__name__}: {one_line(err)}"

@@ -80,6 +80,15 @@ class StopSignals:
         """The conventional exit status of a process stopped by the signal (128 + its number)."""
         return 128 + int(self.signum or 0)
 
+    def stopped(self, *, iteration: int, iterations: int, run_dir) -> RunStopped:
+        """The :class:`RunStopped` to raise after the stop's checkpoint: one line saying where
+        the run stopped and how to continue it."""
+        return RunStopped(
+            f"stopped by {self.name} after iteration {iteration} of {iterations}; checkpoint "
+            f"{Path(run_dir) / 'checkpoint.pt'}; continue with: {self.command} resume={run_dir}",
+            status=self.status,
+        )
+
     def _handle(self, signum, frame) -> None:
         if self.signum is not None:  # the second one: stop now
             raise KeyboardInterrupt
