@@ -47,6 +47,7 @@ from torchrl_maf_recipes.mappo import (
     RESUME_OVERRIDABLE,
     build_filter,
     check_filter,
+    check_leave_penalty,
     check_resume_keys,
     with_filter,
 )
@@ -57,7 +58,9 @@ from torchrl_maf.envs import StormAirspaceEnv, make_config
 from torchrl_maf.modules import make_actor, make_critic
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
+    LEARNING_REWARD,
     EpisodeTracker,
+    LeavePenalty,
     RunLogger,
     StopSignals,
     TrainingState,
@@ -117,6 +120,7 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_leave_penalty(cfg)
     check_filter(cfg)  # filter.name, its options, train_escape
     check_resume_keys(cfg)  # checkpoint.every, stop_after, resume, run_dir
     env_config(cfg)  # unknown or bad AirspaceConfig fields
@@ -182,6 +186,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
         total_frames=d.frames_per_batch * cfg.schedule.iterations,
         reset_at_each_iter=d.reset_each_batch,
         auto_register_policy_transforms=False,
+        postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),  # train's learning reward
     )
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(d.buffer_size), batch_size=d.batch_size
@@ -200,7 +205,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     loss.deterministic_sampling_mode = ExplorationType.RANDOM
     loss.set_keys(
         state_action_value=(A, "state_action_value"),
-        reward=(A, "reward"),
+        reward=LEARNING_REWARD,  # Eq. 12 minus the leave penalty, as train's loss
         done=(A, "done"),
         terminated=(A, "terminated"),
     )

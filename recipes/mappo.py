@@ -58,7 +58,9 @@ from torchrl_maf.modules import make_actor
 from torchrl_maf.objectives import PPOLagrangianLoss
 from torchrl_maf.policies import export_policy
 from torchrl_maf.training import (
+    LEARNING_REWARD,
     EpisodeTracker,
+    LeavePenalty,
     RunLogger,
     StopSignals,
     TrainingState,
@@ -236,10 +238,18 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
+    check_leave_penalty(cfg)
     check_filter(cfg)
     make_multiplier(cfg)  # cost_limit and the lagrange block
     check_resume_keys(cfg)
     env_config(cfg)  # unknown or bad AirspaceConfig fields
+
+
+def check_leave_penalty(cfg: DictConfig) -> None:
+    """``leave_penalty``: a number >= 0 (the MADDPG recipe shares it)."""
+    v = cfg.get("leave_penalty")
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not v >= 0:
+        raise ValueError(f"leave_penalty={v!r} is invalid: expected a number >= 0")
 
 
 def make_multiplier(cfg: DictConfig):
@@ -320,6 +330,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
         total_frames=p.frames_per_batch * cfg.schedule.iterations,
         reset_at_each_iter=p.reset_each_batch,
         auto_register_policy_transforms=False,
+        postproc=LeavePenalty(penalty=float(cfg.leave_penalty)),  # train's learning reward
     )
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(p.frames_per_batch),
@@ -335,7 +346,7 @@ def _train(cfg: DictConfig, name: str, run_dir: Path, ckpt: dict | None = None) 
     else:
         loss = ClipPPOLoss(actor_network=policy, critic_network=critic, **ppo_kw)
     loss.set_keys(
-        reward=(A, "reward"),
+        reward=LEARNING_REWARD,  # Eq. 12 minus the leave penalty, as train's loss
         action=SAMPLED_ACTION,
         sample_log_prob=(A, "action_log_prob"),
         value=(A, "state_value"),

@@ -9,6 +9,7 @@ import json
 
 import pytest
 import torch
+from storm_airspace import Outcome
 from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -110,6 +111,34 @@ def test_a_baseline_trains_behind_the_filter_and_its_policy_flies_it(
     assert json.loads(path.read_text())["counts"] == res.counts
 
 
+@pytest.mark.parametrize(
+    "command, argv, loss_cls",
+    [("train-mappo", PPO, ClipPPOLoss), ("train-maddpg", MADDPG, DDPGLoss)],
+)
+def test_a_baseline_learns_train_s_reward_with_the_leave_penalty(
+    tmp_path, monkeypatch, command, argv, loss_cls
+):
+    """The library recipes learn from train's learning reward: Eq. 12 minus
+    ``leave_penalty`` in the step an aircraft flew out of the box (fair comparison)."""
+    seen, real = [], loss_cls.forward
+
+    def forward(self, td):
+        seen.append(td.clone())
+        return real(self, td)
+
+    monkeypatch.setattr(loss_cls, "forward", forward)
+    run = tmp_path / "run"
+    assert cli([command, *TINY, *argv, "leave_penalty=7", f"run_dir={run}"]) == 0
+    left = 0
+    for td in seen:
+        nxt = td["next"]
+        out = (nxt["agents", "outcome"] == Outcome.LEFT_AIRSPACE) & ~td["agents", "done"]
+        expected = nxt["agents", "reward"] - 7.0 * out.float()
+        torch.testing.assert_close(nxt["agents", "learning_reward"], expected)
+        left += int(out.sum())
+    assert left > 0  # an untrained policy flies some aircraft out: the penalty was applied
+
+
 def test_a_filtered_lagrangian_run_resumes_with_its_filter(tmp_path):
     run = tmp_path / "run"
     argv = [*TINY, *PPO, "cost_critic=true", "filter=projection", "filter.margin_deg=4"]
@@ -128,6 +157,8 @@ def test_a_filtered_lagrangian_run_resumes_with_its_filter(tmp_path):
     [
         ("train-mappo", ["filter=nosuch"], "filter"),
         ("train-maddpg", ["+filter.margin=4", "filter=projection"], "filter.margin"),
+        ("train-mappo", ["leave_penalty=-1"], "leave_penalty=-1"),
+        ("train-maddpg", ["leave_penalty=x"], "leave_penalty='x'"),
         ("train-mappo", ["cost_critic=maybe"], "cost_critic='maybe'"),
         ("train-mappo", ["cost_limit=2"], "cost_limit=2"),
         ("train-mappo", ["lagrange.type=pi"], "lagrange.type"),

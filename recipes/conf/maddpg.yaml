@@ -16,6 +16,8 @@ critic: centralised       # centralised (own obs and action, global state, every
                           # action) | local (own obs and action)
 train_escape: false       # the filter's escape turn while collecting and in the loss
                           # (evaluation always flies it), as in torchrl-maf train
+leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box,
+                          # as in torchrl-maf train (0: the Eq. 12 reward as flown)
 
 env:
   preset: paper-n8
@@ -32,7 +34,7 @@ ddpg:
   buffer_size: 100000     # the paper's buffer
   lr_actor: 1.0e-4        # the paper's lr
   lr_critic: 1.0e-3
-  gamma: 0.95             # the paper's discount
+  gamma: 0.99             # train's schedule=cpu (the paper's 0.95 lets leaving early pay)
   tau: 0.01               # the paper's soft update
   noise_init: 1.0         # exploration noise 1 -> 0.03 as in the paper
   noise_end: 0.03

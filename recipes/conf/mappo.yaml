@@ -13,6 +13,8 @@ defaults:
 variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
 train_escape: false       # the filter's escape turn while collecting (evaluation always flies
                           # it), as in torchrl-maf train
+leave_penalty: 10.0       # subtracted from the learning reward when an aircraft leaves the box,
+                          # as in torchrl-maf train (0: the Eq. 12 reward as flown)
 cost_critic: false        # true: Lagrangian PPO (OmniSafe's PPOLag): a cost value head, a cost
                           # GAE advantage A_c, the surrogate on (A_r - lambda A_c) / (1 + lambda)
 cost_limit: 0.01          # with cost_critic: the limit on the batch's per-aircraft LOS rate
@@ -42,7 +44,7 @@ ppo:
   lr: 3.0e-4
   clip_epsilon: 0.2
   entropy_coef: 1.0e-3
-  gamma: 0.95             # the paper's discount
+  gamma: 0.99             # train's schedule=cpu (the paper's 0.95 lets leaving early pay)
   lmbda: 0.9
   max_grad_norm: 1.0
   reset_each_batch: false # true: every batch starts from fresh scenarios (those in flight at
