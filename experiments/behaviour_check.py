@@ -1,6 +1,6 @@
 """Evaluation counts of every shipped policy and baseline on fixed seeds: a refactor's check.
 
-A change that should not change behaviour (issue 12 was one) must leave this file's output
+A change that should not change behaviour must leave this file's output
 equal: run it before and after and compare the JSONs (``a == b``). It flies straight, MVP,
 straight + MAF-Net and the shipped policies on paper-n8 and stress-n8 (30 runs, seed 77),
 FMT* (10 runs) and ``ddpg_n4`` on paper-n4, and stores each one's aircraft-run counts,

@@ -1,4 +1,4 @@
-"""Issue 14's cross-checks against BlueSky on more runs than the tests fly.
+"""Cross-checks against BlueSky on more runs than the tests fly.
 
 Straight flight without storms (which pairs lose separation, and when) and MVP at BlueSky's
 first conflict detection (commanded tracks, heading-only), on paper-n8 scenarios, with the

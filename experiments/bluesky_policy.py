@@ -1,4 +1,4 @@
-"""Issue 14 item 4: the shipped ``iddpg_maf`` (actor and MAF-Net filter) flown in BlueSky.
+"""The shipped ``iddpg_maf`` (actor and MAF-Net filter) flown in BlueSky.
 
 The same scenarios (``--preset``, ``--seed``, ``--runs``: the ones ``torchrl-maf evaluate``
 flies) three ways: in our simulator (``torchrl_maf.evaluation.evaluate``), in BlueSky through

@@ -1,6 +1,6 @@
 """Score methods on one preset under each storm-violation test; per aircraft and per episode.
 
-Measures what issue 10 asks before a default is chosen: the same scenarios (one seed) flown
+Measures what choosing a default needs: the same scenarios (one seed) flown
 by straight flight, straight flight behind a filter, the planners and shipped policies, once
 with each ``storm_test`` (``ellipse``: closer than the buffer to the cell's ellipse;
 ``circle``: paper Eq. 4, closer than major radius + buffer to its centroid). Policies fly the

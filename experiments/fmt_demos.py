@@ -1,6 +1,6 @@
 """Demonstrations from space-time FMT* for the rule-residual actor: teachers, demos, cloning.
 
-Three subcommands (issue 21, the demonstration branch; docs/results/learning.md):
+Three subcommands (docs/results/learning.md):
 
 * ``teachers``: fly FMT* teachers (:class:`torchrl_maf.training.demonstrations.FMTTeacher`,
   modes ``fmt``, ``mix``, ``mix-ok``) behind a filter on the held-out protocol, through

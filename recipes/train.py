@@ -31,7 +31,7 @@ from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import make_filter
 from torchrl_maf.keys import ACTIVE
-from torchrl_maf.policies import export_policy
+from torchrl_maf.policies import buffer_data, check_on_device, export_policy, resolve_device
 from torchrl_maf.training import (
     LEARNING_REWARD,
     EpisodeTracker,
@@ -97,9 +97,11 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         seed(cfg.seed)
     s = cfg.schedule
 
-    # ---- environments: the training batch and the fixed evaluation scenarios
+    # ---- environments: the training batch and the fixed evaluation scenarios (the simulator
+    # on the CPU; its outputs moved to the learner's device once per step)
+    device = resolve_device(cfg.get("device", "cpu"))
     ecfg = env_config(cfg)
-    env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
+    env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed, device=device)
     frames_per_batch = s.n_envs * ecfg.episode_steps
     total_frames = frames_per_batch * s.iterations
 
@@ -116,6 +118,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         schedule=ScheduleConfig.from_schedule(s, total_frames=total_frames),
         network=cfg.network,
         cost_limit=float(cfg.cost_limit),
+        device=device,
     )
     algo.loss.set_keys(reward=LEARNING_REWARD)  # Eq. 12 minus the leave penalty
 
@@ -131,7 +134,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         start_iteration=ckpt["counters"]["iteration"] if ckpt is not None else 0,
     )  # fmt: skip
     buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(s.buffer_size), batch_size=s.batch_size
+        storage=LazyTensorStorage(s.buffer_size, device=device), batch_size=s.batch_size
     )
     state = TrainingState(algorithm=algo, buffer=buffer, env=env)
     if ckpt is not None:
@@ -145,7 +148,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     method = run_name(cfg)  # iddpg_maf, iddpg_maf+projection, ...
     logger = RunLogger(run_dir, exp_name=method, resume_step=resume_step,
                        **cfg.logger)  # fmt: skip
-    eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed)
+    eval_env = StormAirspaceEnv(ecfg, num_envs=cfg.eval.runs, seed=cfg.eval.seed, device=device)
     # time to quality: the target goal reach (a method's is flown now, on eval_env's scenarios)
     target_spec = cfg.eval.get("target_reach")
     target = resolve_target(target_spec, config=ecfg, runs=cfg.eval.runs, seed=cfg.eval.seed)
@@ -156,7 +159,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
         how = f" ({target_label} on the same {cfg.eval.runs} scenarios)" if target_label else ""
         print(f"time to quality: target goal reach {target:.3f}{how}")
     if cfg.cost_measure == "deterministic":  # scenarios for J_c, reseeded every iteration
-        cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed)
+        cost_env = StormAirspaceEnv(ecfg, num_envs=s.n_envs, seed=cfg.seed, device=device)
     tracker = EpisodeTracker(s.n_envs)
 
     def export(evaluation: dict, runs: int, name: str = "policy.pt") -> None:
@@ -202,6 +205,9 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
             flat = algo.replay_data(data).reshape(-1)  # n-step transitions (algorithm.n_steps)
             flat = flat[flat.get(ACTIVE).squeeze(-1).any(-1)]  # drop steps with nobody flying
             buffer.extend(flat.select(*algo.loss.in_keys, strict=False))
+            if i == 0:  # once the storage exists: nothing left on another device
+                check_on_device(algo.device_parts() | {"replay buffer": buffer_data(buffer)},
+                                device, what="torchrl-maf train")  # fmt: skip
             t0, losses = time.time(), []
             if len(buffer) >= s.batch_size:
                 batches = sample_batches(buffer, s.updates_per_batch, s.batch_size)
@@ -241,7 +247,7 @@ def train(cfg: DictConfig, run_dir: Path, ckpt: dict | None) -> dict:
     # ---- final evaluation (deterministic: with the escape turn), policy export, figures
     final, result = final_evaluation(
         algo.policy, config=ecfg, n_runs=cfg.eval.final_runs, seed=cfg.eval.seed,
-        method=method, out_dir=run_dir,
+        method=method, out_dir=run_dir, device=device,
     )  # fmt: skip
     save(final, cfg.eval.final_runs)
     print(

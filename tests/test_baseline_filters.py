@@ -1,4 +1,4 @@
-"""The library baselines behind a filter (issue 25, item 1): ``train-mappo`` (MAPPO, IPPO, the
+"""The library baselines behind a filter: ``train-mappo`` (MAPPO, IPPO, the
 Lagrangian PPO) and ``train-maddpg`` take ``filter=NAME`` like ``train``. The env flies the
 filtered action; PPO keeps the sampled action and its log-probability for its ratio, DDPG's
 critic judges the filtered action; the run folder, eval.json and policy.pt carry the filter."""

@@ -1,4 +1,4 @@
-"""Issue 14 item 3 and 4 in BlueSky itself: straight flight, MVP at first detection, the driver.
+"""Cross-checks in BlueSky itself: straight flight, MVP at first detection, the driver.
 
 These need ``bluesky-simulator`` (the ``bluesky`` extra; CI installs it). BlueSky is a
 process-wide singleton, started once for the module in a temporary folder.

@@ -128,7 +128,7 @@ def test_bound_errors_name_the_allowed_range(field, value, allowed):
 
 
 def test_stored_configs_with_removed_fields_load_only_at_their_no_op_values():
-    # obs_action_mask and mask_storm_lookahead_nm were removed in issue 12; dicts stored
+    # obs_action_mask and mask_storm_lookahead_nm were removed in 0.2.0; dicts stored
     # before (policy files' env_config, result JSONs' config) hold them at False / None
     stored = dict(AirspaceConfig(n_aircraft=3).to_dict(), obs_action_mask=False)
     stored["mask_storm_lookahead_nm"] = None
@@ -138,7 +138,9 @@ def test_stored_configs_with_removed_fields_load_only_at_their_no_op_values():
     assert AirspaceConfig().replace(obs_action_mask=False) == AirspaceConfig()
     for name, value in (("obs_action_mask", True), ("obs_action_mask", 0),
                         ("mask_storm_lookahead_nm", 10.0)):  # fmt: skip
-        with pytest.raises(ValueError, match=rf"AirspaceConfig\.{name}=.*removed in issue 12"):
+        with pytest.raises(
+            ValueError, match=rf"AirspaceConfig\.{name}=.*removed in version 0\.2\.0"
+        ):
             AirspaceConfig.from_dict({**stored, name: value})
     # the shipped policies' and committed results' stored configs still load
     from torchrl_maf.evaluation import EvaluationResult

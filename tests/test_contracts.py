@@ -90,7 +90,7 @@ def test_env_exposes_what_callers_took_from_sim():
 
 
 def test_env_read_only_views_of_aircraft_and_storms():
-    # what the experiments read (issue 12): copies, so writing to them changes nothing
+    # what the experiments read: copies, so writing to them changes nothing
     env = StormAirspaceEnv(num_envs=2, n_aircraft=3, seed=0)
     td = env.reset()
     E, N, S = 2, 3, env.config.n_storms

@@ -18,8 +18,8 @@ steps, batch sizes), so each command still runs the same code path.
 
 **Markers**, HTML comments on the line(s) right above a block (invisible on the rendered page):
 
-- ``<!-- docs-test: skip (reason) -->``: not run (a reason is required); "pending issue 11
-  fix: ..." marks a temporary one;
+- ``<!-- docs-test: skip (reason) -->``: not run (a reason is required); "pending fix:
+  ..." marks a temporary one;
 - ``<!-- docs-test: slow (reason) -->``: run only with ``-m slow``;
 - ``<!-- docs-test: file NAME -->``: the block is also written as NAME into every block's
   folder (the scenario file ``my_case.yaml`` that other pages replay);

@@ -1,4 +1,4 @@
-"""Evaluation at any size (issue 22, item 5): chunks by default, compact per-run data, a
+"""Evaluation at any size: chunks by default, compact per-run data, a
 progress bar on request, one-line refusals of what the machine cannot hold, and result files
 read within limits (size before reading, nesting before parsing)."""
 

@@ -1,4 +1,4 @@
-"""Bounded work on any input file (issue 22 item 4): scenario files and BlueSky ``.scn`` files.
+"""Bounded work on any input file: scenario files and BlueSky ``.scn`` files.
 
 Every malformed input ends in one ``ValueError`` line (``BlueSkyImportError`` is one) that
 names the file, and the line for ``.scn`` files, of bounded length; never a traceback, a

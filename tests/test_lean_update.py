@@ -1,4 +1,4 @@
-"""The lean update step (issue 13, item 3): the same numbers as TorchRL's own code paths.
+"""The lean update step: the same numbers as TorchRL's own code paths.
 
 AgentMLP's direct forward, the loss's bound network copies and ForeachSoftUpdate replace
 parameter swaps and TensorDict walks; each test compares against the TorchRL path it

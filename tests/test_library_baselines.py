@@ -205,7 +205,7 @@ def test_mappo_policy_flies_the_exported_actor_deterministically():
     assert {id(p) for p in actor.parameters()} <= {id(p) for p in policy.parameters()}
 
 
-# ---- resume (issue 20, item 5): stop_after=1 of 2 iterations, then resume=RUN_DIR
+# ---- resume: stop_after=1 of 2 iterations, then resume=RUN_DIR
 TIMING = {"wall_s", "fps", "ups"}  # seconds: never equal between two runs
 NAME = {"train-mappo": "mappo", "train-maddpg": "maddpg"}
 

@@ -276,7 +276,7 @@ def test_multiplier_bad_values():
 
 
 def test_multiplier_state_from_before_the_rename_loads():
-    """The buffer is lambda_ now; checkpoints written before issue 12 call it lagrangian."""
+    """The buffer is lambda_ now; older checkpoints call it lagrangian."""
     from torchrl_maf.objectives import LagrangeMultiplier, PIDLagrangeMultiplier
 
     for cls in (LagrangeMultiplier, PIDLagrangeMultiplier):

@@ -69,7 +69,7 @@ def test_observe_shapes_dtypes_and_layout():
 
 def test_the_observation_is_the_papers_without_the_mask():
     # the mask travels beside the observation (only the filter reads it); obs_action_mask,
-    # which put it inside, was removed in issue 12
+    # which put it inside, was removed
     cfg = preset_config("paper-n6")
     ly = obs_layout(cfg)
     assert "action_mask" not in ly and ly["time"].start == ly["aircraft"].stop

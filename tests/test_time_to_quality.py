@@ -1,4 +1,4 @@
-"""Time to quality (issue 24, item 3): the first periodic evaluation at ``eval.target_reach``.
+"""Time to quality: the first periodic evaluation at ``eval.target_reach``.
 
 The hit is the first evaluation at or above the target (from a progress.csv or in a run), a
 bad target is one line before any frame, a resumed run keeps its first hit, and with the key

@@ -217,7 +217,7 @@ def test_shipped_policies_load_and_fly(name):
 
 @pytest.mark.slow
 def test_shipped_iddpg_maf_meets_the_paper_targets():
-    """Issue 10's targets on 300 held-out paper-n8 runs (seed 2026: neither training's seed 0
+    """The targets on 300 held-out paper-n8 runs (seed 2026: neither training's seed 0
     nor its periodic evaluation's 1000): reach >= 95 %, aircraft LOS <= 1 %, storm LOS <= 2 %,
     and learning adds to the filter: at least 3 points more reach than straight flight behind
     the same filter, with no more LOS of either kind."""

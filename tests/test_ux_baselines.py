@@ -1,4 +1,4 @@
-"""The TorchRL baselines are first-class (issue 20, item 5): ``train-mappo`` / ``train-maddpg``
+"""The TorchRL baselines are first-class: ``train-mappo`` / ``train-maddpg``
 show train's progress bar, write learning_curves.png with a caption true to the algorithm, take
 the same ``schedule.*`` keys, refuse bad keys in one line, end with train's table, and resume
 like train (``resume=RUN_DIR``, ``stop_after``, ``checkpoint.every``, the same one-line

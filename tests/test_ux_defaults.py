@@ -1,4 +1,4 @@
-"""Defaults and output a researcher can trust (issue 20, item 6): ``--version``, no schema among
+"""Defaults and output a researcher can trust: ``--version``, no schema among
 the algorithm choices, a held-out default evaluation seed stated in ``--help``, a missing
 logger backend refused before any run folder, and ``train``'s closing table and command."""
 

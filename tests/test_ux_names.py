@@ -1,4 +1,4 @@
-"""The filter is part of every name (issue 20, item 3): a run trained with another filter than
+"""The filter is part of every name: a run trained with another filter than
 its algorithm's default is ``ALGORITHM+FILTER`` in its run folder, ``eval.json``, the results
 and report rows of ``evaluate``, and the learning curves' labels; default filters keep the
 plain (shipped) names."""

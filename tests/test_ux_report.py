@@ -1,5 +1,5 @@
 """The report gives each learned row its training budget, marks shipped policies apart from a
-user's own runs, and writes its PNGs into a folder of their own (issue 20, item 6)."""
+user's own runs, and writes its PNGs into a folder of their own."""
 
 from __future__ import annotations
 

@@ -24,6 +24,7 @@ from .config import (
     parse_overrides,
     preset_config,
 )
+from .metrics import METRICS, Metric
 from .outcomes import FINAL_OUTCOMES, Outcome
 from .scenario import Scenario, as_scenario, generate_scenario, load_scenario
 from .sim import AIRCRAFT_LOS, FLYING, LEFT, REACHED, STORM_LOS, TIMEOUT, AirspaceSim, obs_layout
@@ -34,6 +35,8 @@ __all__ = [
     "OUTCOMES",
     "Outcome",
     "FINAL_OUTCOMES",
+    "METRICS",
+    "Metric",
     "PRESETS",
     "Preset",
     "SCENARIO_FAMILIES",

@@ -40,7 +40,7 @@ by up to 1.6 deg (100 paper-n8 scenarios). ``ref_lat=0`` makes the mapping nearl
 for straight flight), then per aircraft at ``entry_step * dt_s``: ``CRE`` at its entry heading
 for its exit (the initial great-circle bearing BlueSky computes between the two mapped
 points), FL200, the CAS whose ISA TAS at FL200 is our speed (299.9 kt for 400 kt), ``BANK`` for
-our largest turn per step (42.476 deg: 30 deg per 12 s at 400 kt TAS; issue 14 measured 42.47)
+our largest turn per step (42.476 deg: 30 deg per 12 s at 400 kt TAS)
 *before* ``ADDWPT`` at its exit. Storms are areas: a ``POLY`` of ``POLY_VERTICES`` points
 around the ellipse (circumscribed: it contains the storm; a ``CIRCLE`` when the axes are
 equal), deleted and re-created at every storm update (every ``storm_update_steps``), where our

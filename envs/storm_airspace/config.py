@@ -418,8 +418,8 @@ def _drop_removed(d: Mapping[str, Any]) -> dict[str, Any]:
             v = out.pop(name)
             if v is not noop:  # both no-ops are singletons (False, None): 0 is not False
                 raise ValueError(
-                    f"AirspaceConfig.{name}={v!r}: the field was removed in issue 12 (only its "
-                    f"no-op value {noop!r} still loads); `git checkout ed36d61` to use it"
+                    f"AirspaceConfig.{name}={v!r}: the field was removed in version 0.2.0 (only "
+                    f"its no-op value {noop!r} still loads); `git checkout ed36d61` to use it"
                 )
     return out
 

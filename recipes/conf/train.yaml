@@ -24,6 +24,10 @@ cost_measure: batch       # J_c for the multiplier: batch (the exploring batch's
                           # deterministic policy each iteration: what evaluation will see)
 seed: 0
 torch_threads: 1          # 2-core CPU shared with the simulator: one thread each is fastest
+device: cpu               # cpu | cuda | cuda:N | auto: where the networks, the filter, the replay
+                          # buffer and the update live (the simulator stays numpy on the CPU;
+                          # its outputs move to the device once per step). Not with
+                          # collector.workers > 1 (the workers fly on the CPU)
 
 collector:
   workers: 1              # collecting processes (TorchRL's MultiSyncCollector when > 1; each
@@ -63,7 +67,7 @@ logger:
 stop_after: null          # run at most this many iterations now (the schedule stays the same)
 resume: null              # a run folder (or its checkpoint.pt): continue it there, with its
                           # stored config (only stop_after, progress_bar, figures, torch_threads,
-                          # collector.*, logger.*, checkpoint.*, eval.every, eval.final_runs
+                          # device, collector.*, logger.*, checkpoint.*, eval.every, eval.final_runs
                           # may change)
 run_dir: null             # null: a fresh runs/<algorithm>[+<filter>]/<YYYYmmdd-HHMMSS>[-N]
                           # (+<filter> when not the algorithm's default); a folder that

@@ -102,6 +102,8 @@ class Algorithm(abc.ABC):
         schedule: the optimisation settings.
         network: hidden sizes and actor options (``num_cells``, ``depth``, ``exit_prior``).
         cost_limit: the constraint's epsilon (constrained algorithms only).
+        device: where the networks, the filter, the noise and the loss live (the env's
+            ``device``, the one its outputs are moved to; ``torch.device("cpu")`` default).
 
     Attributes:
         policy: actor then filter, deterministic (evaluation, export).
@@ -114,6 +116,11 @@ class Algorithm(abc.ABC):
     policy: TensorDictModule
     exploration_policy: TensorDictModule
     loss: torch.nn.Module
+
+    def device_parts(self) -> dict[str, Any]:
+        """The modules whose tensors must live on the run's ``device`` (checked by the
+        recipe with :func:`~torchrl_maf.policies.check_on_device`)."""
+        return {"exploration_policy": self.exploration_policy, "loss": self.loss}
 
     @abc.abstractmethod
     def update(self, batch: TensorDictBase) -> TensorDictBase:

@@ -216,6 +216,8 @@ class DDPGLagrangian(Algorithm):
         schedule: the optimisation settings.
         network: ``num_cells``, ``depth`` and ``exit_prior`` (bool) of the actor and critics.
         cost_limit: epsilon of the cost constraint.
+        device: where the networks, the filter, the noise and the loss live (the env's
+            ``device``: the collector then moves nothing between them).
 
     Example:
         >>> from torchrl_maf.envs import StormAirspaceEnv
@@ -240,8 +242,10 @@ class DDPGLagrangian(Algorithm):
         schedule: ScheduleConfig,
         network: Mapping[str, Any],
         cost_limit: float = 0.01,
+        device: str | torch.device = "cpu",
     ) -> None:
         self.config, self.schedule, self.filter = config, schedule, filter
+        self.device = torch.device(device)
         self._net_kw: dict[str, Any] = dict(
             num_cells=int(network.get("num_cells", 256)), depth=int(network.get("depth", 2))
         )
@@ -255,11 +259,15 @@ class DDPGLagrangian(Algorithm):
         # the build steps in this order (the networks draw their initial weights first, so a
         # variant that keeps make_networks starts from the same weights); each is a hook
         nets = self.make_networks(env)
+        for net in (*nets.values(), filter):  # before the loss copies their parameters
+            if net is not None:
+                net.to(self.device)
         self.actor = nets["actor"]  # observation -> action: what a policy file holds
         self.policy = TensorDictSequential(self.actor, filter)
-        self.noise = self.make_noise(env)
+        self.noise = self.make_noise(env).to(self.device)
         self.exploration_policy = self.make_exploration_policy()
         self.loss = self.make_loss(nets, lagrange=self.make_multiplier(cost_limit=cost_limit))
+        self.loss.to(self.device)  # the multiplier's buffers; before targets and optimisers
         self.target_updater = self.make_target_updater()
         self.actor_params = self.actor_parameters()
         self.critic_params = self.critic_parameters()

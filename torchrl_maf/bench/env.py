@@ -52,7 +52,7 @@ __all__ = ["FloorEnv", "make_env", "bench_point", "main", "DEFAULT_POINTS"]
 
 #: aircraft count -> preset used for it
 PRESET_FOR_N = {4: "paper-n4", 6: "paper-n6", 8: "paper-n8", 45: "scale-600"}
-#: the default (E, N) points: issue 13's target point (E = 256, N = 8) and its growth series
+#: the default (E, N) points: the target point (E = 256, N = 8) and its growth series
 #: in N at E = 64
 DEFAULT_POINTS = ((256, 8), (64, 8), (64, 45), (64, 100), (64, 200))
 #: the simulator's implementations (storm_airspace.sim.KERNELS)

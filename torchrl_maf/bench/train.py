@@ -33,6 +33,7 @@ from torchrl_maf._text import ArgumentParser, plain
 from torchrl_maf.algorithms import ScheduleConfig, make_algorithm, store_configs
 from torchrl_maf.envs import StormAirspaceEnv
 from torchrl_maf.filters import make_filter
+from torchrl_maf.policies import resolve_device
 from torchrl_maf.training import make_collector, sample_batches, sync_policy
 
 
@@ -78,20 +79,51 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="collector.sync=false: MultiAsyncCollector workers collect during the updates",
     )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="where networks, buffer and update live: cpu, cuda, cuda:N, auto, or a "
+        "comma-separated list measured one after the other (e.g. cpu,cuda; default cpu)",
+    )
     args = p.parse_args(argv)
     if args.repeats < 1 or (args.updates is not None and args.updates < 1):
         p.error(f"--repeats={args.repeats} and --updates={args.updates} must be >= 1")
+    try:
+        devices = [resolve_device(d.strip(), key="--device") for d in args.device.split(",")]
+    except ValueError as err:
+        p.error(str(err))
+    if args.workers > 1 and any(d.type != "cpu" for d in devices):
+        p.error(f"--device {args.device} with --workers {args.workers}: workers fly on the CPU")
     torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
     try:
         cfg = _train_config(args.algorithm)
     except Exception as err:  # noqa: BLE001 - hydra's composition errors, as one line
         p.error(f"--algorithm={args.algorithm!r}: {str(err).splitlines()[0]}")
+    for device in devices:
+        _measure(args, cfg, device)
+    return 0
+
+
+def _sync(device: torch.device) -> None:
+    """Wait for the device's queued work (CUDA runs asynchronously), so times are whole."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"{device} ({torch.cuda.get_device_name(device)})"
+    return str(device)
+
+
+def _measure(args, cfg, device: torch.device) -> None:
+    """One device's collection and update rates, printed."""
+    torch.manual_seed(0)
     sched = cfg.schedule
     updates = args.updates or int(sched.updates_per_batch)
     n_envs = args.n_envs or sched.n_envs
     batch = args.batch_size or sched.batch_size
-    env = StormAirspaceEnv(preset=args.preset, num_envs=n_envs, seed=0)
+    env = StormAirspaceEnv(preset=args.preset, num_envs=n_envs, seed=0, device=device)
     steps = env.config.episode_steps
     frames = n_envs * steps
     f_opts = {k: v for k, v in cfg.filter.items() if k != "name"}
@@ -105,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         schedule=ScheduleConfig.from_schedule(sched, total_frames=frames * sched.iterations),
         network=cfg.network,
         cost_limit=float(cfg.cost_limit),
+        device=device,
     )
     collector = make_collector(
         env=env,
@@ -114,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         workers=args.workers,
         sync=not args.asynchronous,
     )
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000), batch_size=batch)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100_000, device=device), batch_size=batch
+    )
     keep = list(algo.loss.in_keys)
 
     fps, ups, walls = [], [], []
@@ -122,14 +157,17 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(args.repeats + 1):  # the first repeat warms up and is not counted
         t0 = time.perf_counter()
         data = next(it)
+        _sync(device)
         t1 = time.perf_counter()
         flat = data.reshape(-1)
         flat = flat[flat.get(("agents", "active")).squeeze(-1).any(-1)]
         buffer.extend(flat.select(*keep, strict=False))
+        _sync(device)
         t2 = time.perf_counter()
         for sample in sample_batches(buffer, updates, batch):  # as the recipe
             algo.update(sample)
         sync_policy(collector)  # as the recipe does (a no-op in one process)
+        _sync(device)
         t3 = time.perf_counter()
         if r:
             fps.append(data.numel() / (t1 - t0))
@@ -142,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"bench train: {args.algorithm} on {args.preset}, {n_envs} scenarios x {steps} steps "
         f"per batch, batch {batch}, {args.threads} thread(s), {args.workers} {mode} collecting "
-        f"process(es), median of {args.repeats}"
+        f"process(es), device {_device_name(device)}, median of {args.repeats}"
     )
     wait = "waiting for a batch" if args.asynchronous else "collection"
     print(f"  {wait}: {f:8.0f} env frames/s  ({f * env.n_agents:.0f} aircraft-steps/s)")
@@ -155,4 +193,3 @@ def main(argv: list[str] | None = None) -> int:
         f"  the CPU schedule ({sched.iterations} iterations of {frames} frames + "
         f"{sched.updates_per_batch} updates): {full * sched.iterations / 60:.1f} min ({how})"
     )
-    return 0

@@ -196,6 +196,12 @@ def _parser() -> argparse.ArgumentParser:
         "process for the same seed and chunk size, only the timing differs",
     )
     p.add_argument(
+        "--device",
+        default="cpu",
+        help="where learned policies (policy:NAME) fly: cpu, cuda, cuda:N or auto (default "
+        "cpu); the env's outputs move there once per step; the other methods fly on the CPU",
+    )
+    p.add_argument(
         "--out",
         default="results/evaluate",
         help="directory of the result JSONs (default results/evaluate; created if missing)",
@@ -221,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     import torch
 
+    from torchrl_maf.policies import resolve_device
+
     from .methods import resolve_method
     from .protocol import evaluate
 
@@ -244,6 +252,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.max_batch is not None:
             _count(args.max_batch, "max-batch", lo=1)
         workers = _count(args.workers, "workers", lo=1)
+        device = resolve_device(args.device, key="--device")
+        if device.type != "cpu" and workers > 1:
+            raise ValueError(
+                f"--device {args.device} with --workers {workers}: worker processes fly on "
+                "the CPU only; use --workers 1 or --device cpu"
+            )
         if args.scenario is not None:
             _check_scenario(args.scenario)
         overrides = parse_overrides(args.set)
@@ -274,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                         record_runs=record,
                         workers=workers,
                         progress=progress,
+                        device=device if m.startswith("policy:") else "cpu",
                     )
                 except ValueError as err:  # e.g. an unknown policy:NAME, a bad scenario file
                     print(f"torchrl-maf evaluate: {m} on {name}: {err}", file=sys.stderr)

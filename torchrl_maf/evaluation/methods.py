@@ -232,7 +232,7 @@ def _pretrained_factory(policy_name: str) -> Callable[[Any], Any]:
 
     def factory(env):
         # the env's config sizes a shared actor for the env's aircraft count
-        return load_policy(path, config=env.config)
+        return load_policy(path, config=env.config, device=env.device)
 
     factory.__name__ = f"policy:{policy_name}"
     factory.policy_path = path  # the file it resolved to (a bare name: the newest run's)

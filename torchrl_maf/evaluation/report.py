@@ -17,6 +17,7 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from storm_airspace import METRICS, Metric
 from storm_airspace._limits import read_text_limited, yaml_safe_load_limited
 
 from torchrl_maf._text import ArgumentParser, plain
@@ -40,6 +41,30 @@ _FAMILY_NOTE = {
     "`scale-*` in every result written before 2026-12-15)",
     "custom": "custom scenario family",
 }
+
+
+_A, _S, _G, _LEFT, _TIMEOUT = (
+    Metric.from_key(k) for k in ("aircraft_los", "storm_los", "reached", "left_airspace", "timeout")
+)
+#: the rate columns of the paper's tables (aircraft LOS, storm LOS, goal reach), and of the
+#: larger airspaces (goal reach first)
+_PAPER_RATES = (_A, _S, _G)
+_REACH_FIRST = (_G, _A, _S)
+#: the per-episode rates of the *Episodes* columns (all reached / any A / any S)
+_EPISODE_RATES = (_G, _A, _S)
+#: the outcomes summed in Table 2's *Left / timeout* column
+_OTHER_OUTCOMES = (_LEFT, _TIMEOUT)
+#: the outcome partition in the *All results* table: its count columns
+_COUNTS = tuple(m for m in METRICS if m.count_title)
+
+
+def _heads(metrics: Sequence[Metric]) -> str:
+    """The rate columns' headings: ``Aircraft LOS % | Storm LOS % | Goal reach %``."""
+    return " | ".join(f"{m.title} %" for m in metrics)
+
+
+def _pcts(res: EvaluationResult, metrics: Sequence[Metric]) -> str:
+    return " | ".join(_pct(res, m.result_key) for m in metrics)
 
 
 def _base_preset(res: EvaluationResult) -> str | None:
@@ -187,6 +212,11 @@ def _pct(res: EvaluationResult, key: str) -> str:
     return f"{100 * r['rate']:.1f} [{100 * r['ci_low']:.1f}, {100 * r['ci_high']:.1f}]"
 
 
+def _other_head() -> str:
+    """Table 2's column of the other outcomes: ``Left / timeout %``."""
+    return (" / ".join(m.count_title.lower() for m in _OTHER_OUTCOMES) + " %").capitalize()
+
+
 def _dr(res: EvaluationResult) -> str:
     d = res.distance_ratio
     if not d.get("n"):
@@ -211,9 +241,7 @@ def _episodes(res: EvaluationResult) -> str:
     e = res.episode_rates
     if not e:
         return "—"
-    return " / ".join(
-        f"{100 * e[k]['rate']:.1f}" for k in ("all_reached", "any_aircraft_los", "any_storm_los")
-    )
+    return " / ".join(f"{100 * e[m.episode_key]['rate']:.1f}" for m in _EPISODE_RATES)
 
 
 def _table2(results) -> list[str]:
@@ -236,18 +264,17 @@ def _table2_family(rows, fam: str) -> list[str]:
         "storm LOS / goal reach); *episodes* are % of runs in which every aircraft reached / "
         "any aircraft LOS / any storm LOS happened (— for files without per-episode rates).",
         "",
-        "| N | Method | Aircraft LOS % | Storm LOS % | Goal reach % | Paper (A / S / G) "
-        "| Episodes (all reached / any A / any S) % | Left / timeout % | Distance ratio "
+        f"| N | Method | {_heads(_PAPER_RATES)} | Paper (A / S / G) "
+        f"| Episodes (all reached / any A / any S) % | {_other_head()} | Distance ratio "
         "| Runs |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in sorted(rows, key=lambda r: (r.n_aircraft, _order(r.method))):
         label = PAPER_METHOD.get(method_key(r.method))
         paper = TABLE2.get((r.n_aircraft, label)) if label else None
-        other = 100 * (r.rate("left_airspace") + r.rate("timeout"))
+        other = 100 * sum(r.rate(m.result_key) for m in _OTHER_OUTCOMES)
         out.append(
-            f"| {r.n_aircraft} | {method_label(r.method)} | {_pct(r, 'aircraft_los')} | "
-            f"{_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
+            f"| {r.n_aircraft} | {method_label(r.method)} | {_pcts(r, _PAPER_RATES)} | "
             f"{_fmt_paper(paper) if paper else '—'} | {_episodes(r)} | {other:.1f} | "
             f"{_dr(r)} | {r.n_runs} |"
         )
@@ -276,7 +303,7 @@ def _table3(results) -> list[str]:
             f"Scenarios of the {_FAMILY_NOTE[fam]}. *Paper* is IDDPG-MAF's goal reach in the "
             "paper's Table 3.",
             "",
-            "| Airspace (NM) | N | Method | Goal reach % | Aircraft LOS % | Storm LOS % | "
+            f"| Airspace (NM) | N | Method | {_heads(_REACH_FIRST)} | "
             "Episodes (all reached / any A / any S) % | Paper goal reach % (IDDPG-MAF) | Runs |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
@@ -285,8 +312,7 @@ def _table3(results) -> list[str]:
             side, _, paper = TABLE3[_base_preset(r)]
             out.append(
                 f"| {side}×{side} | {r.n_aircraft} | {method_label(r.method)} | "
-                f"{_pct(r, 'reached')} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
-                f"{_episodes(r)} | {paper} | {r.n_runs} |"
+                f"{_pcts(r, _REACH_FIRST)} | {_episodes(r)} | {paper} | {r.n_runs} |"
             )
         out.append("")
     return out
@@ -307,7 +333,7 @@ def _table4(results) -> list[str]:
         out += [
             f"### {method_label(method)} on {setting} ({family(rows[0])} family)",
             "",
-            "| sigma | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
+            f"| sigma | {_heads(_PAPER_RATES)} | Distance ratio | "
             "Paper (A / S / G, ratio) | Episodes (all reached / any A / any S) % |",
             "|---|---|---|---|---|---|---|",
         ]
@@ -315,8 +341,7 @@ def _table4(results) -> list[str]:
             p = TABLE4.get(round(r.sigma, 3))
             paper = f"{_fmt_paper(p[:3])}, {p[3]:.2f} ± {p[4]:.2f}" if p else "—"
             out.append(
-                f"| {r.sigma:g} | {_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | "
-                f"{_pct(r, 'reached')} | {_dr(r)} | {paper} | {_episodes(r)} |"
+                f"| {r.sigma:g} | {_pcts(r, _PAPER_RATES)} | {_dr(r)} | {paper} | {_episodes(r)} |"
             )
         out.append("")
     return out
@@ -332,7 +357,7 @@ def _ablation(results) -> list[str]:
         "*Paper* values are those the paper's text gives (aircraft LOS / storm LOS / goal "
         "reach %, distance ratio); — where it gives none.",
         "",
-        "| Setting | Variant | Aircraft LOS % | Storm LOS % | Goal reach % | Distance ratio | "
+        f"| Setting | Variant | {_heads(_PAPER_RATES)} | Distance ratio | "
         "Paper | Episodes (all reached / any A / any S) % |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -341,8 +366,7 @@ def _ablation(results) -> list[str]:
         paper = _fmt_paper(p[:3]) + (f", {p[3]:.2f} ± {p[4]:.2f}" if p[3] is not None else "")
         out.append(
             f"| {r.preset or 'scenario'} | {method_label(r.method)} | "
-            f"{_pct(r, 'aircraft_los')} | {_pct(r, 'storm_los')} | {_pct(r, 'reached')} | "
-            f"{_dr(r)} | {paper} | {_episodes(r)} |"
+            f"{_pcts(r, _PAPER_RATES)} | {_dr(r)} | {paper} | {_episodes(r)} |"
         )
     return out + [""]
 
@@ -355,16 +379,17 @@ def _other(results) -> list[str]:
         "changes per aircraft, decision time per aircraft and step (mean / 95th "
         "percentile), and the evaluation's wall time on the machine that ran it.",
         "",
-        "| Method | Setting | sigma | Seed | Reached | Aircraft LOS | Storm LOS | Left | "
-        "Timeout | Heading changes | Decision ms (mean / p95) | Wall s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Method | Setting | sigma | Seed | "
+        + " | ".join(m.count_title for m in _COUNTS)
+        + " | Heading changes | Decision ms (mean / p95) | Wall s |",
+        "|" + "---|" * (4 + len(_COUNTS) + 3),
     ]
     for r in sorted(results, key=lambda r: (r.preset or "", r.sigma, _order(r.method))):
         c, t = r.counts, r.timing
         out.append(
             f"| {method_label(r.method)} | {r.preset or 'scenario'} | {r.sigma:g} | {r.seed} | "
-            f"{c['reached']} | {c['aircraft_los']} | {c['storm_los']} | {c['left_airspace']} | "
-            f"{c['timeout']} | {r.heading_changes['mean']:.1f} | "
+            + " | ".join(str(c[m.key]) for m in _COUNTS)
+            + f" | {r.heading_changes['mean']:.1f} | "
             f"{t.get('decision_ms_mean', 0):.3f} / {t.get('decision_ms_p95', 0):.3f} | "
             f"{t.get('wall_s', 0):.1f} |"
         )

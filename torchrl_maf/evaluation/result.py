@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from storm_airspace import FINAL_OUTCOMES, AirspaceConfig
+from storm_airspace import FINAL_OUTCOMES, METRICS, AirspaceConfig, Metric
 from storm_airspace._limits import json_loads_limited, read_text_limited
 
 from torchrl_maf._io import write_text_atomic
@@ -37,14 +37,9 @@ __all__ = [
 #: outcome key -> simulator outcome code (``storm_airspace.Outcome``, every one but FLYING);
 #: the keys partition the aircraft-runs and are the keys result files store
 OUTCOME_KEYS: dict[str, int] = {o.key: int(o) for o in FINAL_OUTCOMES}
-#: per-episode outcome key -> what a run must show; the paper never says whether its rates
-#: count aircraft or episodes, so results carry both
-EPISODE_KEYS: dict[str, str] = {
-    "all_reached": "every aircraft of the run reached its exit",
-    "any_aircraft_los": "at least one aircraft-aircraft loss of separation",
-    "any_storm_los": "at least one aircraft-storm loss of separation",
-    "any_los": "at least one loss of separation of either kind",
-}
+#: per-episode outcome key -> what a run must show (``storm_airspace.METRICS``' episode keys);
+#: the paper never says whether its rates count aircraft or episodes, so results carry both
+EPISODE_KEYS: dict[str, str] = {m.episode_key: m.episode_doc for m in METRICS if m.episode_key}
 FORMAT = "torchrl-maf/evaluation"
 FORMAT_VERSION = 1
 _REQUIRED = (
@@ -288,35 +283,65 @@ class EvaluationResult:
     def summary(self) -> str:
         """One line: aircraft LOS / storm LOS / goal reach in % of aircraft-runs, then the
         per-episode rates (when the result has them)."""
-        r = self.rates
         d = self.distance_ratio
         ratio = (
             f"{d['mean']:.2f} +- {d['sd']:.2f}"
             if d.get("n") and d.get("mean") is not None
             else "n/a"
         )
+        rates = "  ".join(
+            f"{m.label} {100 * self.rates[m.result_key]['rate']:5.1f} %" for m in _SUMMARY_RATES
+        )
+        counts = ", ".join(f"{m.count_title.lower()} {self.counts[m.key]}" for m in _SUMMARY_COUNTS)
         return (
-            f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} "
-            f"aircraft LOS {100 * r['aircraft_los']['rate']:5.1f} %  storm LOS "
-            f"{100 * r['storm_los']['rate']:5.1f} %  goal reach "
-            f"{100 * r['reached']['rate']:5.1f} %  (left {self.counts['left_airspace']}, "
-            f"timeout {self.counts['timeout']}; distance ratio {ratio})" + self._episode_part()
+            f"{self.method:<20} N={self.n_aircraft:<3} sigma={self.sigma:<4g} {rates}  "
+            f"({counts}; distance ratio {ratio})" + self._episode_part()
         )
 
     def _episode_part(self) -> str:
         if not self.episode_rates:
             return ""
         e = self.episode_rates
-        return (
-            f"  episodes: all reached {100 * e['all_reached']['rate']:.1f} %, any aircraft "
-            f"LOS {100 * e['any_aircraft_los']['rate']:.1f} %, any storm LOS "
-            f"{100 * e['any_storm_los']['rate']:.1f} %"
+        return "  episodes: " + ", ".join(
+            f"{m.episode_label} {100 * e[m.episode_key]['rate']:.1f} %" for m in _SUMMARY_EPISODES
         )
+
+
+#: the metrics of :meth:`EvaluationResult.summary`: the paper's three rates in its order
+#: (aircraft LOS, storm LOS, goal reach), the counts of the other outcomes, and the
+#: per-episode rates
+_SUMMARY_RATES = tuple(Metric.from_key(k) for k in ("aircraft_los", "storm_los", "reached"))
+_SUMMARY_COUNTS = tuple(Metric.from_key(k) for k in ("left_airspace", "timeout"))
+_SUMMARY_EPISODES = tuple(Metric.from_key(k) for k in ("reached", "aircraft_los", "storm_los"))
 
 
 #: how far a stored rate or interval end may be from the one its counts give: rounding to
 #: 0.1 % passes, a changed number does not
 RATE_TOLERANCE = 5e-4
+#: result rate key of a metric of several outcomes -> how its count is made
+#: (``"total_los"`` -> ``"aircraft_los + storm_los"``)
+_COUNT_OF = {
+    m.result_key: " + ".join(o.key for o in m.outcomes) for m in METRICS if len(m.outcomes) > 1
+}
+
+
+def _episode_parts() -> tuple[tuple[Metric, tuple[str, ...]], ...]:
+    """The per-episode "any" metrics of several outcomes, each with its parts' episode keys
+    (``any_los``: ``any_aircraft_los``, ``any_storm_los``): a run with any of the whole has
+    any of some part, and a run with any of a part has any of the whole."""
+    out = []
+    for m in METRICS:
+        if not m.episode_key or m.episode_all or len(m.outcomes) == 1:
+            continue
+        parts = tuple(
+            p.episode_key for p in METRICS if len(p.outcomes) == 1 and p.outcomes[0] in m.outcomes
+        )
+        if len(parts) == len(m.outcomes) and all(parts):
+            out.append((m, parts))
+    return tuple(out)
+
+
+_EPISODE_PARTS = _episode_parts()
 
 
 def _check_episodes(d: Mapping, where: str) -> None:
@@ -342,10 +367,12 @@ def _check_episodes(d: Mapping, where: str) -> None:
                     f"{where}: episode_rates[{k!r}][{f!r}]={got!r} does not match "
                     f"episode_counts[{k!r}] = {c} of {n} runs ({v:.4f})"
                 )
-    if ec["any_los"] > ec["any_aircraft_los"] + ec["any_storm_los"] or ec["any_los"] < max(
-        ec["any_aircraft_los"], ec["any_storm_los"]
-    ):
-        raise ValueError(f"{where}: episode_counts['any_los'] is inconsistent with its parts")
+    for m, parts in _EPISODE_PARTS:
+        whole, got = ec[m.episode_key], [ec[k] for k in parts]
+        if whole > sum(got) or whole < max(got):
+            raise ValueError(
+                f"{where}: episode_counts[{m.episode_key!r}] is inconsistent with its parts"
+            )
 
 
 def _check_consistent(d: Mapping, cfg: AirspaceConfig, total: int, where: str) -> None:
@@ -361,8 +388,7 @@ def _check_consistent(d: Mapping, cfg: AirspaceConfig, total: int, where: str) -
     sigma = d["sigma"]
     if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or sigma != cfg.sigma:
         raise ValueError(f"{where}: sigma={sigma!r} but config.sigma={cfg.sigma!r}")
-    expected = dict(counts)
-    expected["total_los"] = counts["aircraft_los"] + counts["storm_los"]
+    expected = {m.result_key: m.count(counts) for m in METRICS}
     for k, r in rates.items():
         if k not in expected:
             raise ValueError(
@@ -371,7 +397,7 @@ def _check_consistent(d: Mapping, cfg: AirspaceConfig, total: int, where: str) -
         c = expected[k]
         want = c / total
         if abs(r["rate"] - want) > RATE_TOLERANCE:
-            count = f"counts[{k!r}]" if k in counts else "aircraft_los + storm_los"
+            count = f"counts[{k!r}]" if k in counts else _COUNT_OF[k]
             raise ValueError(
                 f"{where}: rates[{k!r}]['rate']={r['rate']!r} does not match {count} = {c} of "
                 f"{total} aircraft-runs ({want:.4f})"

@@ -172,7 +172,7 @@ class PIDLagrangeMultiplier(nn.Module):
 
 
 def _rename_old_buffer(module, state_dict, prefix, *args, **kwargs) -> None:
-    """Checkpoints written before issue 12 call the multiplier's buffer ``lagrangian``."""
+    """Older checkpoints call the multiplier's buffer ``lagrangian``."""
     old = prefix + "lagrangian"
     if old in state_dict and prefix + "lambda_" not in state_dict:
         state_dict[prefix + "lambda_"] = state_dict.pop(old)

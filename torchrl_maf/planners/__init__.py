@@ -1,7 +1,7 @@
 """Classical baselines: straight line, MVP, space-time FMT*, the safe-bin rule."""
 
 from ._common import PlannerPolicy, TrafficPicture, decode_state
-from .fmt import FMTPolicy, FMTStarPlanner, Plan, StormForecast, fmt_radius
+from .fmt_star import FMTPolicy, FMTStarPlanner, Plan, StormForecast, fmt_radius
 from .mvp import MVPPolicy
 from .safe_bin import SafeBinPolicy, safe_bin_target
 from .straight import StraightLinePolicy

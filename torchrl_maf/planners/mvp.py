@@ -48,7 +48,7 @@ def _from_ellipse_frame(v: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 #: BlueSky's head-on guard, 10 m in NM (its MVP replaces a predicted miss vector shorter than
 #: this by a perpendicular one); ours defaults to 1e-3 NM (1.85 m), with which every published
-#: MVP result was made. Issue 14's cross-check flies ours with BlueSky's.
+#: MVP result was made. The BlueSky cross-check flies ours with BlueSky's.
 BLUESKY_HEAD_ON_NM = 10.0 / 1852.0
 
 

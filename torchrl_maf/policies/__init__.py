@@ -5,6 +5,7 @@ evaluation and the CLI read it (:func:`load_policy`, ``policy:NAME`` / ``policy:
 the shipped policies live in ``torchrl_maf/assets/policies`` (:func:`list_pretrained`).
 """
 
+from .device import buffer_data, check_on_device, resolve_device
 from .files import (
     POLICY_DIR,
     export_policy,
@@ -15,6 +16,9 @@ from .files import (
 )
 
 __all__ = [
+    "buffer_data",
+    "check_on_device",
+    "resolve_device",
     "export_policy",
     "load_policy",
     "load_pretrained_policy",

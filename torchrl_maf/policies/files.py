@@ -351,7 +351,7 @@ def load_policy(
     # the filter's mask layout: a rule-based filter is exact for any layout, so it is built
     # for the config it will fly in; MAF-Net is trained for one (checked above)
     filter_config = config if config is not None else trained
-    options = dict(state.get("filter_options") or {})  # files before issue 12 have none
+    options = dict(state.get("filter_options") or {})  # older files have none
     try:
         if state.get("filter_arch") is not None:
             from torchrl_maf.filters import MAFNet

@@ -15,6 +15,7 @@ from storm_airspace import AirspaceConfig
 
 from torchrl_maf.algorithms import algorithm_config, filter_options
 from torchrl_maf.envs import make_config
+from torchrl_maf.policies import resolve_device
 
 from .collectors import check_collector
 from .logging import check_logger_backend
@@ -81,6 +82,7 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
     _int(cfg, "", "seed", lo=0)
     _int(cfg, "", "torch_threads", lo=1)
+    device = resolve_device(cfg.get("device", "cpu"))
 
     col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True, "timeout": 300.0}
     col |= dict(cfg.get("collector") or {})
@@ -88,6 +90,12 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"], sync=col["sync"],
         timeout=col["timeout"],
     )  # fmt: skip
+    if device.type != "cpu" and (col["workers"] > 1 or col["backend"] != "local"):
+        raise ValueError(
+            f"device={cfg.get('device')!r} with collector.workers={col['workers']} "
+            f"(backend {col['backend']!r}) is not supported: collecting workers fly on the "
+            "CPU; use collector.workers=1 or device=cpu"
+        )
     if not isinstance(col["ray_init"], Mapping):
         raise ValueError(
             f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "

@@ -1,4 +1,4 @@
-"""Demonstrations from space-time FMT* for the goal-naming actor (issue 21's demonstration branch).
+"""Demonstrations from space-time FMT* for the goal-naming actor.
 
 The rule-residual actor (:mod:`torchrl_maf.modules.rule_residual`) names a target heading as
 ``safe-bin rule's target + intent * residual_deg``. A teacher that names target headings can

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import torch
-from storm_airspace import Outcome
+from storm_airspace import METRICS, Metric
 from tensordict import TensorDictBase
 
 from torchrl_maf import keys
@@ -19,24 +19,15 @@ from torchrl_maf.evaluation.protocol import fly
 
 __all__ = ["EpisodeTracker", "final_evaluation", "rollout_rates"]
 
+#: the rates of the training log and of the rates dicts here (``storm_airspace.METRICS``
+#: marked ``logged``): goal reach, aircraft LOS, storm LOS and LOS (the cost measure J_c)
+RATES: tuple[Metric, ...] = tuple(m for m in METRICS if m.logged)
+
 
 def _rates(outcomes: np.ndarray) -> dict[str, float]:
-    n = outcomes.size
-    if n == 0:
-        return {
-            "reached": math.nan,
-            "aircraft_los": math.nan,
-            "storm_los": math.nan,
-            "los": math.nan,
-        }
-    ac = float((outcomes == Outcome.AIRCRAFT_LOS).mean())
-    st = float((outcomes == Outcome.STORM_LOS).mean())
-    return {
-        "reached": float((outcomes == Outcome.REACHED).mean()),
-        "aircraft_los": ac,
-        "storm_los": st,
-        "los": ac + st,
-    }
+    if outcomes.size == 0:
+        return {m.key: math.nan for m in RATES}
+    return {m.key: m.rate(outcomes) for m in RATES}
 
 
 class EpisodeTracker:
@@ -66,11 +57,11 @@ class EpisodeTracker:
         a_done0 = batch.get(keys.AGENT_DONE).squeeze(-1)
         a_done1 = nxt.get(keys.AGENT_DONE).squeeze(-1)
         finished = a_done1 & ~a_done0
-        outcomes = nxt.get(keys.OUTCOME).squeeze(-1)[finished].numpy()
+        outcomes = nxt.get(keys.OUTCOME).squeeze(-1)[finished].cpu().numpy()
         active = batch.get(keys.ACTIVE).squeeze(-1)
         cost = nxt.get(keys.COST).squeeze(-1)
-        step_r = reward.sum(-1) / n_agents  # [E, T]
-        done = nxt.get(keys.DONE).squeeze(-1)  # [E, T]
+        step_r = reward.sum(-1).cpu() / n_agents  # [E, T] (the running returns: on the CPU)
+        done = nxt.get(keys.DONE).squeeze(-1).cpu()  # [E, T]
         returns = []
         for t in range(step_r.shape[1]):
             self.ret += step_r[:, t]
@@ -113,17 +104,12 @@ def rollout_rates(policy, env, *, max_steps: int | None = None) -> dict[str, flo
 
 def _rates_from_counts(counts: dict[str, int], n: int) -> dict[str, float]:
     # the floats of _rates exactly: a count over n, and LOS as the sum of the two rates
-    ac = counts[Outcome.AIRCRAFT_LOS.key] / n
-    st = counts[Outcome.STORM_LOS.key] / n
-    return {
-        "reached": counts[Outcome.REACHED.key] / n,
-        "aircraft_los": ac,
-        "storm_los": st,
-        "los": ac + st,
-    }
+    return {m.key: m.rate_from_counts(counts, n) for m in RATES}
 
 
-def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out_dir=None):
+def final_evaluation(
+    policy, *, config, n_runs: int, seed: int, method: str, out_dir=None, device="cpu"
+):
     """The paper's protocol (torchrl_maf.evaluation.evaluate) on ``n_runs`` fixed scenarios.
 
     Returns ``(rates, result)``: the rates dict of :func:`rollout_rates` form and the
@@ -132,14 +118,11 @@ def final_evaluation(policy, *, config, n_runs: int, seed: int, method: str, out
     import json
     from pathlib import Path
 
-    res = evaluate(policy, config=config, n_runs=n_runs, seed=seed, method=method, record_runs=())
-    r = res.rates
-    rates = {
-        "reached": r["reached"]["rate"],
-        "aircraft_los": r["aircraft_los"]["rate"],
-        "storm_los": r["storm_los"]["rate"],
-        "los": r["total_los"]["rate"],
-    }
+    res = evaluate(
+        policy, config=config, n_runs=n_runs, seed=seed, method=method, record_runs=(),
+        device=device,
+    )  # fmt: skip
+    rates = {m.key: res.rates[m.result_key]["rate"] for m in RATES}
     if out_dir is not None:
         Path(out_dir, "eval.json").write_text(json.dumps(res.to_dict(), indent=1))
     return rates, res
@@ -155,10 +138,11 @@ def batch_outcomes(batch: TensorDictBase) -> dict[str, float]:
     fin = nxt[keys.AGENT_DONE] & ~batch[keys.AGENT_DONE]
     oc = nxt[keys.OUTCOME][fin]
     nan = float("nan")
-    los = (oc == Outcome.AIRCRAFT_LOS) | (oc == Outcome.STORM_LOS)
-    return {
-        "reward": float(nxt[keys.REWARD].mean()),
-        "finished": int(fin.sum()),
-        "reached": float((oc == Outcome.REACHED).float().mean()) if oc.numel() else nan,
-        "los": float(los.float().mean()) if oc.numel() else nan,
-    }
+    out = {"reward": float(nxt[keys.REWARD].mean()), "finished": int(fin.sum())}
+    for m in _BATCH_RATES:
+        out[m.key] = float(m.hits(oc).float().mean()) if oc.numel() else nan
+    return out
+
+
+#: the rates of :func:`batch_outcomes` (fractions of the finished aircraft, in float32)
+_BATCH_RATES = tuple(Metric.from_key(k) for k in ("reached", "los"))

@@ -19,6 +19,7 @@ RESUME_OVERRIDABLE = (
     "progress_bar",
     "figures",
     "torch_threads",
+    "device",
     "collector",
     "logger",
     "checkpoint",

@@ -8,6 +8,7 @@ from typing import Any
 
 import torch
 from omegaconf import OmegaConf
+from storm_airspace import METRICS
 
 from .checkpoint import (
     ALGORITHM_KEYS,
@@ -24,8 +25,10 @@ __all__ = ["TrainingState"]
 
 #: the run counters every checkpoint carries
 COUNTERS = ("iteration", "frames", "episodes", "updates", "wall_s")
-#: the batch statistics (EpisodeTracker) every log row carries
-LOGGED = ("episode_reward", "reached", "aircraft_los", "storm_los", "los", "cost_rate")
+#: the batch statistics (EpisodeTracker) every log row carries: the mean return, the outcome
+#: rates of ``storm_airspace.METRICS`` marked ``logged`` (reached, aircraft_los, storm_los,
+#: los), and the per-step cost rate
+LOGGED = ("episode_reward", *(m.key for m in METRICS if m.logged), "cost_rate")
 
 
 class TrainingState:

@@ -24,6 +24,8 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+from torchrl_maf.policies.device import DeviceError
+
 from .collectors import CollectorError
 
 __all__ = ["RunStopped", "StopSignals", "one_line_errors", "stopping"]
@@ -153,7 +155,7 @@ def stopping(
 def one_line_errors(command: str, fn: Callable, *args, **kwargs) -> int:
     """Call ``fn``; every expected way for it to fail becomes one line on stderr and an exit
     status: a bad value 2, a stop on request ``128 + signal`` (130 for Ctrl-C), a dead worker
-    or a failed write 1. Returns 0 when ``fn`` returns."""
+    or a failed write or a tensor off the run's device 1. Returns 0 when ``fn`` returns."""
     try:
         fn(*args, **kwargs)
     except ValueError as err:  # a bad config value: one clear line, not a traceback
@@ -162,7 +164,7 @@ def one_line_errors(command: str, fn: Callable, *args, **kwargs) -> int:
     except RunStopped as err:
         print(f"{command}: {err}", file=sys.stderr)
         return err.status
-    except (CollectorError, OSError) as err:  # OSError: WriteError and what the OS refused
+    except (CollectorError, DeviceError, OSError) as err:  # OSError: WriteError, the OS's refusals
         print(f"{command}: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -33,7 +33,7 @@ from storm_airspace import AirspaceConfig
 from torchrl_maf import keys
 
 from ._common import PlannerPolicy, TrafficPicture
-from ._fmt_kernels import fmt_search
+from ._fmt_star_kernels import fmt_search
 
 __all__ = ["FMTStarPlanner", "FMTPolicy", "StormForecast", "Plan", "fmt_radius"]
 
@@ -126,7 +126,7 @@ class FMTStarPlanner:
     The ``n_samples`` uniform samples of the box and their ``r_n``-neighbourhoods are drawn
     once (a multi-query roadmap: every aircraft and every replan reuses them; only the start
     and the goal are added per query). The search loop and its collision checks run compiled
-    (:func:`~._fmt_kernels.fmt_search`, numba), each edge checked step by step with an early
+    (:func:`~._fmt_star_kernels.fmt_search`, numba), each edge checked step by step with an early
     exit at its first conflict; plans are those of the batched numpy loop it replaced, bit
     for bit (``tests/test_planners.py`` holds that loop's results on fixed queries).
 
@@ -230,7 +230,7 @@ class FMTStarPlanner:
 
     # ------------------------------------------------------------------ edge checks
     def _storm_args(self, storms: StormForecast | None) -> tuple:
-        """The forecast as :func:`~._fmt_kernels.edge_free` takes it: centres, velocities,
+        """The forecast as :func:`~._fmt_star_kernels.edge_free` takes it: centres, velocities,
         semi-axes grown by the buffer and margin, the axes' sines and cosines, the step and
         the jump period."""
         if storms is None or not storms.center.shape[0]:
