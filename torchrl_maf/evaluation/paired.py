@@ -10,16 +10,17 @@ outcomes (``result.extra["outcomes"]``, written by :func:`~.protocol.evaluate`).
 from __future__ import annotations
 
 import numpy as np
-from storm_airspace import Outcome
+from storm_airspace import METRICS
 
-from .protocol import OUTCOME_KEYS, EvaluationResult
+from .protocol import EvaluationResult
 
 __all__ = ["per_run_rates", "paired_difference"]
 
 
 def per_run_rates(result: EvaluationResult, key: str = "reached") -> np.ndarray:
     """The fraction of each run's aircraft with outcome ``key`` (``"total_los"``: either
-    LOS), ``[n_runs]``.
+    LOS), ``[n_runs]``. ``key`` is a result rate key, a ``result_key`` of
+    ``storm_airspace.METRICS``.
 
     Raises:
         ValueError: the result has no per-run outcomes, or ``key`` is unknown.
@@ -31,13 +32,10 @@ def per_run_rates(result: EvaluationResult, key: str = "reached") -> np.ndarray:
             "evaluate it again with this version"
         )
     o = np.array([[int(c) for c in r] for r in runs])
-    if key == "total_los":
-        hit = (o == Outcome.AIRCRAFT_LOS) | (o == Outcome.STORM_LOS)
-    elif key in OUTCOME_KEYS:
-        hit = o == OUTCOME_KEYS[key]
-    else:
-        raise ValueError(f"unknown key {key!r}; allowed: {sorted(OUTCOME_KEYS) + ['total_los']}")
-    return hit.mean(-1)
+    metric = next((m for m in METRICS if m.result_key == key), None)
+    if metric is None:
+        raise ValueError(f"unknown key {key!r}; allowed: {sorted(m.result_key for m in METRICS)}")
+    return metric.hits(o).mean(-1)
 
 
 def paired_difference(

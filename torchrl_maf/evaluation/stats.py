@@ -11,7 +11,7 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
-from storm_airspace import AirspaceConfig, Outcome
+from storm_airspace import METRICS, AirspaceConfig, Outcome
 
 __all__ = ["distance_ratios", "episode_outcomes", "outcome_strings", "wilson_interval"]
 
@@ -74,6 +74,9 @@ def outcome_strings(outcome: np.ndarray) -> list[str]:
 def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
     """Runs per :data:`~.result.EPISODE_KEYS` key, from per-aircraft outcome codes [runs, aircraft].
 
+    The keys and their order are ``storm_airspace.METRICS``' episode keys: a run counts for a
+    metric when every aircraft (``episode_all``) or any one has one of its outcomes.
+
     Example:
         >>> episode_outcomes(np.array([[1, 1, 1], [1, 2, 2], [3, 1, 5], [1, 1, 1]]))
         {'all_reached': 2, 'any_aircraft_los': 1, 'any_storm_los': 1, 'any_los': 2}
@@ -81,11 +84,9 @@ def episode_outcomes(outcome: np.ndarray) -> dict[str, int]:
     o = np.asarray(outcome)
     if o.ndim != 2:
         raise ValueError(f"outcome of shape {o.shape} is invalid: expected [runs, aircraft]")
-    ac = (o == Outcome.AIRCRAFT_LOS).any(-1)
-    st = (o == Outcome.STORM_LOS).any(-1)
-    return {
-        "all_reached": int((o == Outcome.REACHED).all(-1).sum()),
-        "any_aircraft_los": int(ac.sum()),
-        "any_storm_los": int(st.sum()),
-        "any_los": int((ac | st).sum()),
-    }
+    out = {}
+    for m in METRICS:
+        if m.episode_key:
+            hit = m.hits(o)
+            out[m.episode_key] = int((hit.all(-1) if m.episode_all else hit.any(-1)).sum())
+    return out

@@ -7,7 +7,7 @@ import platform
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig
+from storm_airspace import METRICS, AirspaceConfig
 
 import torchrl_maf
 
@@ -86,13 +86,13 @@ class _Tally:
         cfg = self.cfg
         n = n_runs * cfg.n_aircraft
         counts = dict(self.counts)
+        # one rate per metric of the table, in its order: the outcome partition, then the
+        # metrics of several outcomes (their counts summed: total_los)
         rates = {}
-        for k, c in counts.items():
+        for m in METRICS:
+            c = m.count(counts)
             lo, hi = wilson_interval(c, n)
-            rates[k] = {"rate": c / n, "ci_low": lo, "ci_high": hi}
-        los = counts["aircraft_los"] + counts["storm_los"]
-        lo, hi = wilson_interval(los, n)
-        rates["total_los"] = {"rate": los / n, "ci_low": lo, "ci_high": hi}
+            rates[m.result_key] = {"rate": c / n, "ci_low": lo, "ci_high": hi}
         episode_rates = {}
         for k, c in self.episodes.items():
             lo, hi = wilson_interval(c, n_runs)
