@@ -51,9 +51,9 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl_maf_recipes._hydra import command_line_keys, run_hydra
 from tqdm import tqdm
 
-from torchrl_maf.algorithms import filter_options, make_lagrange, store_configs
+from torchrl_maf.algorithms import make_lagrange, store_configs
 from torchrl_maf.envs import StormAirspaceEnv, make_config
-from torchrl_maf.filters import RAW_ACTION_KEY, make_filter
+from torchrl_maf.filters import RAW_ACTION_KEY, filter_options, make_filter
 from torchrl_maf.modules import make_actor
 from torchrl_maf.objectives import PPOLagrangianLoss
 from torchrl_maf.policies import export_policy

@@ -11,14 +11,13 @@ factory's keyword defaults) into hydra's ConfigStore, so ``algorithm=NAME`` and
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
 
-from torchrl_maf.filters import FILTERS
+from torchrl_maf.filters import FILTERS, filter_options  # (re-exported: older imports)
 
 from .base import Algorithm, AlgorithmConfig
 
@@ -41,7 +40,6 @@ FAMILIES: dict[str, type[Algorithm]] = {}
 ALGORITHMS: dict[str, AlgorithmConfig] = {}
 
 # factory keyword arguments that are wiring, not options a config sets
-_NOT_OPTIONS = {"config", "in_keys", "out_keys", "device", "kwargs"}
 
 
 def register_family(name: str, *, overwrite: bool = False):
@@ -125,25 +123,6 @@ def make_algorithm(config: Mapping[str, Any] | AlgorithmConfig, **kwargs) -> Alg
     ``kwargs``: ``env``, ``filter``, ``schedule``, ``network``, ``cost_limit``)."""
     cfg = algorithm_config(config)
     return FAMILIES[cfg.family](cfg, **kwargs)
-
-
-def filter_options(name: str) -> dict[str, Any]:
-    """The options of filter ``name`` a config may set: its factory's keyword defaults.
-
-    Example:
-        >>> filter_options("maf")
-        {'path': None, 'escape': True}
-    """
-    if name not in FILTERS:
-        raise ValueError(f"filter={name!r} is invalid; allowed: {sorted(FILTERS)}")
-    out = {}
-    for p in inspect.signature(FILTERS[name]).parameters.values():
-        if p.name in _NOT_OPTIONS or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
-            continue
-        if p.default is not inspect.Parameter.empty:
-            d = p.default
-            out[p.name] = d if isinstance(d, (bool, int, float, str, type(None))) else None
-    return out
 
 
 def store_configs() -> None:

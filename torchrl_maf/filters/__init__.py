@@ -28,7 +28,7 @@ from .geometry import (
     filter_targets,
 )
 from .mafnet import DEFAULT_CHECKPOINT, VARIANTS, MAFNet, load_checkpoint, save_checkpoint
-from .registry import FILTERS, make_filter, register_filter
+from .registry import FILTERS, filter_options, make_filter, register_filter
 
 __all__ = [
     "ACTION_KEY",
@@ -42,6 +42,7 @@ __all__ = [
     "VARIANTS",
     "DEFAULT_CHECKPOINT",
     "FILTERS",
+    "filter_options",
     "make_filter",
     "register_filter",
     "candidate_bin",

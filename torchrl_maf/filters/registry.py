@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
+from typing import Any
 
 from storm_airspace import AirspaceConfig
 
 from .base import ActionFilter, IdentityFilter, ProjectionFilter
 from .mafnet import MAFNet
 
-__all__ = ["FILTERS", "make_filter", "register_filter"]
+__all__ = ["FILTERS", "filter_options", "make_filter", "register_filter"]
+
+#: factory parameters that are not options a config sets
+_NOT_OPTIONS = {"config", "in_keys", "out_keys", "device", "kwargs"}
 
 
 def _maf(variant: str) -> Callable[..., ActionFilter]:
@@ -77,3 +82,22 @@ def make_filter(name: str, *, config: AirspaceConfig | None = None, **kwargs) ->
         raise ValueError(f"filter={name!r}: {err}") from None
     except TypeError as err:  # an option the factory does not take
         raise ValueError(f"filter={name!r}: {err}") from None
+
+
+def filter_options(name: str) -> dict[str, Any]:
+    """The options of filter ``name`` a config may set: its factory's keyword defaults.
+
+    Example:
+        >>> filter_options("maf")
+        {'path': None, 'escape': True}
+    """
+    if name not in FILTERS:
+        raise ValueError(f"filter={name!r} is invalid; allowed: {sorted(FILTERS)}")
+    out = {}
+    for p in inspect.signature(FILTERS[name]).parameters.values():
+        if p.name in _NOT_OPTIONS or p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+            continue
+        if p.default is not inspect.Parameter.empty:
+            d = p.default
+            out[p.name] = d if isinstance(d, (bool, int, float, str, type(None))) else None
+    return out

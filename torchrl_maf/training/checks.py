@@ -13,8 +13,9 @@ from typing import Any
 
 from storm_airspace import AirspaceConfig
 
-from torchrl_maf.algorithms import algorithm_config, filter_options
+from torchrl_maf.algorithms import algorithm_config
 from torchrl_maf.envs import make_config
+from torchrl_maf.filters import filter_options
 from torchrl_maf.policies import resolve_device
 
 from .collectors import check_collector

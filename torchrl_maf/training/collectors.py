@@ -481,6 +481,7 @@ class SupervisedCollector:
                 with contextlib.suppress(ValueError, OSError):
                     if p.is_alive():
                         p.kill()
+            self._kill_ray_actors()
 
         timer = threading.Timer(self.timeout, expire)
         timer.daemon = True
@@ -489,6 +490,18 @@ class SupervisedCollector:
             yield
         finally:
             timer.cancel()
+
+    def _kill_ray_actors(self) -> None:
+        """Ray actors are not processes of ours: ``ray.kill`` them, so the ``ray.wait`` of
+        TorchRL's RayCollector (which has no timeout) returns with their error."""
+        actors = getattr(getattr(self, "collector", None), "remote_collectors", None) or []
+        if not actors:
+            return
+        import ray
+
+        for actor in list(actors):
+            with contextlib.suppress(Exception):  # an actor already gone with its node
+                ray.kill(actor)
 
     def _bound_weight_acks(self) -> None:
         """Replace the weight-sync scheme's unbounded acknowledgement wait by one that polls
