@@ -212,6 +212,7 @@ def step(
     centre = np.empty((E, S, 2))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     aidx = np.empty(N, np.int64)
+    ax, ay = np.empty(N), np.empty(N)
     # in three passes (motion and aircraft LOS, storm distances of all scenarios at once,
     # outcomes): the storm distances then run as one long vectorised block
     for e in range(E):
@@ -238,19 +239,20 @@ def step(
         for i in range(N):
             if entry_step[e, i] == te and outcome_old[e, i] == 0 and not active[e, i]:
                 active[e, i] = True
-        # losses of separation among the active aircraft
+        # losses of separation among the active aircraft: positions contiguous and a
+        # branch-free any() over the pairs, which vectorises (a test per pair mispredicts)
         na = _active_list(active, e, aidx)
+        for m in range(na):
+            ax[m] = pos[e, aidx[m], 0]
+            ay[m] = pos[e, aidx[m], 1]
         for i in range(N):
             hit = False
             if active[e, i]:
+                x, y = pos[e, i, 0], pos[e, i, 1]
                 for m in range(na):
-                    j = aidx[m]
-                    if j != i:
-                        dx = pos[e, j, 0] - pos[e, i, 0]
-                        dy = pos[e, j, 1] - pos[e, i, 1]
-                        if dx * dx + dy * dy < sep2:
-                            hit = True
-                            break
+                    dx = ax[m] - x
+                    dy = ay[m] - y
+                    hit |= (dx * dx + dy * dy < sep2) & (aidx[m] != i)
             los_ac[e, i] = hit
         t_upd = np.float64(te - te % upd)
         for s in range(S):
@@ -310,10 +312,33 @@ def step(
 # ---------------------------------------------------------------------- probes
 @_njit
 def _probe_env(
-    e, pos, active, centre, s_a, s_b, sn, cs, probe_u, probe_quad, box, pr, sep, g, w, h, out, eo
+    e,
+    pos,
+    active,
+    centre,
+    s_a,
+    s_b,
+    sn,
+    cs,
+    probe_u,
+    probe_quad,
+    box,
+    pr,
+    sep,
+    g,
+    w,
+    h,
+    out,
+    eo,
+    ka,
+    nsel,
+    nval,
+    ncnt,
 ):
     """out[eo] = probe distances (NM) [N, B] of the aircraft of env ``e``, as
-    AirspaceSim.probes (numpy).
+    AirspaceSim.probes (numpy); where ``ka`` > 0 also the ``ka`` nearest other active
+    aircraft of each: ``nsel``/``nval`` [N, ka] their indices and squared distances in
+    increasing order (first index among ties), ``ncnt`` [N] how many.
 
     One call per env, whole arrays and indices: a call or an array view per aircraft would
     cost atomic reference-count updates of every array argument, more than the work at
@@ -324,6 +349,17 @@ def _probe_env(
     lim = (pr + sep) ** 2
     aidx = np.empty(N, np.int64)
     na = _active_list(active, e, aidx)
+    # the active aircraft's positions, contiguous: the distance loop below then vectorises
+    ax, ay, d2s = np.empty(na), np.empty(na), np.empty(na)
+    near = np.empty(na, np.int64)
+    cv = np.empty(na)
+    # one aircraft's probes accumulate in a small array of their own and the probe directions
+    # are contiguous: the probe loops then vectorise (read-modify-writes of ``out`` did not)
+    acc = np.empty(B)
+    ux, uy = probe_u[:, 0].copy(), probe_u[:, 1].copy()
+    for m in range(na):
+        ax[m] = pos[e, aidx[m], 0]
+        ay[m] = pos[e, aidx[m], 1]
     for i in range(N):
         x, y = pos[e, i, 0], pos[e, i, 1]
         wx_, wy_ = w - x, h - y
@@ -331,22 +367,69 @@ def _probe_env(
             # the box probe as the numpy path's product (wall, x, 1) . (1/u+, 1/u-, never)
             tx = fma(1.0, box[0, 2, b], fma(x, box[0, 1, b], wx_ * box[0, 0, b]))
             ty = fma(1.0, box[1, 2, b], fma(y, box[1, 1, b], wy_ * box[1, 0, b]))
-            out[eo, i, b] = min(max(min(tx, ty), 0.0), pr)
+            acc[b] = min(max(min(tx, ty), 0.0), pr)
+        # each pair's squared distance once, branch-free (vectorised), then the few within a
+        # probe's reach compacted in increasing j: the probe and nearest-aircraft loops visit
+        # those alone, in the old order (a test on every pair mispredicts often)
         for m in range(na):
-            j = aidx[m]
-            if j == i:
+            Dx = ax[m] - x
+            Dy = ay[m] - y
+            d2s[m] = Dx * Dx + Dy * Dy
+        nn = 0
+        for m in range(na):
+            near[nn] = m
+            nn += d2s[m] < lim
+        for c in range(nn):
+            m = near[c]
+            if aidx[m] == i:
                 continue
-            Dx = pos[e, j, 0] - x
-            Dy = pos[e, j, 1] - y
-            d2 = Dx * Dx + Dy * Dy
-            if not d2 < lim:
-                continue
+            Dx = ax[m] - x
+            Dy = ay[m] - y
+            d2 = d2s[m]
             for b in range(B):  # branch-free: vectorised
-                proj = fma(Dy, probe_u[b, 1], Dx * probe_u[b, 0])
+                proj = fma(Dy, uy[b], Dx * ux[b])
                 miss2 = d2 - proj * proj
                 half = math.sqrt(max(r2 - miss2, 0.0))
                 hit = (miss2 <= r2) & (proj + half >= 0.0)
-                out[eo, i, b] = min(out[eo, i, b], max(proj - half, 0.0) if hit else np.inf)
+                acc[b] = min(acc[b], max(proj - half, 0.0) if hit else np.inf)
+        if ka > 0:
+            # the ka smallest (d2, j): among those within reach when there are ka of them (all
+            # others are farther; self counts as infinitely far), else an insertion over all
+            # (_insert, written out: a call with array arguments costs reference-count
+            # updates); first index among ties either way
+            within = 0
+            for c in range(nn):
+                m = near[c]
+                own = aidx[m] == i
+                cv[c] = np.inf if own else d2s[m]
+                within += not own
+            if within >= ka:
+                for k in range(ka):  # the k-th: the first smallest left, branch-free
+                    best, bc = np.inf, 0
+                    for c in range(nn):
+                        lt = cv[c] < best
+                        best = cv[c] if lt else best
+                        bc = c if lt else bc
+                    nsel[i, k] = aidx[near[bc]]
+                    nval[i, k] = best
+                    cv[bc] = np.inf
+                n = ka
+            else:
+                n = 0
+                for m in range(na):
+                    j = aidx[m]
+                    v = d2s[m]
+                    if j == i or (n == ka and not v < nval[i, ka - 1]):
+                        continue
+                    p = n if n < ka else ka - 1
+                    while p > 0 and v < nval[i, p - 1]:
+                        nval[i, p] = nval[i, p - 1]
+                        nsel[i, p] = nsel[i, p - 1]
+                        p -= 1
+                    nval[i, p] = v
+                    nsel[i, p] = j
+                    n = min(n + 1, ka)
+            ncnt[i] = n
         for s in range(centre.shape[1]):
             rx = x - centre[e, s, 0]
             ry = y - centre[e, s, 1]
@@ -367,7 +450,7 @@ def _probe_env(
             c = Q0 * Q0 + Q1 * Q1 - 1.0
             if c <= 0.0:  # inside the grown ellipse: every probe is 0
                 for b in range(B):
-                    out[eo, i, b] = 0.0
+                    acc[b] = 0.0
                 continue
             for b in range(B):
                 # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
@@ -375,12 +458,12 @@ def _probe_env(
                     fma(G2, probe_quad[2, b], fma(G1, probe_quad[1, b], G0 * probe_quad[0, b])),
                     1e-12,
                 )
-                bb = fma(L1, probe_u[b, 1], L0 * probe_u[b, 0])
+                bb = fma(L1, uy[b], L0 * ux[b])
                 disc = bb * bb - aa * c
                 v = -(math.sqrt(max(disc, 0.0)) + bb) / aa
-                out[eo, i, b] = min(out[eo, i, b], v if (disc >= 0.0) & (v >= 0.0) else np.inf)
+                acc[b] = min(acc[b], v if (disc >= 0.0) & (v >= 0.0) else np.inf)
         for b in range(B):
-            out[eo, i, b] = min(out[eo, i, b], pr)
+            out[eo, i, b] = min(acc[b], pr)
 
 
 @_njit
@@ -389,6 +472,7 @@ def probes(pos, active, centre, s_a, s_b, s_ang, probe_u, probe_quad, box, pr, s
     E, N, B = pos.shape[0], pos.shape[1], probe_u.shape[0]
     out = np.empty((E, N, B))
     sn, cs = np.sin(s_ang), np.cos(s_ang)
+    nsel, nval, ncnt = np.empty((0, 0), np.int64), np.empty((0, 0)), np.empty(0, np.int64)
     for e in range(E):
         _probe_env(
             e,
@@ -409,6 +493,10 @@ def probes(pos, active, centre, s_a, s_b, s_ang, probe_u, probe_quad, box, pr, s
             h,
             out,
             e,
+            0,
+            nsel,
+            nval,
+            ncnt,
         )
     return out
 
@@ -428,26 +516,34 @@ def _closest_below(dd, dv, vr2, thr2, t_max):
 
 
 @_njit
-def _exit_horizon(pos, exit_, mask_u, V, r, T0, out):
-    """out [E, N, K] = AirspaceSim._exit_horizon (float32); returns its maximum."""
+def _exit_horizon(pos, exit_, mask_u, V, r, T0, outcome, out):
+    """out [E, N, K] = AirspaceSim._exit_horizon (float32) of the alive aircraft (outcome 0:
+    the mask reads no other row); returns the maximum over all aircraft, as numpy's."""
     E, N, K = pos.shape[0], pos.shape[1], mask_u.shape[0]
     rin2 = (0.8 * r) ** 2
     top = F32(-np.inf)
-    for e in range(E):
-        for i in range(N):
-            rx = exit_[e, i, 0] - pos[e, i, 0]
-            ry = exit_[e, i, 1] - pos[e, i, 1]
-            rr = rx * rx + ry * ry
-            for k in range(K):
-                along = fma(ry, mask_u[k, 1], rx * mask_u[k, 0])
-                perp2 = rr - along * along
-                v = T0
-                if along > 0 and perp2 < rin2:
-                    t_in = (along - math.sqrt(max(r * r - perp2, 0.0))) / V
-                    v = min(max(np.ceil(t_in), 1.0), T0)
-                v32 = F32(v)
-                out[e, i, k] = v32
-                top = max(top, v32)
+    # the alive rows first; every entry is at most T0, so the others can raise a top below T0
+    # only (rare: a heading away from the exit gives T0), and only then are they computed
+    for alive in (True, False):
+        if not alive and top >= F32(T0):
+            break
+        for e in range(E):
+            for i in range(N):
+                if (outcome[e, i] == 0) != alive:
+                    continue
+                rx = exit_[e, i, 0] - pos[e, i, 0]
+                ry = exit_[e, i, 1] - pos[e, i, 1]
+                rr = rx * rx + ry * ry
+                for k in range(K):
+                    along = fma(ry, mask_u[k, 1], rx * mask_u[k, 0])
+                    perp2 = rr - along * along
+                    v = T0
+                    if along > 0 and perp2 < rin2:
+                        t_in = (along - math.sqrt(max(r * r - perp2, 0.0))) / V
+                        v = min(max(np.ceil(t_in), 1.0), T0)
+                    v32 = F32(v)
+                    out[e, i, k] = v32
+                    top = max(top, v32)
     return top
 
 
@@ -491,15 +587,20 @@ def action_mask(
     M = K // B
     horizon = np.empty((E, N, K), np.float32)
     if stop_at_exit:
-        top = _exit_horizon(pos, exit_, mask_u, V, exit_r, T0, horizon)
+        top = _exit_horizon(pos, exit_, mask_u, V, exit_r, T0, outcome, horizon)
     else:
         top = F32(T0)
         horizon[:] = top
     T_all = np.float64(top)
     out = np.empty((E, N, B), np.float32)
     sn, cs = np.sin(s_ang), np.cos(s_ang)
-    vxs, vys = np.empty(N), np.empty(N)
+    vxs, vys, ax, ay = np.empty(N), np.empty(N), np.empty(N), np.empty(N)
+    d2s = np.empty(N)
+    near = np.empty(N, np.int64)
+    cand = np.empty(N, np.int64)
     bad = np.empty(K, np.bool_)
+    bd, bfar = np.empty(K), np.empty(K, np.bool_)
+    vr2s = np.empty((N, K), np.float32)
     unsafe = np.empty(B, np.bool_)
     thr2 = F32(R * R)
     one = F32(1.0)
@@ -508,47 +609,84 @@ def action_mask(
     aidx = np.empty(N, np.int64)
     for e in range(E):
         na = _active_list(active, e, aidx)
-        for m in range(na):
+        for m in range(na):  # contiguous, in the order of the active list
             j = aidx[m]
-            vxs[j] = V * math.sin(hdg[e, j])
-            vys[j] = V * math.cos(hdg[e, j])
+            ax[m] = pos[e, j, 0]
+            ay[m] = pos[e, j, 1]
+            vxs[m] = V * math.sin(hdg[e, j])
+            vys[m] = V * math.cos(hdg[e, j])
+            # |v_j - V u_k|^2 of every heading, a term of j alone
+            P0, P1, P2 = F32(vxs[m] * vxs[m] + vys[m] * vys[m] + VV), F32(vxs[m]), F32(vys[m])
+            for k in range(K):
+                vr2s[m, k] = fma(P2, lin[5, k], fma(P1, lin[4, k], P0 * lin[3, k]))
         for i in range(N):
             for b in range(B):
                 unsafe[b] = False
             x, y = pos[e, i, 0], pos[e, i, 1]
             level, cap, T, scale = 0, F32(np.inf), T_all, 1.0
+            edge = min(min(x, w - x), min(y, h - y))
+            if boundary and edge < boundary_nm and outcome[e, i] == 0:
+                # the rays to the box, once per aircraft: the fallback levels below only
+                # shorten the look-ahead (``scale * boundary_nm``, at most ``boundary_nm``)
+                ex, ey = exit_[e, i, 0], exit_[e, i, 1]
+                for k in range(K):  # ray_box, branch-free (vectorised): selects, not branches
+                    ux, uy = mask_u[k, 0], mask_u[k, 1]
+                    tx = (w - x if ux > 0.0 else -x) / ux
+                    tx = tx if abs(ux) > 1e-12 else np.inf
+                    ty = (h - y if uy > 0.0 else -y) / uy
+                    ty = ty if abs(uy) > 1e-12 else np.inf
+                    d = max(min(tx, ty), 0.0)
+                    fx = x + d * ux - ex
+                    fy = y + d * uy - ey
+                    bd[k] = d
+                    bfar[k] = fx * fx + fy * fy > far2
             while outcome[e, i] == 0:  # alive: flying or waiting for its entry step
                 for k in range(K):
                     bad[k] = False
                 # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
                 lim = (pr + R + V * T) ** 2
                 skip2 = R * R + 1.0 + 1e-5 * lim
-                for m in range(na):
-                    j = aidx[m]
-                    if j == i:
-                        continue
-                    Dx = pos[e, j, 0] - x
-                    Dy = pos[e, j, 1] - y
-                    d2 = Dx * Dx + Dy * Dy
-                    if not d2 < lim:
-                        continue
-                    vx, vy = vxs[j], vys[j]
-                    # a skip that cannot change the result: the distance at step t is at least
-                    # g(t) = |D + t v_j| - t V, non-increasing in t (both fly at V), so g(T) bounds it on
-                    # [1, T] for every heading; skip when g(T)^2 clears R^2 by more than the float32
-                    # test's rounding (a few 1e-7 of its terms, each below ``lim``)
-                    gx, gy = Dx + T * vx, Dy + T * vy
+                # the pairs in reach at the first level (``lim`` only shrinks with T): each
+                # one's squared distance branch-free (vectorised), then compacted in increasing
+                # j, so that no level tests every pair (a test per pair mispredicts often)
+                if level == 0:
+                    for m in range(na):
+                        Dx = ax[m] - x
+                        Dy = ay[m] - y
+                        d2s[m] = Dx * Dx + Dy * Dy
+                    nr = 0
+                    for m in range(na):
+                        near[nr] = m
+                        nr += (d2s[m] < lim) & (aidx[m] != i)
+                # of those, the ones that need the heading loop: a pair is skipped when out of
+                # reach or when the skip below cannot change the result: the distance at step
+                # t is at least g(t) = |D + t v_j| - t V, non-increasing in t (both fly at V),
+                # so g(T) bounds it on [1, T] for every heading; skip when g(T)^2 clears R^2 by
+                # more than the float32 test's rounding (a few 1e-7 of its terms, each below
+                # ``lim``)
+                nc = 0
+                for r in range(nr):
+                    m = near[r]
+                    Dx = ax[m] - x
+                    Dy = ay[m] - y
+                    gx, gy = Dx + T * vxs[m], Dy + T * vys[m]
                     g = math.sqrt(gx * gx + gy * gy) - T * V
-                    if g > 0.0 and g * g >= skip2:
-                        continue
+                    cand[nc] = m
+                    nc += (d2s[m] < lim) & ((g <= 0.0) | (g * g < skip2))
+                for c in range(nc):
+                    m = cand[c]
+                    Dx = ax[m] - x
+                    Dy = ay[m] - y
+                    d2 = d2s[m]
+                    vx, vy = vxs[m], vys[m]
                     F0, F1, F2 = F32(Dx * vx + Dy * vy), F32(Dx), F32(Dy)
-                    G0, G1, G2 = F32(vx * vx + vy * vy + VV), F32(vx), F32(vy)
                     dd = F32(d2)
                     # branch-free over the headings, so that LLVM vectorises the loop
                     for k in range(K):
                         dv = fma(F2, lin[2, k], fma(F1, lin[1, k], F0 * lin[0, k]))
-                        vr2 = fma(G2, lin[5, k], fma(G1, lin[4, k], G0 * lin[3, k]))
-                        bad[k] |= _closest_below(dd, dv, vr2, thr2, min(horizon[e, i, k], cap))
+                        bad[k] |= _closest_below(
+                            dd, dv, vr2s[m, k], thr2, min(horizon[e, i, k], cap)
+                        )
                 # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
                 for s in range(centre.shape[1]):
                     vsx, vsy = s_v[e, s, 0], s_v[e, s, 1]
@@ -585,21 +723,9 @@ def action_mask(
                         bad[k] |= _closest_below(dd, qw, ww, one, min(horizon[e, i, k], cap))
                 if boundary:
                     look = scale * boundary_nm
-                    edge = min(min(x, w - x), min(y, h - y))
                     if edge < look:
-                        ex, ey = exit_[e, i, 0], exit_[e, i, 1]
-                        for k in range(
-                            K
-                        ):  # ray_box, branch-free (vectorised): selects, not branches
-                            ux, uy = mask_u[k, 0], mask_u[k, 1]
-                            tx = (w - x if ux > 0.0 else -x) / ux
-                            tx = tx if abs(ux) > 1e-12 else np.inf
-                            ty = (h - y if uy > 0.0 else -y) / uy
-                            ty = ty if abs(uy) > 1e-12 else np.inf
-                            d = max(min(tx, ty), 0.0)
-                            fx = x + d * ux - ex
-                            fy = y + d * uy - ey
-                            bad[k] |= (d < look) & (fx * fx + fy * fy > far2)
+                        for k in range(K):
+                            bad[k] |= (bd[k] < look) & bfar[k]
                 for b in range(B):
                     u = False
                     for m in range(M):
@@ -670,10 +796,12 @@ def observe(
     sn, cs = np.sin(s_ang), np.cos(s_ang)
     prb = np.empty((1, N, B))
     hx, hy = np.empty(N), np.empty(N)
-    aidx = np.empty(N, np.int64)
-    sel = np.empty(max(ka, ks, 1), np.int64)
-    val = np.empty(max(ka, ks, 1))
+    sel = np.empty(max(ks, 1), np.int64)
+    val = np.empty(max(ks, 1))
     table = np.empty((S, 6))
+    # the nearest other active aircraft of each, found by the probes' pass over the pairs
+    nsel, nval = np.empty((N, max(ka, 1)), np.int64), np.empty((N, max(ka, 1)))
+    ncnt = np.empty(N, np.int64)
     for e in range(E):
         tt = t[e] / ep
         for s in range(S):  # the per-storm features, shared by every aircraft
@@ -683,7 +811,6 @@ def observe(
             table[s, 3] = s_b[e, s] / pr
             table[s, 4] = math.sin(2 * s_ang[e, s])
             table[s, 5] = math.cos(2 * s_ang[e, s])
-        na = _active_list(active, e, aidx)
         for i in range(N):
             hx[i] = math.sin(hdg[e, i])
             hy[i] = math.cos(hdg[e, i])
@@ -706,6 +833,10 @@ def observe(
             h,
             prb,
             0,
+            ka,
+            nsel,
+            nval,
+            ncnt,
         )
         # obs and state are indexed, never sliced: a view per aircraft costs atomic
         # reference-count updates
@@ -734,7 +865,19 @@ def observe(
                 obs[e, i, o_pr + b] = prb[0, i, b] / pr
             # nearest storms by distance to the ellipse, first index among ties (numpy's
             # argsort of these short rows is stable)
-            n = _smallest(storm_dist, e, i, ks, sel, val)
+            n = 0
+            for s in range(S if ks > 0 else 0):  # _smallest, written out (see _probe_env)
+                v = storm_dist[e, i, s]
+                if n == ks and not v < val[ks - 1]:
+                    continue
+                p = n if n < ks else ks - 1
+                while p > 0 and v < val[p - 1]:
+                    val[p] = val[p - 1]
+                    sel[p] = sel[p - 1]
+                    p -= 1
+                val[p] = v
+                sel[p] = s
+                n = min(n + 1, ks)
             for k in range(n):
                 s = sel[k]
                 f = o_st + 10 * k
@@ -745,26 +888,16 @@ def observe(
                 obs[e, i, f + 8] = min(max((storm_dist[e, i, s] - buf) / pr, -1.0), 3.0)
                 obs[e, i, f + 9] = 1.0
             # nearest other active aircraft (squared distance, first index among ties)
-            for k in range(ka):
-                val[k] = np.inf
-            n = 0
-            for m in range(na):  # in increasing j: ties keep the first index
-                j = aidx[m]
-                if j == i:
-                    continue
-                dx, dy = pos[e, j, 0] - x, pos[e, j, 1] - y
-                d2 = dx * dx + dy * dy
-                if n < ka or d2 < val[ka - 1]:  # most are farther than the k-th: no call
-                    n = _insert(d2, j, ka, n, sel, val)
+            n = ncnt[i]
             for k in range(ka):
                 f = o_ac + 6 * k
                 if k < n:
-                    j = sel[k]
+                    j = nsel[i, k]
                     obs[e, i, f + 0] = min(max((pos[e, j, 0] - x) / sc, -3.0), 3.0)
                     obs[e, i, f + 1] = min(max((pos[e, j, 1] - y) / sc, -3.0), 3.0)
                     obs[e, i, f + 2] = hx[j] - hx[i]
                     obs[e, i, f + 3] = hy[j] - hy[i]
-                    obs[e, i, f + 4] = min(max(math.sqrt(val[k]) / pr, 0.0), 3.0)
+                    obs[e, i, f + 4] = min(max(math.sqrt(nval[i, k]) / pr, 0.0), 3.0)
                     obs[e, i, f + 5] = 1.0
                 else:
                     obs[e, i, f + 4] = 3.0  # absent: numpy's clip of an infinite distance
@@ -787,29 +920,3 @@ def observe(
             for m in range(6):
                 state[e, f + 2 + m] = table[s, m]
         state[e, state.shape[1] - 1] = tt
-
-
-@_njit
-def _insert(v, j, k, n, sel, val):
-    """Insert value ``v`` of index ``j`` into the sorted ``k`` smallest ``val[:n]`` (ties
-    keep the earlier index); returns the new count."""
-    if k == 0 or (n == k and not v < val[n - 1]):
-        return n
-    p = n if n < k else k - 1
-    while p > 0 and v < val[p - 1]:
-        val[p] = val[p - 1]
-        sel[p] = sel[p - 1]
-        p -= 1
-    val[p] = v
-    sel[p] = j
-    return min(n + 1, k)
-
-
-@_njit
-def _smallest(d, e, i, k, sel, val):
-    """The ``k`` smallest entries of ``d[e, i]`` into ``sel``/``val`` in increasing order,
-    first index among ties; returns how many."""
-    n = 0
-    for j in range(d.shape[2]):
-        n = _insert(d[e, i, j], j, k, n, sel, val)
-    return n
