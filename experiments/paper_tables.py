@@ -10,7 +10,7 @@ built for each setting; ``straight+maf`` is straight-to-exit behind the MAF-Net 
     torchrl-maf report docs/results/paper --out docs/results/paper.md \\
         --title "The paper's tables, regenerated (paper family)" --intro-file docs/results/paper_intro.md
 
-``--only table2,table3,table4,ablation`` runs a part; ``--fmt-runs`` caps FMT*'s runs (it
+``--only table2,table3,table4,ablation,library`` runs a part; ``--fmt-runs`` caps FMT*'s runs (it
 plans every aircraft against the others: the slowest method by far).
 """
 
@@ -29,7 +29,10 @@ from torchrl_maf.evaluation.cli import result_filename
 from torchrl_maf.evaluation.methods import resolve_method
 from torchrl_maf.policies import POLICY_DIR, list_pretrained, load_policy
 
-PARTS = ("table2", "table3", "table4", "ablation")
+PARTS = ("table2", "table3", "table4", "ablation", "library")
+#: the shipped TorchRL baselines (docs/results/baselines_paper.md): trained on paper-n8 at
+#: IDDPG-MAF's frames, shared actors that fly every aircraft count
+LIBRARY = ("mappo", "mappo_maf", "ippo", "ippo_maf", "maddpg", "maddpg_maf")
 SIGMAS = tuple(round(0.1 * k, 1) for k in range(11))
 
 
@@ -95,6 +98,11 @@ def main() -> None:
             # DDPG's independent actors fly only their training count: one policy per N
             _run("policy:ddpg", preset, out, policy="ddpg" if n == 8 else f"ddpg_n{n}", **kw)
             _run("fmt", preset, out, runs=args.fmt_runs or args.runs, seed=args.seed)
+    if "library" in parts:
+        print("Table 2, the library baselines (paper-n4/6/8)")
+        for n in (4, 6, 8):
+            for name in LIBRARY:
+                _run(f"policy:{name}", f"paper-n{n}", out, **kw)
     if "table3" in parts:
         print("Table 3 (scale-200..600)")
         for side in (200, 300, 400, 500, 600):

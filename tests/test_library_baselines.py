@@ -1,7 +1,8 @@
 """The library-baseline recipes (``train-maddpg``, ``train-mappo``) share the main recipe's
 plumbing: a run folder with ``progress.csv`` (``plot-curves`` draws it), ``eval.json`` and a
 ``policy.pt`` that ``torchrl-maf evaluate --methods policy:PATH`` scores again, and
-``policy:maddpg`` (the newest run of ``runs/maddpg/``) too."""
+``policy:iddpg_torchrl`` (the newest run of ``runs/iddpg_torchrl/``) too; the shipped names
+(``policy:mappo``, ``policy:maddpg_maf``, ...) are the trained baselines."""
 
 from __future__ import annotations
 
@@ -78,12 +79,13 @@ def test_trained_baseline_is_logged_exported_and_evaluated_again(
 
 @pytest.fixture(scope="module")
 def maddpg_run(tmp_path_factory):
-    """One train-maddpg run in its default folder, trained from a fresh working directory."""
+    """One train-maddpg run (local critics: a name no shipped policy has) in its default
+    folder, trained from a fresh working directory."""
     cwd = tmp_path_factory.mktemp("cwd")
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(cwd)
-        assert cli(["train-maddpg", *TINY, *MADDPG]) == 0
-    (run_dir,) = (cwd / "runs" / "maddpg").iterdir()
+        assert cli(["train-maddpg", *TINY, *MADDPG, "critic=local"]) == 0
+    (run_dir,) = (cwd / "runs" / "iddpg_torchrl").iterdir()
     assert re.fullmatch(r"\d{8}-\d{6}(-\d+)?", run_dir.name), run_dir
     return cwd, run_dir
 
@@ -99,43 +101,52 @@ def test_policy_name_and_run_folder_evaluate_the_run(maddpg_run, monkeypatch, tm
     cwd, run_dir = maddpg_run
     monkeypatch.chdir(cwd)
     res = EvaluationResult.load(run_dir / "eval.json")
-    assert policy_file("maddpg") == run_dir.relative_to(cwd) / "policy.pt"
+    assert policy_file("iddpg_torchrl") == run_dir.relative_to(cwd) / "policy.pt"
 
-    # policy:maddpg: the run's counts, under the name its eval.json has
-    again = _evaluate("policy:maddpg", tmp_path / "name")
-    assert again["method"] == res.method == "policy:maddpg"
+    # policy:iddpg_torchrl: the run's counts, under the name its eval.json has
+    again = _evaluate("policy:iddpg_torchrl", tmp_path / "name")
+    assert again["method"] == res.method == "policy:iddpg_torchrl"
     assert again["counts"] == res.counts and sum(res.counts.values()) == 12
 
     # policy:<run folder>: the same, labelled with the algorithm and the run's stamp
-    folder = f"policy:runs/maddpg/{run_dir.name}"
+    folder = f"policy:runs/iddpg_torchrl/{run_dir.name}"
     again = _evaluate(folder, tmp_path / "folder")
     assert again["method"] == folder and again["counts"] == res.counts
-    assert method_key(folder) == method_key(f"{folder}/policy.pt") == "maddpg"
-    assert method_label(folder) == f"MADDPG (TorchRL), run {run_dir.name}"
+    assert method_key(folder) == method_key(f"{folder}/policy.pt") == "iddpg_torchrl"
+    assert method_label(folder) == f"DDPG, local critics (TorchRL), run {run_dir.name}"
+
+    # a shipped baseline's name is the trained baseline, not this run
+    for name in ("maddpg", "maddpg_maf", "mappo", "mappo_maf", "ippo", "ippo_maf"):
+        assert policy_file(name) == POLICY_DIR / f"{name}.pt"
+        info = load_policy(POLICY_DIR / f"{name}.pt").info
+        assert info["frames"] == 480_000 and info["iterations"] == info["schedule_iterations"]
+        assert (info["method"].endswith("+maf")) == name.endswith("_maf")
 
 
 def test_the_newest_run_is_taken_and_a_shipped_name_wins(maddpg_run, monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     policy = maddpg_run[1] / "policy.pt"
     for alg, stamp in [
-        ("maddpg", "20260101-120000"),
-        ("maddpg", "20260101-120000-2"),
-        ("maddpg", "20260101-120000-10"),  # the 10th run of that second: newer than -2
-        ("maddpg", "20250101-000000"),
+        ("iddpg_torchrl", "20260101-120000"),
+        ("iddpg_torchrl", "20260101-120000-2"),
+        ("iddpg_torchrl", "20260101-120000-10"),  # the 10th run of that second: newer than -2
+        ("iddpg_torchrl", "20250101-000000"),
         ("iddpg", "20260101-120000"),
     ]:
         (tmp_path / "runs" / alg / stamp).mkdir(parents=True)
         shutil.copy(policy, tmp_path / "runs" / alg / stamp / "policy.pt")
-    (tmp_path / "runs" / "maddpg" / "20270101-000000").mkdir()  # not finished: no policy.pt
-    (tmp_path / "runs" / "maddpg" / "zz-latest").mkdir()  # not a run folder's name
-    shutil.copy(policy, tmp_path / "runs" / "maddpg" / "zz-latest" / "policy.pt")
-    assert policy_file("maddpg").as_posix() == "runs/maddpg/20260101-120000-10/policy.pt"
+    runs = tmp_path / "runs" / "iddpg_torchrl"
+    (runs / "20270101-000000").mkdir()  # not finished: no policy.pt
+    (runs / "zz-latest").mkdir()  # not a run folder's name
+    shutil.copy(policy, runs / "zz-latest" / "policy.pt")
+    newest = "runs/iddpg_torchrl/20260101-120000-10/policy.pt"
+    assert policy_file("iddpg_torchrl").as_posix() == newest
 
     # a shipped name loads the shipped file; the run of that name is picked by its folder
     assert resolve_method("policy:iddpg").policy_path == POLICY_DIR / "iddpg.pt"
     run = resolve_method("policy:runs/iddpg/20260101-120000")
     assert run.policy_path.as_posix() == "runs/iddpg/20260101-120000/policy.pt"
-    assert load_policy(run.policy_path).info["algorithm"] == "maddpg"
+    assert load_policy(run.policy_path).info["algorithm"] == "iddpg_torchrl"
 
 
 def test_an_unknown_policy_is_one_line_naming_what_was_searched(tmp_path, monkeypatch, capsys):

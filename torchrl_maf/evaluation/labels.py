@@ -43,6 +43,10 @@ _LABELS = {
     "ippo": "IPPO (TorchRL)",
     "mappo_lag": "MAPPO-Lagrangian (TorchRL PPO + cost critic)",
     "ippo_lag": "IPPO-Lagrangian (TorchRL PPO + cost critic)",
+    # the shipped library baselines trained behind MAF-Net (policy:mappo_maf, ...)
+    "maddpg_maf": "MADDPG (TorchRL) + MAF-Net",
+    "mappo_maf": "MAPPO (TorchRL) + MAF-Net",
+    "ippo_maf": "IPPO (TorchRL) + MAF-Net",
 }
 #: filter names as report labels show them after a method's (``NAME+FILTER``)
 FILTER_LABELS = {
@@ -61,10 +65,13 @@ _ORDER = [
     "safe_bin",
     "safe_bin+maf",
     "maddpg",
+    "maddpg_maf",
     "iddpg_torchrl",
     "mappo",
+    "mappo_maf",
     "mappo_lag",
     "ippo",
+    "ippo_maf",
     "ippo_lag",
     "ddpg",
     "iddpg",

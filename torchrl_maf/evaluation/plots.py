@@ -52,10 +52,19 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
 
     plt = _plt()
     ns = sorted({r.n_aircraft for r in results})
-    fig, axes = plt.subplots(
-        1, len(ns), figsize=(4.2 * len(ns) + 0.6, 4.0), sharey=True, squeeze=False
-    )
-    for ax, n in zip(axes[0], ns, strict=True):
+    widest = max(sum(r.n_aircraft == n for r in results) for n in ns)
+    if widest > 8:  # many methods: one wide panel per N, stacked, so the labels stay apart
+        fig, grid = plt.subplots(
+            len(ns), 1, figsize=(0.62 * widest + 1.6, 3.4 * len(ns) + 0.8), sharey=True,
+            squeeze=False,
+        )  # fmt: skip
+        axes = [grid[i][0] for i in range(len(ns))]
+    else:
+        fig, grid = plt.subplots(
+            1, len(ns), figsize=(4.2 * len(ns) + 0.6, 4.0), sharey=True, squeeze=False
+        )
+        axes = list(grid[0])
+    for ax, n in zip(axes, ns, strict=True):
         rows = sorted([r for r in results if r.n_aircraft == n], key=lambda r: _order(r.method))
         x = np.arange(len(rows))
         width = 0.26
@@ -72,7 +81,7 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
                 error_kw={"elinewidth": 0.8},
             )
             for xi, v, up in zip(x + (k - 1) * width, vals[:, 0], vals[:, 2], strict=True):
-                ax.text(xi, v + up + 1.0, bar_value(v), ha="center", va="bottom", fontsize=7)
+                ax.text(xi, v + up + 1.0, bar_value(v), ha="center", va="bottom", fontsize=6.5)
         many = len(rows) > 4
         ax.set_xticks(
             x,
@@ -85,9 +94,10 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
         ax.set_ylim(0, 112)
         ax.grid(axis="y", alpha=0.3)
         ax.set_axisbelow(True)
-    axes[0][0].set_ylabel("% of aircraft-runs (95 % Wilson CI)")
+    for ax in axes if widest > 8 else axes[:1]:
+        ax.set_ylabel("% of aircraft-runs (95 % Wilson CI)")
     # one legend for all panels, in a row under the title: it never covers a bar
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(
         handles,
         labels,
@@ -95,11 +105,11 @@ def plot_bars_by_n(results: list[EvaluationResult], path: Path) -> Path:
         ncol=3,
         fontsize=8,
         frameon=False,
-        bbox_to_anchor=(0.5, 0.93),
+        bbox_to_anchor=(0.5, 0.965 if widest > 8 else 0.93),
     )
     runs = sorted({r.n_runs for r in results})
     fig.suptitle(f"Outcome per aircraft, {'/'.join(map(str, runs))} runs per setting")
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.tight_layout(rect=(0, 0, 1, 0.95 if widest > 8 else 0.9))
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return path
