@@ -31,6 +31,10 @@ COST_MEASURES = ("batch", "deterministic")
 def check_train_config(cfg: Mapping[str, Any]) -> None:
     """Raise a one-line ``ValueError`` naming the first invalid value of a training config.
 
+    The groups are checked in this order (so the first error is the same whichever
+    group a user looks at first): schedule, algorithm and cost, filter and network, the
+    run's own keys, collector, eval, checkpoint and run folder, logger, env.
+
     Args:
         cfg: the composed config of ``recipes/conf/train.yaml`` (a DictConfig or a plain dict).
 
@@ -42,6 +46,23 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
     """
     cfg = _plain(cfg)
     s = cfg.get("schedule", {})
+    _check_schedule(s)
+    _check_algorithm(cfg)
+    _check_filter_and_network(cfg)
+    for key in ("train_escape", "progress_bar", "figures"):
+        _bool(cfg, "", key)
+    _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
+    _int(cfg, "", "seed", lo=0)
+    _int(cfg, "", "torch_threads", lo=1)
+    device = resolve_device(cfg.get("device", "cpu"))
+    _check_collector(cfg, n_envs=s["n_envs"], device=device)
+    _check_eval(cfg["eval"])
+    _check_checkpoint_and_run(cfg)
+    _check_logger(cfg["logger"])
+    _check_env(cfg)
+
+
+def _check_schedule(s: Mapping[str, Any]) -> None:
     for key in ("n_envs", "iterations", "updates_per_batch", "batch_size", "buffer_size"):
         _int(s, "schedule", key, lo=1)
     for key in ("lr_actor", "lr_critic", "tau"):
@@ -57,12 +78,17 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             f"schedule.buffer_size={s['buffer_size']!r}"
         )
 
+
+def _check_algorithm(cfg: Mapping[str, Any]) -> None:
     algorithm_config(cfg["algorithm"])  # the algorithm family's own checks
     _num(cfg, "", "cost_limit", lo=0, hi=1, hi_open=True, what="0 <= value < 1 (a LOS rate)")
     if cfg.get("cost_measure", "batch") not in COST_MEASURES:
         raise ValueError(
             f"cost_measure={cfg.get('cost_measure')!r} is invalid; allowed: {list(COST_MEASURES)}"
         )
+
+
+def _check_filter_and_network(cfg: Mapping[str, Any]) -> None:
     filt = dict(cfg.get("filter") or {})
     known = filter_options(filt.get("name"))  # a ValueError names the registered filters
     unknown = sorted(set(filt) - {"name"} - set(known))
@@ -70,7 +96,6 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         raise ValueError(
             f"filter {filt['name']!r} has no option(s) {unknown}; its options: {sorted(known)}"
         )
-
     net = cfg.get("network", {})
     _int(net, "network", "num_cells", lo=1)
     _int(net, "network", "depth", lo=0)
@@ -78,17 +103,13 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         raise ValueError(
             f"network.exit_prior={net.get('exit_prior')!r} is invalid: expected true or false"
         )
-    for key in ("train_escape", "progress_bar", "figures"):
-        _bool(cfg, "", key)
-    _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
-    _int(cfg, "", "seed", lo=0)
-    _int(cfg, "", "torch_threads", lo=1)
-    device = resolve_device(cfg.get("device", "cpu"))
 
+
+def _check_collector(cfg: Mapping[str, Any], *, n_envs: int, device) -> None:
     col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True, "timeout": 300.0}
     col |= dict(cfg.get("collector") or {})
     check_collector(
-        workers=col["workers"], backend=col["backend"], n_envs=s["n_envs"], sync=col["sync"],
+        workers=col["workers"], backend=col["backend"], n_envs=n_envs, sync=col["sync"],
         timeout=col["timeout"],
     )  # fmt: skip
     if device.type != "cpu" and (col["workers"] > 1 or col["backend"] != "local"):
@@ -103,7 +124,8 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             "ray.init keyword arguments"
         )
 
-    ev = cfg["eval"]
+
+def _check_eval(ev: Mapping[str, Any]) -> None:
     _int(ev, "eval", "every", lo=0)
     _int(ev, "eval", "runs", lo=1)
     _int(ev, "eval", "final_runs", lo=1)
@@ -114,6 +136,9 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             f"eval.target_reach={ev['target_reach']!r} needs periodic evaluations: "
             "eval.every=0 has none (set eval.every >= 1)"
         )
+
+
+def _check_checkpoint_and_run(cfg: Mapping[str, Any]) -> None:
     ck = cfg["checkpoint"]
     _int(ck, "checkpoint", "every", lo=0)
     _bool(ck, "checkpoint", "save_buffer")
@@ -126,7 +151,8 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         if v is not None and not (isinstance(v, str) and v):
             raise ValueError(f"{key}={v!r} is invalid: expected a path or null")
 
-    lg = cfg["logger"]
+
+def _check_logger(lg: Mapping[str, Any]) -> None:
     check_logger_backend(lg["backend"])  # unknown, or its module not installed
     if lg.get("wandb_mode") not in ("offline", "online", "disabled"):
         raise ValueError(
@@ -134,6 +160,8 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
             "['offline', 'online', 'disabled']"
         )
 
+
+def _check_env(cfg: Mapping[str, Any]) -> None:
     env = cfg["env"]
     if env.get("n_aircraft") is not None:
         _int(env, "env", "n_aircraft", lo=1)
