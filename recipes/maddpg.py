@@ -47,7 +47,6 @@ from torchrl_maf_recipes.mappo import (
     RESUME_OVERRIDABLE,
     build_filter,
     check_filter,
-    check_leave_penalty,
     check_resume_keys,
     with_filter,
 )
@@ -120,7 +119,7 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
-    check_leave_penalty(cfg)
+    LeavePenalty(penalty=cfg.get("leave_penalty"))  # its own check of the value
     check_filter(cfg)  # filter.name, its options, train_escape
     check_resume_keys(cfg)  # checkpoint.every, stop_after, resume, run_dir
     env_config(cfg)  # unknown or bad AirspaceConfig fields

@@ -238,18 +238,11 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(
                 f"{key}={OmegaConf.select(cfg, key)!r} is invalid: expected true or false"
             )
-    check_leave_penalty(cfg)
+    LeavePenalty(penalty=cfg.get("leave_penalty"))  # its own check of the value
     check_filter(cfg)
     make_multiplier(cfg)  # cost_limit and the lagrange block
     check_resume_keys(cfg)
     env_config(cfg)  # unknown or bad AirspaceConfig fields
-
-
-def check_leave_penalty(cfg: DictConfig) -> None:
-    """``leave_penalty``: a number >= 0 (the MADDPG recipe shares it)."""
-    v = cfg.get("leave_penalty")
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not v >= 0:
-        raise ValueError(f"leave_penalty={v!r} is invalid: expected a number >= 0")
 
 
 def make_multiplier(cfg: DictConfig):

@@ -7,6 +7,9 @@ the loss reads it through ``loss.set_keys(reward=LEARNING_REWARD)``.
 
 from __future__ import annotations
 
+import math
+import numbers
+
 from storm_airspace import Outcome
 from tensordict import TensorDictBase
 
@@ -39,7 +42,8 @@ class LeavePenalty:
     """
 
     def __init__(self, *, penalty: float, out_key=LEARNING_REWARD) -> None:
-        if not penalty >= 0:
+        ok = isinstance(penalty, numbers.Real) and not isinstance(penalty, bool)
+        if not (ok and math.isfinite(penalty) and penalty >= 0):  # the recipes' check too
             raise ValueError(f"leave_penalty={penalty!r} is invalid: expected a number >= 0")
         self.penalty = float(penalty)
         self.out_key = out_key
