@@ -18,6 +18,7 @@ import os
 
 import numpy as np
 
+from ._threads import resolve_threads, run_chunked
 from .config import AirspaceConfig
 from .geometry import (
     ellipse_distance,
@@ -58,6 +59,10 @@ TIMEOUT = Outcome.TIMEOUT
 KERNELS = ("numpy", "numba")
 #: environment variable choosing the implementation where ``kernels`` is not given
 KERNELS_ENV = "STORM_AIRSPACE_KERNELS"
+#: the arguments of the step and observe kernels with one row per scenario (the others:
+#: the step's parameters; the probe directions, box coefficients and parameters)
+_STEP_PER_ENV = tuple(i for i in range(25) if i != 2)
+_OBSERVE_PER_ENV = (*range(12), 17, 18)
 #: the compiled kernels module once imported (module-level, not per simulator: a simulator
 #: stays picklable and deep-copyable)
 _nb = None
@@ -151,6 +156,9 @@ class AirspaceSim:
         kernels: ``"numba"`` (compiled kernels), ``"numpy"`` (the reference code) or
             ``"auto"``; None: the ``STORM_AIRSPACE_KERNELS`` environment variable, else auto
             (see :func:`resolve_kernels`). Both give the same results.
+        threads: threads the compiled kernels run on, each on a contiguous chunk of the
+            scenarios (the same results as one); None: the ``STORM_AIRSPACE_THREADS``
+            environment variable, else 1. The numpy path ignores it.
 
     Example:
         >>> sim = AirspaceSim(AirspaceConfig(n_aircraft=4), num_envs=2, seed=0)
@@ -168,6 +176,7 @@ class AirspaceSim:
         scenario: Scenario | None = None,
         seed: int | None = None,
         kernels: str | None = None,
+        threads: int | None = None,
     ) -> None:
         config = config or AirspaceConfig()
         if scenario is not None:
@@ -244,11 +253,13 @@ class AirspaceSim:
         self._box_coef = coef
         self.kernels = resolve_kernels(kernels)
         self._fast = self.kernels == "numba"
+        self.threads = resolve_threads(threads)
         if self._fast:
             self._init_kernels()
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self.__dict__.setdefault("threads", 1)  # pickled before the option existed
         if self.__dict__.get("_fast"):
             resolve_kernels("numba")  # unpickled in a fresh process: import the kernels there
 
@@ -509,12 +520,13 @@ class AirspaceSim:
         first, ended = np.empty_like(self.first_violation), np.empty((E, N), bool)
         storm_dist = np.empty((E, N, self.S))
         reward, cost = np.empty((E, N)), np.empty((E, N))
-        _nb.step(
+        args = (
             a, noise, self._nb_step, self.hdg, hdg, self.pos, self.flown_nm,
             self.heading_changes, self.t, self.entry_step, self.active, self.outcome, outcome,
             self.first_violation, first, ended, self.exit, self.s_c0, self.s_v, self.s_a,
             self.s_b, self.s_ang, storm_dist, reward, cost,
         )  # fmt: skip
+        run_chunked(_nb.step, args, _STEP_PER_ENV, E, self.threads)
         self.hdg, self.outcome, self.first_violation = hdg, outcome, first
         self.ended_now = ended
         if self.S:
@@ -857,11 +869,12 @@ class AirspaceSim:
         cfg = self.cfg
         if self._fast:
             w, h = cfg.size_nm
-            return _nb.probes(
+            args = (
                 self.pos, self.active, self.storm_center, self.s_a, self.s_b, self.s_ang,
                 self._probe_u, self._probe_quad, self._nb_box, cfg.probe_range_nm,
                 cfg.separation_nm, cfg.storm_buffer_nm, w, h,
             )  # fmt: skip
+            return run_chunked(_nb.probes, args, range(6), self.E, self.threads, stack=True)
         E, N, B = self.E, self.N, self.B
         rng_ = cfg.probe_range_nm
         (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
@@ -1072,22 +1085,24 @@ class AirspaceSim:
 
     def _mask_kernel(self, centre: np.ndarray) -> np.ndarray:
         """:meth:`action_mask` by the compiled kernel, with the storm centres ``centre``."""
-        return _nb.action_mask(
+        args = (
             self.pos, self.hdg, self.exit, self.active, self.outcome, centre, self.s_v,
             self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin, self._mask_poly,
             self._probe_deg, self._nb_mask_f, self._nb_mask_i,
         )  # fmt: skip
+        return run_chunked(_nb.action_mask, args, range(10), self.E, self.threads, stack=True)
 
     def _observe_kernel(self) -> dict[str, np.ndarray]:
         """:meth:`observe` by the compiled kernels."""
         obs = np.zeros((self.E, self.N, self.obs_dim), np.float32)
         state = np.zeros((self.E, self.state_dim), np.float32)
         centre = self.storm_center
-        _nb.observe(
+        args = (
             self.pos, self.hdg, self.exit, self.active, self.outcome, self.t, centre,
             self.s_v, self.s_a, self.s_b, self.s_ang, self.storm_dist, self._probe_u,
             self._probe_quad, self._nb_box, self._nb_obs_f, self._nb_obs_i, obs, state,
         )  # fmt: skip
+        run_chunked(_nb.observe, args, _OBSERVE_PER_ENV, self.E, self.threads)
         return {
             "observation": obs,
             "action_mask": self._mask_kernel(centre),

@@ -91,6 +91,9 @@ class StormAirspaceEnv(EnvBase):
         preset: a named scenario family (``storm_airspace.PRESETS``) used as the base config.
         device: torch device of the produced tensors (the simulator runs on the CPU).
         seed: seed of scenario generation and position noise.
+        sim_threads: threads of the simulator's compiled kernels, each on a chunk of the
+            scenarios, with the same results (None: ``STORM_AIRSPACE_THREADS``, else 1; see
+            docs/environment.md). Worth it at large ``num_envs * n_aircraft`` on free cores.
         **config_overrides: AirspaceConfig fields, e.g. ``n_aircraft=4``.
 
     Example:
@@ -109,6 +112,7 @@ class StormAirspaceEnv(EnvBase):
         preset: str | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
+        sim_threads: int | None = None,
         **config_overrides: Any,
     ) -> None:
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
@@ -120,7 +124,9 @@ class StormAirspaceEnv(EnvBase):
             )
         scenario = as_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
-        self.sim = AirspaceSim(cfg, num_envs=num_envs, scenario=scenario, seed=seed)
+        self.sim = AirspaceSim(
+            cfg, num_envs=num_envs, scenario=scenario, seed=seed, threads=sim_threads
+        )
         self.config = self.sim.cfg
         self.n_agents = self.sim.N
         self.num_envs = num_envs
