@@ -11,11 +11,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+# the bounds and the checks of the fields live in ._config_rules; the bounds are imported
+# from here too, as before the split
+from ._config_rules import (
+    MAX_DT_S,  # noqa: F401
+    MAX_EPISODE_STEPS,
+    MAX_REWARD_WEIGHT,  # noqa: F401
+    MAX_SIGMA,  # noqa: F401
+    MAX_SIZE_NM,
+    MAX_SPEED_KT,
+    STORM_TESTS,
+    _err,
+    validate,
+)
 from .outcomes import OUTCOMES
 
 __all__ = [
@@ -35,28 +47,6 @@ __all__ = [
     "parse_overrides",
     "REMOVED_FIELDS",
 ]
-
-#: Largest airspace side (NM). The step cap grows with the box (150 steps per 200 NM), so an
-#: unbounded side gives an evaluation that never ends; 5000 NM (3750 steps) is 8x the paper's
-#: largest box.
-MAX_SIZE_NM = 5000.0
-#: Largest episode cap in steps (``max_steps``, and the latest entry step of a scenario).
-MAX_EPISODE_STEPS = 10_000
-#: Largest aircraft or storm speed (kt).
-MAX_SPEED_KT = 2000.0
-#: Largest decision interval (s).
-MAX_DT_S = 3600.0
-#: Largest magnitude of a reward weight; the TorchRL side carries rewards as float32.
-MAX_REWARD_WEIGHT = 1e6
-#: Largest position-noise sigma (a step's displacement times 1 + N(0, sigma**2)).
-MAX_SIGMA = 10.0
-
-#: Aircraft-storm violation tests (``AirspaceConfig.storm_test``).
-STORM_TESTS = ("ellipse", "circle")
-
-
-def _err(name: str, value: Any, allowed: str) -> ValueError:
-    return ValueError(f"AirspaceConfig.{name}={value!r} is invalid: {allowed}")
 
 
 @dataclass(frozen=True)
@@ -192,171 +182,9 @@ class AirspaceConfig:
 
     # ------------------------------------------------------------------ validation
     def _validate(self) -> None:
-        # scalar fields first, by the type of their default: a string, a bool or a NaN/inf
-        # where a number belongs must raise ValueError, not TypeError or pass silently
-        for f in dataclasses.fields(self):
-            v, d = getattr(self, f.name), f.default
-            if isinstance(d, bool) or not isinstance(d, (int, float)):
-                continue
-            if v is None and "None" in str(f.type):  # optional: checked on its own below
-                continue
-            if isinstance(d, int) and (isinstance(v, bool) or not isinstance(v, numbers.Integral)):
-                raise _err(f.name, v, "expected an integer")
-            if isinstance(d, float) and (
-                isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v)
-            ):
-                raise _err(f.name, v, "expected a finite number")
-
-        def positive(name, integer=False):
-            v = getattr(self, name)
-            if integer and (not isinstance(v, int) or isinstance(v, bool)):
-                raise _err(name, v, "expected a positive integer")
-            if (
-                not isinstance(v, (int, float))
-                or isinstance(v, bool)
-                or not math.isfinite(v)
-                or v <= 0
-            ):
-                raise _err(name, v, "expected a finite number > 0")
-
-        def at_most(name, hi, unit, lo=None):
-            # after the type checks: the bounds that keep the simulation finite
-            v = getattr(self, name)
-            if v > hi or (lo is not None and v < lo):
-                low = f"[{lo:g}, " if lo is not None else "at most "
-                high = f"{hi:g}]" if lo is not None else f"{hi:g}"
-                raise _err(name, v, f"expected {low}{high} {unit}".rstrip())
-
-        def rng(name, lo, hi, n=2):
-            v = getattr(self, name)
-            if len(v) != n or not all(math.isfinite(x) for x in v):
-                raise _err(name, v, f"expected {n} finite numbers")
-            if n == 2 and not (lo <= v[0] <= v[1] <= hi):
-                raise _err(name, v, f"expected (low, high) with {lo} <= low <= high <= {hi}")
-
-        # width and height in any order: (low, high) ranges are the other tuple fields
-        if len(self.size_nm) != 2 or not all(math.isfinite(x) for x in self.size_nm):
-            raise _err("size_nm", self.size_nm, "expected 2 finite numbers (width, height)")
-        if min(self.size_nm) < 20 or max(self.size_nm) > MAX_SIZE_NM:
-            raise _err("size_nm", self.size_nm, f"both sides must be in [20, {MAX_SIZE_NM:g}] NM")
-        positive("n_aircraft", integer=True)
-        positive("speed_kt")
-        at_most("speed_kt", MAX_SPEED_KT, "kt")
-        positive("dt_s")
-        at_most("dt_s", MAX_DT_S, "s")
-        if self.max_steps is not None:
-            positive("max_steps", integer=True)
-            if self.max_steps > MAX_EPISODE_STEPS:
-                raise _err(
-                    "max_steps",
-                    self.max_steps,
-                    f"expected None or an integer in [1, {MAX_EPISODE_STEPS}]",
-                )
-        if not (0 < self.max_turn_deg <= 180):
-            raise _err("max_turn_deg", self.max_turn_deg, "expected 0 < max_turn_deg <= 180")
-        positive("separation_nm")
-        at_most("separation_nm", MAX_SIZE_NM, "NM")
-        if not (isinstance(self.storm_buffer_nm, (int, float)) and self.storm_buffer_nm >= 0):
-            raise _err("storm_buffer_nm", self.storm_buffer_nm, "expected a number >= 0")
-        at_most("storm_buffer_nm", MAX_SIZE_NM, "NM")
-        if (
-            not isinstance(self.n_storms, int)
-            or isinstance(self.n_storms, bool)
-            or self.n_storms < 0
-        ):
-            raise _err("n_storms", self.n_storms, "expected an integer >= 0")
-        rng("storm_semi_major_nm", 0.1, MAX_SIZE_NM)
-        rng("storm_axis_ratio", 0.05, 1.0)
-        rng("storm_speed_kt", 0.0, MAX_SPEED_KT)
-        positive("storm_update_steps", integer=True)
-        if self.storm_test not in STORM_TESTS:
-            raise _err("storm_test", self.storm_test, f"allowed: {list(STORM_TESTS)}")
-        positive("n_probes", integer=True)
-        if self.n_probes < 4:
-            raise _err("n_probes", self.n_probes, "expected at least 4 probes")
-        positive("probe_range_nm")
-        # observations divide storm sizes by the probe range (float32): keep it >= 1 NM
-        at_most("probe_range_nm", MAX_SIZE_NM, "NM", lo=1.0)
-        positive("mask_samples_per_bin", integer=True)
-        if self.mask_margin_nm < 0:
-            raise _err("mask_margin_nm", self.mask_margin_nm, "expected a number >= 0")
-        at_most("mask_margin_nm", MAX_SIZE_NM, "NM")
-        if not (0 <= self.desired_buffer_deg <= 180):
-            raise _err("desired_buffer_deg", self.desired_buffer_deg, "expected 0..180 deg")
-        if not (
-            isinstance(self.sigma, (int, float)) and math.isfinite(self.sigma) and self.sigma >= 0
-        ):
-            raise _err("sigma", self.sigma, "expected a finite number >= 0")
-        at_most("sigma", MAX_SIGMA, "")
-        if not isinstance(self.entry_spread_steps, int) or self.entry_spread_steps < 0:
-            raise _err("entry_spread_steps", self.entry_spread_steps, "expected an integer >= 0")
-        tb = self.time_budget
-        if tb is not None and (
-            isinstance(tb, bool)
-            or not isinstance(tb, (int, float))
-            or not math.isfinite(tb)
-            or tb < 1
-        ):
-            raise _err("time_budget", tb, "expected None or a finite factor >= 1")
-        positive("exit_radius_nm")
-        at_most("exit_radius_nm", MAX_SIZE_NM, "NM")
-        rng("route_length_frac", 0.05, 1.4)
-        for name in ("conflict_fraction", "storm_on_route_fraction"):
-            v = getattr(self, name)
-            if not (0.0 <= v <= 1.0):
-                raise _err(name, v, "expected a fraction in [0, 1]")
-        for name in ("n_obs_storms", "n_obs_aircraft"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 0:
-                raise _err(name, v, "expected an integer >= 0")
-        rng("reward_weights", 0, 0, n=5)
-        if max(abs(w) for w in self.reward_weights) > MAX_REWARD_WEIGHT:
-            raise _err(
-                "reward_weights",
-                self.reward_weights,
-                f"expected 5 weights of magnitude at most {MAX_REWARD_WEIGHT:g}",
-            )
-        positive("mask_boundary_nm")
-        at_most("mask_boundary_nm", MAX_SIZE_NM, "NM")
-        if (
-            not isinstance(self.mask_fallback_levels, int)
-            or not 0 <= self.mask_fallback_levels <= 6
-        ):
-            raise _err(
-                "mask_fallback_levels", self.mask_fallback_levels, "expected an integer in [0, 6]"
-            )
-        for flag in ("mask_boundary", "mask_stop_at_exit"):
-            if not isinstance(getattr(self, flag), bool):
-                raise _err(flag, getattr(self, flag), "expected True or False")
-        if not isinstance(self.terminate_on_violation, bool):
-            raise _err(
-                "terminate_on_violation", self.terminate_on_violation, "expected True or False"
-            )
-        if self.entry_spread_steps >= self.episode_steps:
-            raise _err(
-                "entry_spread_steps",
-                self.entry_spread_steps,
-                f"must be below the episode cap of {self.episode_steps} steps",
-            )
-        longest = self.route_length_frac[1] * max(self.size_nm)
-        if tb is not None:
-            need = tb * max(longest - self.exit_radius_nm, 0.0) / self.step_nm
-            if need > self.episode_steps:
-                raise _err(
-                    "time_budget",
-                    tb,
-                    f"the longest route ({longest:.0f} NM) needs {need:.0f} steps at this "
-                    f"budget, more than the episode cap of {self.episode_steps} steps; lower "
-                    "time_budget or route_length_frac, or raise max_steps",
-                )
-        elif longest > self.step_nm * (self.episode_steps - self.entry_spread_steps):
-            raise _err(
-                "route_length_frac",
-                self.route_length_frac,
-                f"the longest route ({longest:.0f} NM) cannot be flown in the "
-                f"{self.episode_steps - self.entry_spread_steps} steps left after the "
-                "last entry; lower it, or raise max_steps",
-            )
+        """Raise ValueError at the first field out of its bounds (the table of
+        :mod:`._config_rules`: the types, each field's rules, then the episode cap)."""
+        validate(self)
 
     # ------------------------------------------------------------------ derived values
     @property
