@@ -56,8 +56,9 @@ def _norm(name: str) -> str:
 
 def test_scanner_sees_known_imports():
     # the scan must find what is there, or the main test below passes on nothing
-    # fmt_star.py imports scipy inside a function: function-level imports must be seen too
-    assert {"numpy", "scipy"} <= _imports(ROOT / "torchrl_maf" / "planners" / "fmt_star.py")
+    # the FMT* roadmap imports scipy inside a function: function-level imports must be seen too
+    roadmap = ROOT / "torchrl_maf" / "planners" / "_fmt_star_roadmap.py"
+    assert {"numpy", "scipy"} <= _imports(roadmap)
     assert "torch" in set().union(*(_imports(p) for p in (ROOT / "torchrl_maf").rglob("*.py")))
 
 

@@ -162,24 +162,44 @@ def plot_curves(
         raise ValueError("plot_curves of several runs needs out=PATH")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for j, d in enumerate(dirs):
-        rows = read_progress(d)
-        if not rows:
-            raise ValueError(f"{str(d)!r}: progress.csv has no rows yet")
+        _plot_run(axes, d, j, many=many, smooth=smooth)
+    _label_axes(axes, cost_limit)
+    # training LOS sits far above epsilon by design; say why on the figure, not only in docs
+    notes = _add_notes(fig, dirs)
+    if not many:
+        fig.suptitle(method_label(run_label(dirs[0])), fontsize=9)
+    fig.tight_layout(rect=(0, 0.035 * (1 + len(notes)), 1, 1))
+    out = Path(out) if out is not None else dirs[0] / "learning_curves.png"
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
 
-        def col(k, rows=rows):
-            return np.array([r.get(k, math.nan) for r in rows], float)
 
-        x = col("episodes")
-        name = method_label(run_label(d)) + " " if many else ""
-        c_train, c_eval = (f"C{j}", f"C{j}") if many else ("C0", "C1")
-        for ax, key in ((axes[0], "episode_reward"), (axes[1], "los")):
-            y = col(key)
-            ax.plot(x, y, color=c_train, alpha=0.2, lw=0.8)
-            ax.plot(x, _smooth(y, smooth), color=c_train, lw=1.8, label=f"{name}training")
-            ev = col(f"eval_{key}")
-            if np.isfinite(ev).any():
-                m = np.isfinite(ev)
-                ax.plot(x[m], ev[m], "o--", color=c_eval, ms=3, lw=1, label=f"{name}evaluation")
+def _plot_run(axes, d: Path, j: int, *, many: bool, smooth: int) -> None:
+    """Draw run ``d`` (the ``j``-th) on the reward and LOS panels: raw training values faint,
+    their moving average, and the periodic evaluations."""
+    rows = read_progress(d)
+    if not rows:
+        raise ValueError(f"{str(d)!r}: progress.csv has no rows yet")
+
+    def col(k):
+        return np.array([r.get(k, math.nan) for r in rows], float)
+
+    x = col("episodes")
+    name = method_label(run_label(d)) + " " if many else ""
+    c_train, c_eval = (f"C{j}", f"C{j}") if many else ("C0", "C1")
+    for ax, key in ((axes[0], "episode_reward"), (axes[1], "los")):
+        y = col(key)
+        ax.plot(x, y, color=c_train, alpha=0.2, lw=0.8)
+        ax.plot(x, _smooth(y, smooth), color=c_train, lw=1.8, label=f"{name}training")
+        ev = col(f"eval_{key}")
+        if np.isfinite(ev).any():
+            m = np.isfinite(ev)
+            ax.plot(x[m], ev[m], "o--", color=c_eval, ms=3, lw=1, label=f"{name}evaluation")
+
+
+def _label_axes(axes, cost_limit: float) -> None:
+    """The panels' labels, grids and legends, and the epsilon line on the LOS panel."""
     for ax, label in ((axes[0], "episode reward (per aircraft)"), (axes[1], "total LOS rate")):
         ax.set_xlabel("training episodes")
         ax.set_ylabel(label)
@@ -188,7 +208,10 @@ def plot_curves(
     axes[1].set_ylim(bottom=0)
     for ax in axes:
         ax.legend(fontsize=7)
-    # training LOS sits far above epsilon by design; say why on the figure, not only in docs
+
+
+def _add_notes(fig, dirs: list[Path]) -> list[str]:
+    """Write each recipe's training note once under the panels; returns the lines written."""
     import textwrap
 
     notes = list(dict.fromkeys(training_note(d) for d in dirs))  # each recipe's once
@@ -202,13 +225,7 @@ def plot_curves(
         fontsize=7,
         color="0.35",
     )
-    if not many:
-        fig.suptitle(method_label(run_label(dirs[0])), fontsize=9)
-    fig.tight_layout(rect=(0, 0.035 * (1 + len(notes)), 1, 1))
-    out = Path(out) if out is not None else dirs[0] / "learning_curves.png"
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return notes
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -167,30 +167,58 @@ def bench_point(
     of every loop, the ratios to the floor and microseconds per aircraft-step."""
     env = make_env(num_envs, n_aircraft, seed, kernels)
     floor = FloorEnv(ref=env)
-    gen = torch.Generator().manual_seed(seed)
-    shape = env.action_spec[GROUP, "action"].shape
-    # a bank of gentle random turns, cycled: headings wander a little, and scenarios end at
-    # different times by reaching exits, LOS or the cap (a fixed action would fly circles and
-    # time every scenario out at once)
-    bank = [(torch.rand(shape, generator=gen) * 0.6 - 0.3).float() for _ in range(16)]
-    bank_np = [a[..., 0].double().numpy() for a in bank]
-    tick = [0]
+    actions = _ActionBank(env.action_spec[GROUP, "action"].shape, seed)
+    state = _warm_up(env, floor, actions, warmup)
+    sim = env.sim
+    times = _time_loops(_loops(env, floor, sim, actions, state), sim, steps, repeats)
+    return _point_result(num_envs, n_aircraft, sim.kernels, times, steps, repeats)
 
-    def action():
-        tick[0] += 1
-        return bank[tick[0] % len(bank)]
 
+class _ActionBank:
+    """A bank of gentle random turns, cycled: headings wander a little, and scenarios end at
+    different times by reaching exits, LOS or the cap (a fixed action would fly circles and
+    time every scenario out at once)."""
+
+    def __init__(self, shape: torch.Size, seed: int) -> None:
+        gen = torch.Generator().manual_seed(seed)
+        self.bank = [(torch.rand(shape, generator=gen) * 0.6 - 0.3).float() for _ in range(16)]
+        self.bank_np = [a[..., 0].double().numpy() for a in self.bank]
+        self.tick = 0
+
+    def next(self) -> torch.Tensor:
+        """The next action of the bank."""
+        self.tick += 1
+        return self.bank[self.tick % len(self.bank)]
+
+    def current_np(self) -> np.ndarray:
+        """The action :meth:`next` gave last, as the simulator takes it (no tick)."""
+        return self.bank_np[self.tick % len(self.bank)]
+
+
+def _warm_up(
+    env: StormAirspaceEnv, floor: FloorEnv, actions: _ActionBank, warmup: int
+) -> dict[str, TensorDictBase]:
+    """Fly ``env`` ``warmup`` steps; the tensordicts the timed loops start from, ``"env"``
+    and ``"floor"``, each with an action."""
     td = env.reset()
-    td[GROUP, "action"] = action()
+    td[GROUP, "action"] = actions.next()
     for _ in range(warmup):  # aircraft in the air, conflicts and storms around them
         _, td = env.step_and_maybe_reset(td)
-        td[GROUP, "action"] = action()
+        td[GROUP, "action"] = actions.next()
     state = {"env": td, "floor": floor.reset()}
-    state["floor"][GROUP, "action"] = action().clone()
+    state["floor"][GROUP, "action"] = actions.next().clone()
+    return state
+
+
+def _loops(
+    env: StormAirspaceEnv, floor: FloorEnv, sim, actions: _ActionBank, state: dict
+) -> dict[str, Callable[[], None]]:
+    """The timed loops by name, each one step of its own: the env's and the floor's ``step``
+    and ``step_and_maybe_reset`` (on the tensordicts of ``state``), and the simulator's."""
 
     def step(e, key):
         def f():
-            state[key][GROUP, "action"] = action()
+            state[key][GROUP, "action"] = actions.next()
             e.step(state[key])
 
         return f
@@ -198,28 +226,40 @@ def bench_point(
     def step_reset(e, key):
         def f():
             _, nxt = e.step_and_maybe_reset(state[key])
-            nxt[GROUP, "action"] = action()
+            nxt[GROUP, "action"] = actions.next()
             state[key] = nxt
 
         return f
 
-    sim = env.sim
-    loops = {
+    return {
         "env_step": step(env, "env"),
         "env_step_and_maybe_reset": step_reset(env, "env"),
         "floor_step": step(floor, "floor"),
         "floor_step_and_maybe_reset": step_reset(floor, "floor"),
-        "sim_step": lambda: sim.step(bank_np[tick[0] % len(bank)]),
+        "sim_step": lambda: sim.step(actions.current_np()),
         "sim_observe": sim.observe,
         "sim_action_mask": sim.action_mask,
         "sim_probes": sim.probes,
     }
+
+
+def _time_loops(
+    loops: dict[str, Callable[[], None]], sim, steps: int, repeats: int
+) -> dict[str, list[float]]:
+    """Seconds per step of every loop, one per block of ``steps`` steps, ``repeats`` blocks."""
     times: dict[str, list[float]] = {k: [] for k in loops}
     for _ in range(repeats):  # interleaved, so load changes hit every loop alike
         for name, fn in loops.items():
             times[name].append(_median_step_s(fn, steps))
         if sim.done.all():  # the bare sim loops ran every scenario out: start again
             sim.reset()
+    return times
+
+
+def _point_result(
+    num_envs: int, n_aircraft: int, kernels: str, times: dict, steps: int, repeats: int
+) -> dict:
+    """The dict of :func:`bench_point` from the block times of its loops."""
     med = {k: statistics.median(v) for k, v in times.items()}
     # the fastest block: on a shared machine the least disturbed, so the steadiest estimate
     best = {k: min(v) for k, v in times.items()}
@@ -227,7 +267,7 @@ def bench_point(
     return {
         "num_envs": num_envs,
         "n_aircraft": n_aircraft,
-        "kernels": sim.kernels,
+        "kernels": kernels,
         "preset": PRESET_FOR_N.get(n_aircraft),
         "ms": {k: 1e3 * v for k, v in med.items()},
         "ms_best": {k: 1e3 * v for k, v in best.items()},
@@ -336,7 +376,7 @@ def _kernel_names(text: str) -> list[str]:
     return names
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="torchrl-maf bench env", description=plain(__doc__, first_line=True))
     p.add_argument(
         "--points",
@@ -376,6 +416,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print a cProfile of env.step at the first E and N instead",
     )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
     args = p.parse_args(argv)
     for name in ("steps", "repeats", "threads"):
         if getattr(args, name) < 1:
@@ -393,6 +438,19 @@ def main(argv: list[str] | None = None) -> int:
         e, n = points[0]
         print(profile_step(e, n, kernels=kernels[0]))
         return 0
+    results = _bench_points(points, kernels, args)
+    print(_table(results))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump({"argv": sys.argv, "results": results}, f, indent=2)
+    return 0
+
+
+def _bench_points(
+    points: Sequence[tuple[int, int]], kernels: Sequence[str | None], args: argparse.Namespace
+) -> list[dict]:
+    """:func:`bench_point` of every point on every implementation, each one line on stderr."""
     results = []
     for e, n in points:
         for k in kernels:
@@ -413,12 +471,7 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-    print(_table(results))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"argv": sys.argv, "results": results}, f, indent=2)
-    return 0
+    return results
 
 
 if __name__ == "__main__":  # pragma: no cover

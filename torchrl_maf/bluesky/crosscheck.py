@@ -337,62 +337,101 @@ def mvp_crosscheck(
         traffic = BlueSkyTraffic(
             [sc], base, ref_lat=ref_lat, ref_lon=ref_lon, asas="ON", reso="MVP", rmethh="HDG"
         )
-        bs, cfg = traffic.bs, traffic.cfg
-        w, h = cfg.size_nm
-        found = False
-        for _ in range(cfg.episode_steps):
-            t = traffic.t  # the step whose start BlueSky detects on
-            pos, hdg, present = traffic.state()
-            traffic.step()
-            if bs.traf.cd.confpairs:
-                found = True
-                break
-            p1, _, pr1 = traffic.state()
-            with np.errstate(invalid="ignore"):
-                d = np.hypot(*(p1 - sc.exit[None]).transpose(2, 0, 1))
-                x, y = p1[..., 0], p1[..., 1]
-                ends = pr1 & ((d < cfg.exit_radius_nm) | (x < 0) | (x > w) | (y < 0) | (y > h))
-            traffic.remove(ends)
-        if not found:
+        detected = _first_detection(traffic, sc)
+        if detected is None:
             none.append(run)
             continue
-        # the state BlueSky detected on (the step start) as our simulator's state
-        sim = AirspaceSim(cfg, scenario=sc)
-        sim.reset()
-        fly = present[0]
-        sim.t[0] = t
-        sim.active[0] = fly
-        sim.pos[0, fly] = pos[0, fly]
-        sim.hdg[0, fly] = hdg[0, fly]
-        ours = np.asarray(our_heading(sim.observe()["state"], cfg)).reshape(-1)
-        b_rows, _, b_i = traffic.index()
-        inconf = np.asarray(bs.traf.cd.inconf, bool)[b_rows]
-        trk = np.asarray(bs.traf.cr.trk)[b_rows]
-        lat, _ = traffic.mapping.to_latlon(pos[0, b_i])
-        scale = math.cos(math.radians(traffic.mapping.ref_lat)) / np.cos(np.radians(lat))
-        r = np.radians(trk)
-        # BlueSky's true track -> the direction it moves in our frame
-        theirs = np.arctan2(np.sin(r) * scale, np.cos(r))
-        # the smallest miss distance of each ownship's conflict pairs: BlueSky's MVP swaps a
-        # miss vector of at most 10 m for one perpendicular to the line of sight
-        dcpa: dict[str, float] = {}
-        for (own, _), m in zip(bs.traf.cd.confpairs, np.asarray(bs.traf.cd.dcpa), strict=True):
-            dcpa[own] = min(dcpa.get(own, math.inf), float(m))
-        ids = bs.traf.id
-        for k in np.flatnonzero(inconf):
-            i = int(b_i[k])
-            diff = math.degrees((ours[i] - theirs[k] + math.pi) % (2 * math.pi) - math.pi)
-            turn = math.degrees((theirs[k] - hdg[0, i] + math.pi) % (2 * math.pi) - math.pi)
-            rows.append(
-                {
-                    "run": run,
-                    "aircraft": i,
-                    "step": t,
-                    "bluesky_deg": math.degrees(theirs[k]) % 360.0,
-                    "ours_deg": math.degrees(ours[i]) % 360.0,
-                    "diff_deg": diff,
-                    "turn_deg": turn,
-                    "dcpa_m": dcpa.get(ids[int(b_rows[k])], math.inf),
-                }
-            )
+        t, pos, hdg, present = detected
+        ours = _our_tracks(our_heading, traffic.cfg, sc, t, pos, hdg, present)
+        rows += _track_rows(traffic, run, t, pos, hdg, ours)
     return MVPCheck(rows=rows, runs_without_conflict=none, extra={"ref_lat": ref_lat})
+
+
+def _first_detection(
+    traffic: BlueSkyTraffic, sc: Scenario
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Fly ``traffic`` (one run) to BlueSky's first conflict detection, deleting the aircraft
+    our rules end (exit, box); ``(t, pos, hdg, present)`` of the step start it detected on
+    (:meth:`BlueSkyTraffic.state`), or None when no conflict came within the episode."""
+    bs, cfg = traffic.bs, traffic.cfg
+    w, h = cfg.size_nm
+    for _ in range(cfg.episode_steps):
+        t = traffic.t  # the step whose start BlueSky detects on
+        pos, hdg, present = traffic.state()
+        traffic.step()
+        if bs.traf.cd.confpairs:
+            return t, pos, hdg, present
+        p1, _, pr1 = traffic.state()
+        with np.errstate(invalid="ignore"):
+            d = np.hypot(*(p1 - sc.exit[None]).transpose(2, 0, 1))
+            x, y = p1[..., 0], p1[..., 1]
+            ends = pr1 & ((d < cfg.exit_radius_nm) | (x < 0) | (x > w) | (y < 0) | (y > h))
+        traffic.remove(ends)
+    return None
+
+
+def _our_tracks(
+    our_heading: Callable[[np.ndarray, AirspaceConfig], np.ndarray],
+    cfg: AirspaceConfig,
+    sc: Scenario,
+    t: int,
+    pos: np.ndarray,
+    hdg: np.ndarray,
+    present: np.ndarray,
+) -> np.ndarray:
+    """``our_heading`` [N] on the state BlueSky detected on (the step start), as our
+    simulator's state."""
+    sim = AirspaceSim(cfg, scenario=sc)
+    sim.reset()
+    fly = present[0]
+    sim.t[0] = t
+    sim.active[0] = fly
+    sim.pos[0, fly] = pos[0, fly]
+    sim.hdg[0, fly] = hdg[0, fly]
+    return np.asarray(our_heading(sim.observe()["state"], cfg)).reshape(-1)
+
+
+def _track_rows(
+    traffic: BlueSkyTraffic, run: int, t: int, pos: np.ndarray, hdg: np.ndarray, ours: np.ndarray
+) -> list[dict]:
+    """The :attr:`MVPCheck.rows` of one detection: BlueSky's commanded track of each aircraft
+    in conflict beside ``ours``."""
+    bs = traffic.bs
+    b_rows, _, b_i = traffic.index()
+    inconf = np.asarray(bs.traf.cd.inconf, bool)[b_rows]
+    trk = np.asarray(bs.traf.cr.trk)[b_rows]
+    lat, _ = traffic.mapping.to_latlon(pos[0, b_i])
+    scale = math.cos(math.radians(traffic.mapping.ref_lat)) / np.cos(np.radians(lat))
+    r = np.radians(trk)
+    # BlueSky's true track -> the direction it moves in our frame
+    theirs = np.arctan2(np.sin(r) * scale, np.cos(r))
+    dcpa = _smallest_dcpa(bs.traf.cd)
+    ids = bs.traf.id
+    rows = []
+    for k in np.flatnonzero(inconf):
+        i = int(b_i[k])
+        diff = math.degrees((ours[i] - theirs[k] + math.pi) % (2 * math.pi) - math.pi)
+        turn = math.degrees((theirs[k] - hdg[0, i] + math.pi) % (2 * math.pi) - math.pi)
+        rows.append(
+            {
+                "run": run,
+                "aircraft": i,
+                "step": t,
+                "bluesky_deg": math.degrees(theirs[k]) % 360.0,
+                "ours_deg": math.degrees(ours[i]) % 360.0,
+                "diff_deg": diff,
+                "turn_deg": turn,
+                "dcpa_m": dcpa.get(ids[int(b_rows[k])], math.inf),
+            }
+        )
+    return rows
+
+
+def _smallest_dcpa(cd) -> dict[str, float]:
+    """The smallest miss distance (m) of each ownship's conflict pairs (BlueSky's detector
+    ``cd``): BlueSky's MVP swaps a miss vector of at most 10 m for one perpendicular to the
+    line of sight."""
+    dcpa: dict[str, float] = {}
+    for (own, _), m in zip(cd.confpairs, np.asarray(cd.dcpa), strict=True):
+        dcpa[own] = min(dcpa.get(own, math.inf), float(m))
+    return dcpa

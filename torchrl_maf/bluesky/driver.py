@@ -57,12 +57,14 @@ from typing import Any
 
 import numpy as np
 import torch
-from storm_airspace import AirspaceConfig, AirspaceSim, Scenario
+from storm_airspace import AirspaceConfig, Scenario
 from storm_airspace.bluesky import LatLonMapping, read_scn, scenario_to_scn
 from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
 from torchrl_maf import keys
+
+from ._shadows import Shadows, _wrap
 
 __all__ = [
     "BLUESKY_SETTINGS",
@@ -153,10 +155,6 @@ def start_bluesky(*, workdir: str | Path | None = None):
     _SESSION["bs"] = bs
     _SESSION.setdefault("workdir", None)
     return bs
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 class BlueSkyTraffic:
@@ -503,6 +501,27 @@ def fly_in_bluesky(
         >>> flight.metrics["outcome"].shape  # doctest: +SKIP
         (4, 8)
     """
+    scenarios, base = _check_flight(scenarios, config)
+    tic = time.perf_counter()
+    shadows = Shadows(scenarios, base)
+    if traffic is None:
+        traffic = BlueSkyTraffic(scenarios, base, ref_lat=ref_lat, ref_lon=ref_lon)
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        steps = _fly(policy, shadows, traffic, device)
+    return BlueSkyFlight(
+        metrics=shadows.metrics(),
+        steps=steps,
+        sync_error_nm=shadows.sync_nm,
+        turn_error_deg=math.degrees(shadows.turn_err),
+        wall_s=time.perf_counter() - tic,
+        extra={"ref_lat": ref_lat, "ref_lon": ref_lon, "runs": shadows.E},
+    )
+
+
+def _check_flight(
+    scenarios: Sequence[Scenario], config: AirspaceConfig | None
+) -> tuple[list[Scenario], AirspaceConfig]:
+    """The scenarios (a list) and config of :func:`fly_in_bluesky`, checked (ValueError)."""
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("scenarios=[] is invalid: expected at least one scenario")
@@ -514,65 +533,29 @@ def fly_in_bluesky(
         raise ValueError(
             f"config sigma={base.sigma!r}: position noise has no BlueSky counterpart; fly sigma=0"
         )
-    tic = time.perf_counter()
-    sims = [AirspaceSim(base, scenario=sc) for sc in scenarios]
-    for s in sims:
-        s.reset()
-    cfg = sims[0].cfg
-    if traffic is None:
-        traffic = BlueSkyTraffic(scenarios, base, ref_lat=ref_lat, ref_lon=ref_lon)
-    turn = math.radians(cfg.max_turn_deg)
-    E, N = len(sims), sims[0].N
-    sync = turn_err = 0.0
+    return scenarios, base
+
+
+def _fly(policy, shadows: Shadows, traffic: Any, device: str | torch.device) -> int:
+    """The loop of :func:`fly_in_bluesky` (the module docstring's four points), until every
+    run is done or the step cap; returns the steps flown."""
+    turn = shadows.turn
     steps = 0
-    cap = cfg.episode_steps + 1
+    cap = shadows.cfg.episode_steps + 1
     pos, hdg, present = traffic.state()
-    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
-        while not all(bool(s.done.all()) for s in sims) and steps < cap:
-            active = np.zeros((E, N), bool)
-            for e, s in enumerate(sims):
-                act = s.active[0]
-                missing = act & ~present[e]
-                if missing.any():
-                    raise ValueError(
-                        f"run {e} step {steps}: aircraft {np.flatnonzero(missing).tolist()} fly "
-                        "in our simulator but not in BlueSky (entry steps or deletions differ)"
-                    )
-                s.pos[0, act] = pos[e][act]
-                s.hdg[0, act] = hdg[e][act]
-                active[e] = act
-            td = policy(policy_input([s.observe() for s in sims], device))
-            a = td.get(keys.ACTION)[..., 0].detach().to("cpu", torch.float64).numpy()
-            a = np.where(active, np.clip(a, -1.0, 1.0), 0.0)
-            start_pos = pos.copy()
-            start_hdg = np.where(active, hdg, 0.0)
-            traffic.set_headings(start_hdg + a * turn, active)
-            traffic.step()
-            pos, hdg, present = traffic.state()
-            steps += 1
-            gone = np.zeros((E, N), bool)
-            for e, s in enumerate(sims):
-                act = active[e]
-                d = pos[e] - start_pos[e]
-                flown = np.where(act, _wrap(np.arctan2(d[:, 0], d[:, 1]) - start_hdg[e]), 0)
-                if act.any():
-                    turn_err = max(turn_err, float(np.abs(flown - a[e] * turn)[act].max()))
-                if not s.done.all():
-                    s.step((flown / turn)[None])
-                    if act.any():
-                        gap = np.hypot(*(s.pos[0] - pos[e])[act].T)
-                        sync = max(sync, float(gap.max()))
-                gone[e] = present[e] & ~s.active[0]
-            if gone.any():
-                traffic.remove(gone)
-                present = present & ~gone
-    each = [s.metrics() for s in sims]
-    metrics = {k: np.concatenate([m[k] for m in each]) for k in each[0]}
-    return BlueSkyFlight(
-        metrics=metrics,
-        steps=steps,
-        sync_error_nm=sync,
-        turn_error_deg=math.degrees(turn_err),
-        wall_s=time.perf_counter() - tic,
-        extra={"ref_lat": ref_lat, "ref_lon": ref_lon, "runs": E},
-    )
+    while not shadows.done() and steps < cap:
+        active = shadows.sync(pos, hdg, present, steps)
+        td = policy(policy_input(shadows.observe(), device))
+        a = td.get(keys.ACTION)[..., 0].detach().to("cpu", torch.float64).numpy()
+        a = np.where(active, np.clip(a, -1.0, 1.0), 0.0)
+        start_pos = pos.copy()
+        start_hdg = np.where(active, hdg, 0.0)
+        traffic.set_headings(start_hdg + a * turn, active)
+        traffic.step()
+        pos, hdg, present = traffic.state()
+        steps += 1
+        gone = shadows.step(active, a, start_pos, start_hdg, pos, present)
+        if gone.any():
+            traffic.remove(gone)
+            present = present & ~gone
+    return steps

@@ -136,6 +136,15 @@ def _check_scenario(path: str) -> None:
 
 def _parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="torchrl-maf evaluate", description=plain(__doc__, first_line=True))
+    _add_flown(p)
+    _add_runs(p)
+    _add_execution(p)
+    _add_results(p)
+    return p
+
+
+def _add_flown(p: argparse.ArgumentParser) -> None:
+    """What is flown: the methods, and the presets or scenario file at the noise levels."""
     p.add_argument(
         "--methods",
         default=DEFAULT_METHODS,
@@ -161,6 +170,10 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="comma-separated position-noise levels (default: the preset's, 0)",
     )
+
+
+def _add_runs(p: argparse.ArgumentParser) -> None:
+    """The runs: how many, the seed of their scenarios, how many side by side."""
     p.add_argument(
         "--runs",
         default="100",
@@ -183,6 +196,10 @@ def _parser() -> argparse.ArgumentParser:
         "memory fits 512 MiB, 4596 of paper-n8, 476 of scale-600, and at most runs / "
         "workers); at sigma > 0 the chunk size decides the noise a run sees",
     )
+
+
+def _add_execution(p: argparse.ArgumentParser) -> None:
+    """How the runs are flown: the progress bar, the worker processes, the policies' device."""
     p.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -201,6 +218,11 @@ def _parser() -> argparse.ArgumentParser:
         help="where learned policies (policy:NAME) fly: cpu, cuda, cuda:N or auto (default "
         "cpu); the env's outputs move there once per step; the other methods fly on the CPU",
     )
+
+
+def _add_results(p: argparse.ArgumentParser) -> None:
+    """What the results are and where they go: the folder, the config fields set on every
+    setting, the runs whose trajectories are kept."""
     p.add_argument(
         "--out",
         default="results/evaluate",
@@ -220,7 +242,6 @@ def _parser() -> argparse.ArgumentParser:
         default="0",
         help="comma-separated runs whose trajectories are kept (default 0; '' for none)",
     )
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,18 +13,31 @@ seed=seed)`` draws on its first reset, whatever the method, ``sigma``, ``max_bat
 noise comes from a second stream per chunk of runs, seeded from ``(seed, first run of the
 chunk)``, so at ``sigma > 0`` the noise a run sees depends on the chunking.
 
-Workers: ``workers > 1`` flies the chunks in a pool of processes and merges them in chunk
-order; for the same seed and chunk size the result is the one of ``workers=1`` (only the
-timing fields differ), as each chunk gets the scenario stream's state at its first run and
-its own noise stream.
+Identity across chunk sizes: the scenarios of a seed never depend on the chunking; at
+``sigma = 0`` nothing else is random, so the outcomes agree across chunk sizes as far as the
+policy's own arithmetic does not depend on the batch size (the planners and the shipped
+policies agree in the tests); at ``sigma > 0`` another chunk size flies other noise.
+
+Workers: ``workers > 1`` flies the chunks in a pool of processes (``fork`` where the
+platform has it, else ``spawn``; one torch thread each) and merges them in chunk order; for
+the same seed and chunk size the result (counts, rates, episode counts, distance ratio,
+heading changes, reward, steps, trajectories) is the one of ``workers=1``; only ``timing``
+differs (it records ``workers``), as each chunk gets the scenario stream's state at its
+first run and its own noise stream. The policy reaches the workers as it is with ``fork``;
+``spawn`` pickles it, so a lambda or closure then raises ValueError (pass a module-level
+factory or an nn.Module). A policy object (not a factory) must not carry state from one
+chunk to the next, as each worker has its own copy.
 
 Size: runs are flown in chunks of at most :func:`default_max_batch` runs unless ``max_batch``
 says otherwise (a chunk's estimated memory, :func:`run_bytes`, within
 :data:`DEFAULT_CHUNK_BYTES`: 4596 runs of paper-n8, 476 of scale-600), so memory does not
-grow with ``n_runs`` but by the few bytes per run the result keeps (:func:`kept_bytes`);
+grow with ``n_runs`` but by the few hundred bytes per run the result keeps
+(:func:`kept_bytes`: its outcome string, its return, its aircraft's heading changes and
+distance ratios);
 an evaluation of at most one default chunk is flown in one batch, as before chunking became
 the default. A request whose estimate exceeds the memory available (:func:`available_memory`)
-is refused before any run (:func:`plan_evaluation`).
+is refused before any run (:func:`plan_evaluation`). With ``workers > 1`` the default chunk
+is at most ``ceil(n_runs / workers)`` runs, so that each worker gets one.
 
 This module holds :func:`evaluate` and its plan (chunk size, memory check, progress, the
 collection of a chunk's garbage); the parts it calls each have a module of their own, and
@@ -306,10 +319,8 @@ def evaluate(
         n_runs: scenarios (runs).
         seed: fixes the scenarios (the same for every method) and the position noise.
         sigma: position noise (overrides the config's).
-        max_batch: at most this many runs side by side, the chunk size (None:
-            :func:`default_max_batch`, the runs whose estimated memory fits
-            :data:`DEFAULT_CHUNK_BYTES`, e.g. 4596 of paper-n8; with ``workers > 1`` at most
-            ``ceil(n_runs / workers)``, so each worker gets a chunk).
+        max_batch: the chunk size, at most this many runs side by side (None:
+            :func:`default_max_batch`, module docstring "Size"; each worker gets a chunk).
         method: name stored in the result (default: the policy's class name).
         record_runs: runs whose trajectories are stored in ``result.extra["trajectories"]``
             (for the report's trajectory plots); ``()`` for none.
@@ -318,27 +329,15 @@ def evaluate(
             its next reset (its ``num_envs`` runs; ``n_runs``, ``seed``, ``sigma``,
             ``max_batch`` and ``device`` are not used, ``scenario``, ``preset`` and
             ``config`` must be None). Training's periodic evaluation uses it.
-        workers: fly the chunks in this many processes (``fork`` where the platform has it,
-            else ``spawn``; one torch thread each; CPU only; not with ``env``). The policy
-            reaches them as it is with ``fork``; ``spawn`` pickles it, so a lambda or closure
-            then raises ValueError (pass a module-level factory or an nn.Module). The chunks
-            are merged in chunk order: for the same seed and chunk size the result (counts,
-            rates, episode counts, distance ratio, heading changes, reward, steps,
-            trajectories) is the one of ``workers=1``; only ``timing`` differs (it records
-            ``workers``, the processes that flew). A policy object (not a factory) must not
-            carry state from one chunk to the next, as each worker has its own copy.
+        workers: fly the chunks in this many processes (CPU only; not with ``env``), with
+            the result of ``workers=1`` but for ``timing`` (module docstring, "Workers":
+            ``spawn`` pickles the policy, and a policy object must not carry state from one
+            chunk to the next).
         progress: show a progress bar of the runs done on stderr (tqdm).
         check_memory: refuse, before any run, an evaluation whose estimated memory exceeds
             what the machine has available (:func:`plan_evaluation`); False flies it anyway.
 
-    Identity across chunk sizes: the scenarios of a seed never depend on the chunking; at
-    ``sigma = 0`` nothing else is random, so the outcomes agree across chunk sizes as far as
-    the policy's own arithmetic does not depend on the batch size (the planners and the
-    shipped policies agree in the tests); at ``sigma > 0`` the noise stream of a chunk
-    starts at its first run, so another chunk size flies other noise and other numbers.
-    Memory: what the result keeps of a run is compact (:func:`kept_bytes`: its outcome
-    string, its return, its aircraft's heading changes and distance ratios), so an
-    evaluation takes one chunk's memory and a few hundred bytes a run, whatever ``n_runs``.
+    Seeding across chunk sizes and workers, and memory: the module docstring.
 
     Returns:
         The :class:`EvaluationResult`.
@@ -360,51 +359,78 @@ def evaluate(
     )  # fmt: skip
     # before anything is built: a request the machine cannot hold is one line, not a crash
     plan = _plan(cfg, n_runs, max_batch, workers, check_memory=check_memory, env=env is not None)
-    chunk, n_proc = plan.chunk, plan.workers
     record = sorted({int(r) for r in record_runs if 0 <= int(r) < n_runs})
-    factory = _is_factory(policy)
-    starts = range(0, n_runs, chunk)
-    scen_rng = np.random.default_rng(int(seed))
-    tally = _Tally(cfg)
     name = method or _method_name(policy)
     bar = _progress_bar(progress, n_runs, name)
     tic = time.perf_counter()
-    try:
-        if env is not None:
-            td = env.reset()
-            tally.add(_fly_chunk(policy, factory, env, td, 0, record, cfg, bar.at(0)))
-        elif n_proc == 1:
-            with _garbage_collector(plan) as collect:
-                for start in starts:
-                    b = min(chunk, n_runs - start)
-                    e, td = _chunk_env(cfg, sc, device, b, scen_rng, seed, start)
-                    c = _fly_chunk(policy, factory, e, td, start, record, cfg, bar.at(start))
-                    tally.add(c)
-                    del e, td, c  # before the next chunk's env: one chunk in memory at a time
-                    collect()
-        else:
-            label = repr(name) if name != "policy" else repr(policy)
-            pool = _fly_in_pool(
-                policy, label, factory, cfg, sc, seed, n_runs, chunk, starts, record, n_proc,
-                scen_rng, _start_method(),
-            )  # fmt: skip
-            with _garbage_collector(plan) as collect:  # this process builds envs too
-                for start, c in pool:
-                    tally.add(c)
-                    bar.reach(start + min(chunk, n_runs - start))
-                    collect()
-    finally:
-        bar.close()
+    with contextlib.closing(bar):
+        tally = _fly_runs(policy, plan, sc, env, device, seed, record, name, bar)
     wall = time.perf_counter() - tic
+    return _result(tally, plan, method=name, preset=preset, sc=sc, seed=seed, wall=wall)
+
+
+def _fly_runs(policy, plan: EvaluationPlan, sc, env, device, seed, record, name, bar) -> _Tally:
+    """The tally of every run of ``plan``, merged in chunk order: the env's own runs (with
+    ``env``), else the chunks flown here one after the other, or in a pool of processes."""
+    factory = _is_factory(policy)
+    tally = _Tally(plan.config)
+    if env is not None:
+        td = env.reset()
+        tally.add(_fly_chunk(policy, factory, env, td, 0, record, plan.config, bar.at(0)))
+    elif plan.workers == 1:
+        _fly_here(tally, policy, factory, plan, sc, device, seed, record, bar)
+    else:
+        _fly_pooled(tally, policy, factory, plan, sc, seed, record, name, bar)
+    return tally
+
+
+def _fly_here(
+    tally: _Tally, policy, factory: bool, plan: EvaluationPlan, sc, device, seed, record, bar
+) -> None:
+    """Fly the chunks of ``plan`` one after the other in this process into ``tally``."""
+    cfg, chunk, n_runs = plan.config, plan.chunk, plan.n_runs
+    scen_rng = np.random.default_rng(int(seed))
+    with _garbage_collector(plan) as collect:
+        for start in range(0, n_runs, chunk):
+            b = min(chunk, n_runs - start)
+            e, td = _chunk_env(cfg, sc, device, b, scen_rng, seed, start)
+            c = _fly_chunk(policy, factory, e, td, start, record, cfg, bar.at(start))
+            tally.add(c)
+            del e, td, c  # before the next chunk's env: one chunk in memory at a time
+            collect()
+
+
+def _fly_pooled(
+    tally: _Tally, policy, factory: bool, plan: EvaluationPlan, sc, seed, record, name, bar
+) -> None:
+    """Fly the chunks of ``plan`` in a pool of ``plan.workers`` processes into ``tally``."""
+    chunk, n_runs = plan.chunk, plan.n_runs
+    label = repr(name) if name != "policy" else repr(policy)
+    scen_rng = np.random.default_rng(int(seed))
+    pool = _fly_in_pool(
+        policy, label, factory, plan.config, sc, seed, n_runs, chunk, range(0, n_runs, chunk),
+        record, plan.workers, scen_rng, _start_method(),
+    )  # fmt: skip
+    with _garbage_collector(plan) as collect:  # this process builds envs too
+        for start, c in pool:
+            tally.add(c)
+            bar.reach(start + min(chunk, n_runs - start))
+            collect()
+
+
+def _result(
+    tally: _Tally, plan: EvaluationPlan, *, method: str, preset, sc, seed, wall: float
+) -> EvaluationResult:
+    """The :class:`EvaluationResult` of an evaluation's tally, with its setting and timing."""
     return tally.result(
-        method=name,
+        method=method,
         preset=preset,
         scenario=None if sc is None else sc.to_dict(),
         seed=int(seed),
-        n_runs=n_runs,
+        n_runs=plan.n_runs,
         wall=wall,
-        workers=n_proc,
-        torch_threads=1 if n_proc > 1 else torch.get_num_threads(),
+        workers=plan.workers,
+        torch_threads=1 if plan.workers > 1 else torch.get_num_threads(),
     )
 
 

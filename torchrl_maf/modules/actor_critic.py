@@ -218,35 +218,9 @@ def make_actor(
         >>> actor(td)["agents", "action"].shape
         torch.Size([2, 3, 1])
     """
-    for name, v in (
-        ("obs_dim", obs_dim),
-        ("n_agents", n_agents),
-        ("num_cells", num_cells),
-        ("depth", depth),
-    ):
-        _check_positive(name, v)
-    if rule_residual_deg is not None and (exit_index is None or mask_bins < 1):
-        raise ValueError(
-            f"rule_residual_deg={rule_residual_deg!r} needs exit_index (got {exit_index!r}) "
-            f"and mask_bins >= 1 (got {mask_bins!r})"
-        )
-    kwargs = dict(
-        n_agent_inputs=obs_dim + (mask_bins if rule_residual_deg is not None else 0),
-        n_agent_outputs=1,
-        depth=depth,
-        num_cells=num_cells,
-        activation_class=nn.ReLU,
-        device=device,
-    )
-    if any_agent_count:
-        if not share_params:
-            raise ValueError(
-                "any_agent_count=True needs share_params=True: independent actors (one "
-                "network per aircraft) exist for a fixed aircraft count only"
-            )
-        mlp = AnyAgentCountMLP(**kwargs)
-    else:
-        mlp = AgentMLP(n_agents=n_agents, centralized=False, share_params=share_params, **kwargs)
+    _check_actor_args(obs_dim, n_agents, num_cells, depth, rule_residual_deg, exit_index, mask_bins)
+    n_in = obs_dim + (mask_bins if rule_residual_deg is not None else 0)
+    mlp = _actor_mlp(n_in, n_agents, share_params, num_cells, depth, device, any_agent_count)
     if rule_residual_deg is not None:
         from .rule_residual import rule_residual_actor
 
@@ -259,14 +233,73 @@ def make_actor(
             action_key=action_key,
         )
     if exit_prior_index is not None:
-        if not isinstance(exit_prior_index, int) or not 0 <= exit_prior_index <= obs_dim - 2:
-            raise ValueError(
-                f"exit_prior_index={exit_prior_index!r} is invalid: expected an integer in "
-                f"[0, {obs_dim - 2}] (the sin of the exit bearing in a {obs_dim}-long observation)"
-            )
-        head = ExitPriorHead(mlp, index=exit_prior_index, max_turn_deg=float(max_turn_deg))
-        return TensorDictModule(head, in_keys=[OBS], out_keys=[action_key])
+        return _exit_prior_actor(mlp, exit_prior_index, obs_dim, max_turn_deg, action_key)
     return TensorDictModule(nn.Sequential(mlp, nn.Tanh()), in_keys=[OBS], out_keys=[action_key])
+
+
+def _check_actor_args(
+    obs_dim: int,
+    n_agents: int,
+    num_cells: int,
+    depth: int,
+    rule_residual_deg: float | None,
+    exit_index: int | None,
+    mask_bins: int,
+) -> None:
+    """The sizes of :func:`make_actor` are integers >= 1; a rule residual has its inputs."""
+    for name, v in (
+        ("obs_dim", obs_dim),
+        ("n_agents", n_agents),
+        ("num_cells", num_cells),
+        ("depth", depth),
+    ):
+        _check_positive(name, v)
+    if rule_residual_deg is not None and (exit_index is None or mask_bins < 1):
+        raise ValueError(
+            f"rule_residual_deg={rule_residual_deg!r} needs exit_index (got {exit_index!r}) "
+            f"and mask_bins >= 1 (got {mask_bins!r})"
+        )
+
+
+def _actor_mlp(
+    n_in: int,
+    n_agents: int,
+    share_params: bool,
+    num_cells: int,
+    depth: int,
+    device: str | torch.device,
+    any_agent_count: bool,
+) -> AgentMLP:
+    """The actor's per-aircraft network, ``n_in`` inputs to 1 output (before any head)."""
+    kwargs = dict(
+        n_agent_inputs=n_in,
+        n_agent_outputs=1,
+        depth=depth,
+        num_cells=num_cells,
+        activation_class=nn.ReLU,
+        device=device,
+    )
+    if any_agent_count:
+        if not share_params:
+            raise ValueError(
+                "any_agent_count=True needs share_params=True: independent actors (one "
+                "network per aircraft) exist for a fixed aircraft count only"
+            )
+        return AnyAgentCountMLP(**kwargs)
+    return AgentMLP(n_agents=n_agents, centralized=False, share_params=share_params, **kwargs)
+
+
+def _exit_prior_actor(
+    mlp: nn.Module, index: int, obs_dim: int, max_turn_deg: float, action_key
+) -> TensorDictModule:
+    """The actor with :class:`ExitPriorHead` on ``mlp``, the exit bearing's sin at ``index``."""
+    if not isinstance(index, int) or not 0 <= index <= obs_dim - 2:
+        raise ValueError(
+            f"exit_prior_index={index!r} is invalid: expected an integer in "
+            f"[0, {obs_dim - 2}] (the sin of the exit bearing in a {obs_dim}-long observation)"
+        )
+    head = ExitPriorHead(mlp, index=index, max_turn_deg=float(max_turn_deg))
+    return TensorDictModule(head, in_keys=[OBS], out_keys=[action_key])
 
 
 class ExitPriorHead(nn.Module):

@@ -34,6 +34,7 @@ from torchrl_maf import keys
 
 from ._common import PlannerPolicy, TrafficPicture
 from ._fmt_star_kernels import fmt_search
+from ._fmt_star_roadmap import neighbour_table, with_endpoints
 
 __all__ = ["FMTStarPlanner", "FMTPolicy", "StormForecast", "Plan", "fmt_radius"]
 
@@ -118,6 +119,31 @@ def _resample(waypoints: np.ndarray, step: float, stop_radius: float) -> np.ndar
     f = np.where(seg_len[k] > 0, (s - cum[k]) / np.maximum(seg_len[k], 1e-12), 0.0)
     f = np.clip(f, 0.0, 1.0)
     return waypoints[k] + f[:, None] * seg[k]
+
+
+def _waypoints(
+    P: np.ndarray,
+    cost: np.ndarray,
+    parent: np.ndarray,
+    success: bool,
+    S: int,
+    G: int,
+    goal: np.ndarray,
+) -> np.ndarray:
+    """The tree path from the start ``S`` to the goal ``G`` (points ``P``); without
+    ``success``, to the reached node closest to the goal, then the goal."""
+    if success:
+        end = G
+    else:
+        reached = np.flatnonzero(np.isfinite(cost))
+        end = int(reached[np.argmin(np.hypot(*(P[reached] - goal).T))])
+    path = [end]
+    while path[-1] != S:
+        path.append(int(parent[path[-1]]))
+    wps = P[path[::-1]]
+    if not success:
+        wps = np.concatenate([wps, goal[None]])
+    return wps
 
 
 class FMTStarPlanner:
@@ -214,19 +240,7 @@ class FMTStarPlanner:
         rng = np.random.default_rng(seed)
         self.samples = rng.uniform([m, m], [w - m, h - m], size=(n_samples, 2))
         # neighbour lists of the samples, padded to the largest degree
-        from scipy.spatial import cKDTree
-
-        tree = cKDTree(self.samples)
-        lists = tree.query_ball_point(self.samples, self.radius_nm)
-        lists = [[j for j in lst if j != i] for i, lst in enumerate(lists)]
-        k = max(len(lst) for lst in lists)
-        self._nbr = np.full((n_samples, k), -1, np.int64)
-        for i, lst in enumerate(lists):
-            self._nbr[i, : len(lst)] = lst
-        valid = self._nbr >= 0
-        diff = self.samples[np.where(valid, self._nbr, 0)] - self.samples[:, None, :]
-        self._ndist = np.where(valid, np.hypot(diff[..., 0], diff[..., 1]), np.inf)
-        self._tree = tree
+        self._tree, self._nbr, self._ndist = neighbour_table(self.samples, self.radius_nm)
 
     # ------------------------------------------------------------------ edge checks
     def _storm_args(self, storms: StormForecast | None) -> tuple:
@@ -283,32 +297,11 @@ class FMTStarPlanner:
         cfg = self.config
         V = cfg.step_nm
         horizon = float(cfg.episode_steps - 1) if horizon is None else float(horizon)
-        n = self.n_samples
-        S, G = n, n + 1
-        P = np.concatenate([self.samples, start[None], goal[None]])
-        r = self.radius_nm
+        S, G = self.n_samples, self.n_samples + 1
         # neighbour table with start and goal added (the relation stays symmetric)
-        ids = [np.asarray(self._tree.query_ball_point(p, r), np.int64) for p in (start, goal)]
-        k = self._nbr.shape[1]
-        width = max(k + 2, len(ids[0]) + 1, len(ids[1]) + 1)
-        # the samples' part is fixed: copy it, then add the start's and the goal's entries
-        nbr = np.full((n + 2, width), -1, np.int64)
-        ndist = np.full((n + 2, width), np.inf)
-        nbr[:n, :k] = self._nbr
-        ndist[:n, :k] = self._ndist
-        for col, (node, lst) in enumerate(((S, ids[0]), (G, ids[1]))):
-            nbr[lst, k + col] = node
-            d = P[node] - P[lst]
-            ndist[lst, k + col] = np.hypot(d[:, 0], d[:, 1])
-            nbr[node, : len(lst)] = lst
-            d = P[lst] - P[node]
-            ndist[node, : len(lst)] = np.hypot(d[:, 0], d[:, 1])
-        if np.hypot(*(goal - start)) < r:
-            nbr[S, len(ids[0])] = G
-            nbr[G, len(ids[1])] = S
-            ndist[S, len(ids[0])] = np.hypot(*(P[G] - P[S]))
-            ndist[G, len(ids[1])] = np.hypot(*(P[S] - P[G]))
-
+        P, nbr, ndist = with_endpoints(
+            self.samples, self._tree, self._nbr, self._ndist, self.radius_nm, start, goal
+        )
         storm_args = self._storm_args(storms)
         if others is None or not others.shape[0]:
             others = np.zeros((0, 1, 2))
@@ -332,17 +325,7 @@ class FMTStarPlanner:
             int(t_others0),
             sep * sep,
         )
-        if success:
-            end = G
-        else:
-            reached = np.flatnonzero(np.isfinite(cost))
-            end = int(reached[np.argmin(np.hypot(*(P[reached] - goal).T))])
-        path = [end]
-        while path[-1] != S:
-            path.append(int(parent[path[-1]]))
-        wps = P[path[::-1]]
-        if not success:
-            wps = np.concatenate([wps, goal[None]])
+        wps = _waypoints(P, cost, parent, success, S, G, goal)
         positions = _resample(wps, V, cfg.exit_radius_nm - 0.5)
         return Plan(
             waypoints=wps,

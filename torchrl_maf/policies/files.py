@@ -150,6 +150,15 @@ def _first_line(err: BaseException, limit: int = 160) -> str:
 def _read(path: Path) -> dict:
     """The validated dict of a policy file; every failure is a one-line ValueError."""
     name = repr(str(path))
+    _check_archive(path, name)
+    state = _load(path, name)
+    _check_format(state, name)
+    _check_entries(state, name)
+    return state
+
+
+def _check_archive(path: Path, name: str) -> None:
+    """The file exists, is a file, is not empty and is a zip archive (as torch.save writes)."""
     if not path.exists():
         raise ValueError(f"policy file {name} does not exist")
     if not path.is_file():
@@ -163,10 +172,14 @@ def _read(path: Path) -> dict:
             f"policy file {name} is not a torch.save archive (truncated, or another kind of "
             f"file); expected {_WHAT}"
         )
+
+
+def _load(path: Path, name: str) -> Any:
+    """The weights-only ``torch.load`` of the file: tensors and plain values, nothing run."""
     try:
         with warnings.catch_warnings():  # e.g. pickle-protocol notes: the error says it all
             warnings.simplefilter("ignore")
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - any unreadable file gets the same clear error
         if isinstance(err, pickle.UnpicklingError):
             hint = (
@@ -181,6 +194,10 @@ def _read(path: Path) -> dict:
         raise ValueError(
             f"policy file {name} could not be read ({_first_line(err)}); expected {_WHAT}"
         ) from None
+
+
+def _check_format(state: Any, name: str) -> None:
+    """The loaded value is a dict of this format (else: what kind of file it is instead)."""
     if not isinstance(state, dict):
         raise ValueError(
             f"policy file {name} holds a {type(state).__name__}, not a dict; expected {_WHAT}"
@@ -198,6 +215,10 @@ def _read(path: Path) -> dict:
         raise ValueError(
             f"policy file {name} is not a policy file: {what}; expected {_WHAT}, format {FORMAT}"
         )
+
+
+def _check_entries(state: dict, name: str) -> None:
+    """The entries a policy file needs are there, of their kinds (a damaged file if not)."""
     missing = [k for k in _REQUIRED if k not in state]
     if missing:
         raise ValueError(f"policy file {name} is damaged: no {missing} entry; expected {_WHAT}")
@@ -232,7 +253,6 @@ def _read(path: Path) -> dict:
             f"policy file {name} is damaged: actor_kwargs['share_params']="
             f"{ak['share_params']!r}, expected True or False"
         )
-    return state
 
 
 def _differences(trained: Any, config: Any, fields: tuple[str, ...]) -> str:
@@ -321,36 +341,77 @@ def load_policy(
     path = Path(path)
     state = _read(path)
     name = repr(str(path))
+    trained = _trained_config(state, name)
+    actor_kwargs = dict(state["actor_kwargs"])
+    shared = bool(actor_kwargs.get("share_params", True))
+    if config is not None:
+        config = _fly_config(config)
+        _check_config(name, trained, config, state)
+    actor = _rebuild_actor(name, actor_kwargs, state["actor_state"], device, shared)
+    # the filter's mask layout: a rule-based filter is exact for any layout, so it is built
+    # for the config it will fly in; MAF-Net is trained for one (checked above)
+    filt = _rebuild_filter(name, state, trained, config if config is not None else trained)
+    policy = TensorDictSequential(actor, filt).to(device).eval()
+    for p in policy.parameters():
+        p.requires_grad_(False)
+    policy.input_check = _InputCheck(
+        source=name,
+        obs_dim=actor_kwargs["obs_dim"],
+        n_agents=None if shared else int(actor_kwargs["n_agents"]),
+        trained=trained,
+    )
+    policy.register_forward_pre_hook(policy.input_check, with_kwargs=True)
+    # the actor, reachable by name but not a second submodule (state_dict keeps its keys)
+    object.__setattr__(policy, "actor", actor)
+    policy.env_config = state["env_config"]
+    policy.filter_name = state["filter"]
+    policy.info = state.get("info") or {}
+    policy.source = str(path)
+    return policy
+
+
+def _trained_config(state: dict, name: str):
+    """The AirspaceConfig the policy was trained on (its file's ``env_config``)."""
     from storm_airspace import AirspaceConfig
 
     try:
-        trained = AirspaceConfig.from_dict(state["env_config"])
+        return AirspaceConfig.from_dict(state["env_config"])
     except (TypeError, ValueError) as err:
         raise ValueError(
             f"policy file {name} is damaged: its env_config is invalid ({_first_line(err)})"
         ) from None
-    actor_kwargs = dict(state["actor_kwargs"])
-    shared = bool(actor_kwargs.get("share_params", True))
-    if config is not None:
-        if isinstance(config, Mapping):
-            config = AirspaceConfig.from_dict(config)
-        if not isinstance(config, AirspaceConfig):
-            raise ValueError(
-                f"load_policy config={config!r} is invalid: expected an AirspaceConfig, its "
-                "dict, or None"
-            )
-        _check_config(name, trained, config, state)
+
+
+def _fly_config(config):
+    """:func:`load_policy`'s ``config`` as an AirspaceConfig (a dict is read as one)."""
+    from storm_airspace import AirspaceConfig
+
+    if isinstance(config, Mapping):
+        config = AirspaceConfig.from_dict(config)
+    if not isinstance(config, AirspaceConfig):
+        raise ValueError(
+            f"load_policy config={config!r} is invalid: expected an AirspaceConfig, its "
+            "dict, or None"
+        )
+    return config
+
+
+def _rebuild_actor(name: str, actor_kwargs: dict, actor_state: dict, device, shared: bool):
+    """The actor of ``actor_kwargs`` with the file's weights (any aircraft count if shared)."""
     try:
         actor = make_actor(device=device, any_agent_count=shared, **actor_kwargs)
-        actor.load_state_dict(state["actor_state"])
+        actor.load_state_dict(actor_state)
     except (TypeError, ValueError, RuntimeError, KeyError) as err:
         raise ValueError(
             f"policy file {name} is damaged: its actor weights do not fit its actor_kwargs "
             f"{actor_kwargs} ({_first_line(err)})"
         ) from None
-    # the filter's mask layout: a rule-based filter is exact for any layout, so it is built
-    # for the config it will fly in; MAF-Net is trained for one (checked above)
-    filter_config = config if config is not None else trained
+    return actor
+
+
+def _rebuild_filter(name: str, state: dict, trained, filter_config):
+    """The file's filter: MAF-Net from its architecture, variant and weights (for the
+    ``trained`` config), else the registered filter built for ``filter_config``."""
     options = dict(state.get("filter_options") or {})  # older files have none
     try:
         if state.get("filter_arch") is not None:
@@ -374,23 +435,7 @@ def load_policy(
             f"policy file {name}: its filter {state['filter']!r} could not be rebuilt "
             f"({_first_line(err)})"
         ) from None
-    policy = TensorDictSequential(actor, filt).to(device).eval()
-    for p in policy.parameters():
-        p.requires_grad_(False)
-    policy.input_check = _InputCheck(
-        source=name,
-        obs_dim=actor_kwargs["obs_dim"],
-        n_agents=None if shared else int(actor_kwargs["n_agents"]),
-        trained=trained,
-    )
-    policy.register_forward_pre_hook(policy.input_check, with_kwargs=True)
-    # the actor, reachable by name but not a second submodule (state_dict keeps its keys)
-    object.__setattr__(policy, "actor", actor)
-    policy.env_config = state["env_config"]
-    policy.filter_name = state["filter"]
-    policy.info = state.get("info") or {}
-    policy.source = str(path)
-    return policy
+    return filt
 
 
 def _check_config(name: str, trained, config, state: dict) -> None:
