@@ -21,6 +21,7 @@ from .config import (
     AirspaceConfig,
     Preset,
     config_family,
+    make_config,
     parse_overrides,
     preset_config,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "load_scenario",
     "obs_layout",
     "preset_config",
+    "make_config",
     "config_family",
     "parse_overrides",
     "parallel_env",

@@ -36,6 +36,7 @@ __all__ = [
     "Preset",
     "SCENARIO_FAMILIES",
     "preset_config",
+    "make_config",
     "OUTCOMES",
     "MAX_SIZE_NM",
     "MAX_EPISODE_STEPS",
@@ -457,3 +458,25 @@ def preset_config(name: str, **overrides: Any) -> AirspaceConfig:
             f"(families: {sorted(SCENARIO_FAMILIES)})"
         )
     return PRESETS[name].config(**overrides)
+
+
+def make_config(
+    config: AirspaceConfig | Mapping[str, Any] | None = None,
+    *,
+    preset: str | None = None,
+    **overrides: Any,
+) -> AirspaceConfig:
+    """One AirspaceConfig from a config object or a dict of its fields, a preset name and
+    field overrides: ``config`` when it is an AirspaceConfig, else the preset (or the
+    defaults) with the dict's fields; then ``overrides``.
+
+    Example:
+        >>> make_config({"sigma": 0.1}, preset="paper-n4", n_aircraft=3).n_aircraft
+        3
+    """
+    base = preset_config(preset) if preset is not None else AirspaceConfig()
+    if isinstance(config, AirspaceConfig):
+        base = config
+    elif config is not None:
+        base = base.replace(**dict(config))
+    return base.replace(**overrides) if overrides else base

@@ -13,7 +13,7 @@ from storm_airspace import (
     Outcome,
     Scenario,
     as_scenario,
-    preset_config,
+    make_config,  # re-exported: its home is storm_airspace.config
 )
 from storm_airspace.render import TrajectoryRecorder
 from tensordict import TensorDict, TensorDictBase
@@ -40,21 +40,6 @@ def _tensordict(source: dict, batch_size: torch.Size, device: torch.device) -> T
     if _NEW_UNSAFE is not None:
         return _NEW_UNSAFE(source, batch_size=batch_size, device=device)
     return TensorDict(source, batch_size=batch_size, device=device)
-
-
-def make_config(
-    config: AirspaceConfig | dict | None = None, *, preset: str | None = None, **overrides: Any
-) -> AirspaceConfig:
-    """One AirspaceConfig from a config object or dict, a preset name and field overrides."""
-    if preset is not None:
-        base = preset_config(preset)
-    else:
-        base = AirspaceConfig()
-    if isinstance(config, AirspaceConfig):
-        base = config
-    elif config is not None:
-        base = base.replace(**dict(config))
-    return base.replace(**overrides) if overrides else base
 
 
 class StormAirspaceEnv(EnvBase):
