@@ -6,10 +6,17 @@ separation, pays the reward (Eq. 11 to 13) and the cost, and ends aircraft with 
 outcome each. :meth:`AirspaceSim.observe` builds the local observations, the time-dependent
 action mask and the global state.
 
-Two implementations compute the same thing: the vectorised numpy code in this module (the
-reference) and compiled numba kernels (:mod:`._kernels`), several times faster. The kernels
-are used when numba imports; ``STORM_AIRSPACE_KERNELS=numpy`` (or ``AirspaceSim(...,
-kernels="numpy")``) selects the numpy code, e.g. for debugging.
+Two implementations compute the same thing: the vectorised numpy code (the reference) and
+compiled numba kernels (:mod:`._kernels`), several times faster. The kernels are used when
+numba imports; ``STORM_AIRSPACE_KERNELS=numpy`` (or ``AirspaceSim(..., kernels="numpy")``)
+selects the numpy code, e.g. for debugging.
+
+This module holds the simulator's state, its reset and its public methods, which call the
+kernels (through the module-global ``_nb`` that :func:`resolve_kernels` sets) or the numpy
+code. The numpy code, by job (mixed into :class:`AirspaceSim`; :func:`obs_layout` re-exported
+here): :mod:`._sim_step` (the step), :mod:`._sim_observe` (the observation and the global
+state), :mod:`._sim_mask` (the action mask) and :mod:`._sim_geometry` (the per-heading
+tables, pair offsets, storm frames and the probes).
 """
 
 from __future__ import annotations
@@ -18,12 +25,16 @@ import os
 
 import numpy as np
 
+from ._sim_geometry import _PAIR_BLOCK, _GeometryMixin, _mm, _norm2, heading_tables  # noqa: F401
+from ._sim_mask import _MaskMixin
+from ._sim_observe import _ObserveMixin, obs_layout
+from ._sim_step import _StepMixin
 from ._threads import resolve_threads, run_chunked
 from .config import AirspaceConfig
-from .geometry import (
+from .geometry import (  # heading_vec, ray_box: kept importable from here
     ellipse_distance,
-    heading_vec,
-    ray_box,
+    heading_vec,  # noqa: F401
+    ray_box,  # noqa: F401
 )
 from .outcomes import Outcome
 from .scenario import (  # generate_scenario: kept importable from here
@@ -97,54 +108,7 @@ def resolve_kernels(kernels: str | None = None) -> str:
     return "numba"
 
 
-def obs_layout(cfg: AirspaceConfig) -> dict[str, slice]:
-    """Named slices of the local observation vector (see docs/environment.md)."""
-    parts = [
-        ("position", 2),
-        ("heading", 2),
-        ("speed", 1),
-        ("exit_vector", 2),
-        ("exit_distance", 1),
-        ("exit_bearing_rel", 2),
-        ("probes", cfg.n_probes),
-        ("storms", 10 * cfg.n_obs_storms),
-        ("aircraft", 6 * cfg.n_obs_aircraft),
-        ("time", 1),
-        ("active", 1),
-    ]
-    out, i = {}, 0
-    for name, n in parts:
-        out[name] = slice(i, i + n)
-        i += n
-    return out
-
-
-def _norm2(v: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis of size 2 (faster than ``np.hypot``)."""
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1])
-
-
-#: pairs processed together in the mask and the probes (cache-sized [pairs, headings] blocks)
-_PAIR_BLOCK = 1024
-
-
-def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` for tall-skinny ``a`` [P, F] and small ``b`` [F, K], in row blocks.
-
-    Each block stays below OpenBLAS's multithreading threshold: on a loaded machine (or
-    beside torch's own threads) a threaded GEMM of these shapes runs tens of times slower
-    than the single-threaded one, and the single-threaded one is already memory-bound.
-    """
-    rows = max(1, 150_000 // max(1, a.shape[1] * b.shape[1]))
-    if a.shape[0] <= rows:
-        return a @ b
-    out = np.empty((a.shape[0], b.shape[1]), np.result_type(a, b))
-    for k in range(0, a.shape[0], rows):
-        np.matmul(a[k : k + rows], b, out=out[k : k + rows])
-    return out
-
-
-class AirspaceSim:
+class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
     """E independent storm-airspace scenarios of N aircraft, stepped together.
 
     Args:
@@ -209,48 +173,7 @@ class AirspaceSim:
         self.s_b = np.ones((E, S))
         self.s_ang = np.zeros((E, S))
         self.storm_dist = np.full((E, N, S), np.inf)  # distance to the ellipse (NM)
-        # mask sample headings: bin k tested at its edges (just inside) and interior
-        m = config.mask_samples_per_bin
-        width = np.deg2rad(config.bin_width_deg)
-        frac = np.array([0.5]) if m == 1 else np.linspace(0.02, 0.98, m)
-        self._bin_lo = np.arange(self.B) * width
-        self._mask_h = (self._bin_lo[:, None] + frac[None] * width).reshape(-1)
-        self._mask_u = heading_vec(self._mask_h)  # [B*M, 2]
-        self._probe_h = self._bin_lo + width / 2
-        self._probe_u = heading_vec(self._probe_h)  # [B, 2]
-        self._eye = np.eye(N, dtype=bool)
-        # per-heading features for the mask's products: rows (1, -V ux, -V uy) and
-        # (1, -2V ux, -2V uy) for aircraft pairs, (1, ux, uy, ux^2, ux uy, uy^2) for storms
-        mu, V = self._mask_u, config.step_nm
-        one = np.ones(mu.shape[0])
-        self._mask_lin = np.stack(
-            [one, -V * mu[:, 0], -V * mu[:, 1], one, -2 * V * mu[:, 0], -2 * V * mu[:, 1]]
-        ).astype(np.float32)
-        self._mask_poly = np.stack(
-            [one, mu[:, 0], mu[:, 1], mu[:, 0] ** 2, mu[:, 0] * mu[:, 1], mu[:, 1] ** 2]
-        ).astype(np.float32)
-        # per-heading quadratic features (ux^2, ux uy, uy^2) for the ellipse terms
-        quad = lambda u: np.stack([u[:, 0] ** 2, u[:, 0] * u[:, 1], u[:, 1] ** 2])  # noqa: E731
-        self._mask_quad = quad(self._mask_u)  # [3, B*M]
-        self._probe_quad = quad(self._probe_u)  # [3, B]
-        self._probe_deg = np.rad2deg(self._probe_h)
-        # ray_box per probe and axis: t = (w - x) / ux for ux > 0, x / -ux for ux < 0, and
-        # "never" (1e12, capped at the probe range later) for ux = 0; rows (wall, x, 1)
-        coef = []
-        for comp in (self._probe_u[:, 0], self._probe_u[:, 1]):
-            with np.errstate(divide="ignore"):
-                inv = 1.0 / comp
-            pos_, neg_ = comp > 1e-12, comp < -1e-12
-            coef.append(
-                np.stack(
-                    [
-                        np.where(pos_, inv, 0.0),
-                        np.where(neg_, -inv, 0.0),
-                        np.where(pos_ | neg_, 0.0, 1e12),
-                    ]
-                )
-            )
-        self._box_coef = coef
+        self.__dict__.update(heading_tables(config, N))  # the mask's and probes' headings
         self.kernels = resolve_kernels(kernels)
         self._fast = self.kernels == "numba"
         self.threads = resolve_threads(threads)
@@ -418,7 +341,6 @@ class AirspaceSim:
             ``(reward, cost)``, both [E, N]: the Eq. 12 reward of each aircraft that flew this
             step (0 for the others) and 1 where an aircraft is in loss of separation.
         """
-        cfg = self.cfg
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.E, self.N):
             a = a.reshape(self.E, self.N) if a.size == self.E * self.N else a
@@ -435,80 +357,7 @@ class AirspaceSim:
         a = np.clip(a, -1.0, 1.0)
         if self._fast:
             return self._step_kernel(a)
-        flew = self.active.copy()
-        d_prev = _norm2(self.exit - self.pos)
-        dh = np.where(flew, a * np.deg2rad(cfg.max_turn_deg), 0.0)
-        self.hdg = (self.hdg + dh) % (2 * np.pi)
-        step = np.full((self.E, self.N), cfg.step_nm)
-        if cfg.sigma > 0:
-            step = step * (1.0 + cfg.sigma * self.rng.standard_normal((self.E, self.N)))
-        step = np.where(flew, step, 0.0)
-        self.pos += step[..., None] * heading_vec(self.hdg)
-        self.flown_nm += np.abs(step)
-        self.heading_changes += (flew & (np.abs(a) * cfg.max_turn_deg >= 1.0)).astype(np.int64)
-        self.t += 1
-        self._enter()
-
-        # losses of separation among active aircraft
-        act = self.active
-        d2 = self._pair_offsets()[2]
-        pair = act[:, :, None] & act[:, None, :] & ~self._eye
-        los_ac = (pair & (d2 < cfg.separation_nm**2)).any(-1)
-        self._update_storm_dist()
-        los_st = act & (self.storm_dist < cfg.storm_buffer_nm).any(-1) & ~los_ac
-        los_ac &= act
-        d_now = _norm2(self.exit - self.pos)
-        reached = act & (d_now < cfg.exit_radius_nm) & ~los_ac & ~los_st
-        w, h = cfg.size_nm
-        outside = (
-            (self.pos[..., 0] < 0)
-            | (self.pos[..., 0] > w)
-            | (self.pos[..., 1] < 0)
-            | (self.pos[..., 1] > h)
-        )
-        left = act & outside & ~reached & ~los_ac & ~los_st
-
-        # reward (paper Eq. 11-13) for the aircraft that flew this step
-        progress = d_prev - d_now
-        r_dist = np.clip(0.5 * (1.0 - progress / cfg.step_nm), 0.0, 1.0)
-        r_head = np.abs(a)
-        wd, wh, ws, wc, wx = cfg.reward_weights
-        reward = wd * r_dist + wh * r_head + ws * los_ac + wc * los_st + wx * reached
-        reward = np.where(flew, reward, 0.0)
-        cost = (los_ac | los_st).astype(np.float64)
-
-        # outcomes: violations first, then exit, then leaving the box, then the time cap
-        viol = np.where(
-            los_ac, Outcome.AIRCRAFT_LOS, np.where(los_st, Outcome.STORM_LOS, Outcome.FLYING)
-        )
-        self.first_violation = np.where(
-            (self.first_violation == Outcome.FLYING) & (viol != Outcome.FLYING),
-            viol,
-            self.first_violation,
-        )
-        end = np.full_like(self.outcome, Outcome.FLYING)
-        end = np.where(left, Outcome.LEFT_AIRSPACE, end)
-        end = np.where(reached, Outcome.REACHED, end)
-        if cfg.terminate_on_violation:
-            end = np.where(viol != Outcome.FLYING, viol, end)
-        timeout = (
-            (self.t >= cfg.episode_steps)[:, None]
-            & (self.outcome == Outcome.FLYING)
-            & (end == Outcome.FLYING)
-        )
-        end = np.where(timeout, Outcome.TIMEOUT, end)
-        if not cfg.terminate_on_violation:
-            # an aircraft that lost separation is counted by its first violation
-            end = np.where(
-                (end != Outcome.FLYING) & (self.first_violation != Outcome.FLYING),
-                self.first_violation,
-                end,
-            )
-        ended = end != Outcome.FLYING
-        self.outcome = np.where(ended, end, self.outcome)
-        self.active &= ~ended
-        self.ended_now = ended
-        return reward, cost
+        return self._step_numpy(a)
 
     def _step_kernel(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` by the compiled kernel (``a``: the checked, clipped action)."""
@@ -533,44 +382,7 @@ class AirspaceSim:
             self.storm_dist = storm_dist
         return reward, cost
 
-    # ------------------------------------------------------------------ geometry helpers
-    # Every per-step computation below is vectorised over all (env, aircraft, other) triples
-    # at once. Pairwise tests run only on the pairs a cheap distance bound keeps, and the
-    # per-heading quantities (closest approach, ray hits) are written as small matrix
-    # products of per-pair features with per-heading features, so no [pairs, headings, 2]
-    # temporaries are built. Several-times-slower ufuncs (np.hypot, np.mod on big arrays)
-    # are avoided in the hot paths.
-    def _pair_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(dx, dy, d2)``, each [E, i, j]: offsets ``p_j - p_i`` and their squared norms
-        (separate components: strided [..., 2] arithmetic is several times slower)."""
-        x, y = self.pos[..., 0].copy(), self.pos[..., 1].copy()
-        dx = x[:, None, :] - x[:, :, None]
-        dy = y[:, None, :] - y[:, :, None]
-        d2 = dx * dx
-        d2 += dy * dy
-        return dx, dy, d2
-
-    def _storm_frame(
-        self, pos: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(q, r2, sin, cos)``: aircraft positions (or ``pos`` [E, N, 2]) relative to each
-        storm centre in the storm's frame [E, N, S, 2] (component 0 along the major axis),
-        their squared distance to the centre [E, N, S], and sin/cos of the major-axis
-        bearing [E, S]."""
-        c = self.storm_center
-        pos = self.pos if pos is None else pos
-        rx = pos[:, :, None, 0] - c[:, None, :, 0]
-        ry = pos[:, :, None, 1] - c[:, None, :, 1]
-        sn, cs = np.sin(self.s_ang), np.cos(self.s_ang)
-        sn_, cs_ = sn[:, None, :], cs[:, None, :]
-        qx = rx * sn_
-        qx += ry * cs_
-        qy = ry * sn_
-        qy -= rx * cs_
-        r2 = rx * rx
-        r2 += ry * ry
-        return (qx, qy), r2, sn, cs
-
+    # ------------------------------------------------------------------ storm distances
     def _storm_dist(self, pos: np.ndarray | None = None) -> np.ndarray:
         """[E, N, S] distance (NM) of every aircraft (or of ``pos`` [E, N, 2]) to every
         storm ellipse (0 inside)."""
@@ -619,66 +431,6 @@ class AirspaceSim:
         h = np.rad2deg(self.hdg) + np.clip(action, -1, 1) * self.cfg.max_turn_deg
         return (np.floor((h % 360.0) / self.cfg.bin_width_deg).astype(np.int64)) % self.B
 
-    def _box_probe(self) -> np.ndarray:
-        """[E, N, B] distance along each probe to the box boundary (as ``ray_box``): each
-        probe direction is a constant, so per axis the distance is one product of the wall
-        distances with per-probe reciprocals."""
-        w, h = self.cfg.size_nm
-        E, N = self.E, self.N
-        walls = np.empty((2, E * N, 3))
-        x, y = self.pos[..., 0].reshape(-1), self.pos[..., 1].reshape(-1)
-        np.subtract(w, x, out=walls[0, :, 0])
-        walls[0, :, 1] = x
-        np.subtract(h, y, out=walls[1, :, 0])
-        walls[1, :, 1] = y
-        walls[:, :, 2] = 1.0
-        t = _mm(walls[0], self._box_coef[0])
-        np.minimum(t, _mm(walls[1], self._box_coef[1]), out=t)
-        return np.maximum(t, 0.0, out=t).reshape(E, N, -1)
-
-    @staticmethod
-    def _row_starts(rows: np.ndarray) -> np.ndarray:
-        """Start of each run of equal values in the sorted ``rows`` (np.nonzero's order)."""
-        brk = np.empty(rows.shape, bool)
-        brk[0] = True
-        np.not_equal(rows[1:], rows[:-1], out=brk[1:])
-        return np.flatnonzero(brk)
-
-    @staticmethod
-    def _storm_pair_terms(q, sa, sb, sn, cs):
-        """Per-pair features of an aircraft-storm pair for heading-linear/quadratic terms.
-
-        With the storm grown to semi-axes ``(sa, sb)`` and ``Q = q / (sa, sb)`` the aircraft in
-        the unit-circle frame, a world direction ``u`` maps to ``W(u) = R u / (sa, sb)``.
-        Returns ``(Q, L, G)``: ``Q`` [P, 2]; ``L`` [P, 2] with ``Q . W(u) = L . u``; ``G``
-        [P, 3] with ``|W(u)|^2 = G . (ux^2, ux uy, uy^2)``.
-        """
-        isa, isb = 1.0 / sa, 1.0 / sb
-        Q = np.stack([q[:, 0] * isa, q[:, 1] * isb], -1)
-        qa, qb = Q[:, 0] * isa, Q[:, 1] * isb
-        L = np.stack([qa * sn - qb * cs, qa * cs + qb * sn], -1)
-        g0, g1 = isa * isa, isb * isb
-        G = np.stack(
-            [g0 * sn * sn + g1 * cs * cs, 2.0 * (g0 - g1) * sn * cs, g0 * cs * cs + g1 * sn * sn],
-            -1,
-        )
-        return Q, L, G
-
-    @staticmethod
-    def _closest_below(dd, dv, vr2, thr2, t_max):
-        """[P, K] whether ``|d + t v|^2 = dd + 2 t dv + t^2 vr2`` drops below ``thr2`` for
-        some ``t`` in ``[1, t_max]`` (closest approach clipped to that window)."""
-        ts = np.maximum(vr2, 1e-12)
-        np.divide(dv, ts, out=ts)
-        np.negative(ts, out=ts)
-        np.clip(ts, 1.0, t_max, out=ts)
-        f = ts * vr2
-        f += dv
-        f += dv
-        f *= ts
-        f += dd[:, None]
-        return f < thr2
-
     # ------------------------------------------------------------------ mask
     def action_mask(self, _geo: tuple | None = None) -> np.ndarray:
         """[E, N, B] time-dependent mask over absolute heading bins.
@@ -696,170 +448,16 @@ class AirspaceSim:
         """
         if self._fast:
             return self._mask_kernel(self.storm_center)
-        cfg = self.cfg
-        E, N, B = self.E, self.N, self.B
-        T = cfg.probe_range_nm / cfg.step_nm
-        geo = _geo if _geo is not None else (self._pair_offsets(), None)
-        alive = self.outcome == Outcome.FLYING
-        # per (aircraft, sample heading) look-ahead in steps: T, or the step at which that
-        # heading lands in the exit disc (the aircraft ends there, so what lies beyond the
-        # exit cannot hurt it)
-        horizon = self._exit_horizon(T) if cfg.mask_stop_at_exit else np.float32(T)
-        unsafe = self._unsafe_bins(alive, horizon, 1.0, geo)
-        scale = 1.0
-        for _ in range(cfg.mask_fallback_levels):
-            trapped = alive & unsafe.reshape(E, N, B).all(-1)
-            if not trapped.any():
-                break
-            scale *= 0.5
-            hz = np.minimum(horizon, np.float32(max(1.0, T * scale)))
-            redo = self._unsafe_bins(trapped, hz, scale, geo)
-            rows = np.flatnonzero(trapped.reshape(-1))
-            unsafe[rows] = redo[rows]
-        unsafe = unsafe.reshape(E, N, B)
-        to_exit = self.exit - self.pos
-        bearing = np.rad2deg(np.arctan2(to_exit[..., 0], to_exit[..., 1]))  # (-180, 180]
-        bearing[bearing < 0] += 360.0
-        # |wrap(centre - bearing)| with both in [0, 360): |difference| lies in [0, 360)
-        diff = np.abs(self._probe_deg[None, None, :] - bearing[..., None])
-        diff = np.minimum(diff, 360.0 - diff)
-        out = np.where(diff <= cfg.desired_buffer_deg, np.float32(1.0), np.float32(0.5))
-        out[unsafe] = 0.0
-        return out
+        return self._action_mask_numpy(_geo)
 
-    def _unsafe_bins(self, alive: np.ndarray, horizon, scale: float, geo: tuple) -> np.ndarray:
-        """[E * N, B] bool: the look-ahead tests of :meth:`action_mask` for the ``alive``
-        [E, N] aircraft, with look-ahead ``horizon`` (steps: a scalar or [E * N, K]) and the
-        boundary look-ahead scaled by ``scale``."""
-        cfg = self.cfg
-        E, N, B = self.E, self.N, self.B
-        K = self._mask_u.shape[0]
-        M = K // B
-        V = cfg.step_nm
-        T = float(np.max(horizon))
-        (dx, dy, d2), sframe = geo
-        unsafe = np.zeros((E * N, B), bool)
-
-        def mark(rows, bad):
-            bad = bad.reshape(-1, B, M)
-            # OR over the M samples of each bin by slices: .any(-1) over a tiny last axis is
-            # an order of magnitude slower
-            acc = bad[..., 0].copy()
-            for m in range(1, M):
-                acc |= bad[..., m]
-            p, k = np.nonzero(acc)
-            unsafe[rows[p], k] = True
-
-        # aircraft-aircraft: closest approach of straight lines in [1, T] steps; with
-        # D = p_j - p_i and own velocity V u, the relative motion is linear in u
-        R = cfg.separation_nm + cfg.mask_margin_nm
-        cand = alive[:, :, None] & self.active[:, None, :] & ~self._eye
-        cand &= d2 < (cfg.probe_range_nm + R + V * T) ** 2
-        # pairs in blocks: a block's [pairs, headings] temporaries stay in cache
-        e_, i_, j_ = np.nonzero(cand)
-        for lo in range(0, e_.size, _PAIR_BLOCK):
-            e, i, j = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, j_))
-            Dx, Dy = dx[e, i, j], dy[e, i, j]
-            hj = self.hdg[e, j]
-            vx, vy = V * np.sin(hj), V * np.cos(hj)
-            # (p_j - p_i) . (v_j - V u) and |v_j - V u|^2, one product each; float32 is
-            # ample for a yes/no test against a radius that carries a mask_margin_nm
-            F = np.empty((e.size, 3), np.float32)
-            F[:, 0] = Dx * vx + Dy * vy
-            F[:, 1] = Dx
-            F[:, 2] = Dy
-            dv = _mm(F, self._mask_lin[:3])
-            F[:, 0] = vx * vx + vy * vy + V * V
-            F[:, 1] = vx
-            F[:, 2] = vy
-            vr2 = _mm(F, self._mask_lin[3:])
-            rows = e * N + i
-            hz = horizon if np.isscalar(horizon) else horizon[rows]
-            mark(rows, self._closest_below(d2[e, i, j].astype(np.float32), dv, vr2, R * R, hz))
-        # aircraft-storm: closest approach to the grown ellipse, in its unit-circle frame
-        if self.S:
-            grow = cfg.storm_buffer_nm + cfg.mask_margin_nm
-            q, r2, sn, cs = sframe if sframe is not None else self._storm_frame()
-            vs = self.s_v
-            reach = cfg.probe_range_nm + self.s_a + grow + np.sqrt((vs * vs).sum(-1)) * T
-            cand = alive[:, :, None] & (r2 < (reach * reach)[:, None, :])
-            e_, i_, s_ = np.nonzero(cand)
-            for lo in range(0, e_.size, _PAIR_BLOCK):
-                e, i, s = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, s_))
-                sne, cse = sn[e, s], cs[e, s]
-                Q, L, G = self._storm_pair_terms(
-                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1),
-                    self.s_a[e, s] + grow,
-                    self.s_b[e, s] + grow,
-                    sne,
-                    cse,
-                )
-                # storm velocity in the storm frame; with W(u) the unit-frame image of u and
-                # Vs that of the storm velocity, the relative motion is V W(u) - Vs:
-                # Q.(V W - Vs) = V L.u - Q.Vs, |V W - Vs|^2 = V^2 G.uu - 2 V Lv.u + |Vs|^2
-                vx, vy = vs[e, s, 0], vs[e, s, 1]
-                vf = np.stack([vx * sne + vy * cse, vy * sne - vx * cse], -1)
-                Vs, Lv, _ = self._storm_pair_terms(
-                    vf, self.s_a[e, s] + grow, self.s_b[e, s] + grow, sne, cse
-                )
-                F = np.empty((e.size, 6), np.float32)
-                F[:, 0] = -(Q * Vs).sum(-1)
-                F[:, 1:3] = V * L
-                qw = _mm(F[:, :3], self._mask_poly[:3])
-                F[:, 0] = (Vs * Vs).sum(-1)
-                F[:, 1:3] = (-2 * V) * Lv
-                F[:, 3:] = (V * V) * G
-                ww = _mm(F, self._mask_poly)
-                dd = (Q * Q).sum(-1).astype(np.float32)
-                rows = e * N + i
-                hz = horizon if np.isscalar(horizon) else horizon[rows]
-                mark(rows, self._closest_below(dd, qw, ww, 1.0, hz))
-        if cfg.mask_boundary:
-            self._mark_boundary(alive, unsafe, scale * cfg.mask_boundary_nm)
-        return unsafe
-
-    def _exit_horizon(self, T: float) -> np.ndarray:
-        """[E * N, K] float32 look-ahead (steps) per aircraft and mask sample heading.
-
-        ``T`` unless flying straight at that heading passes well inside the exit disc
-        (closest approach under 0.8 ``exit_radius_nm``, so that some whole step lands in it
-        whatever the step phase); then the first whole step inside the disc, at least 1.
-        """
-        cfg = self.cfg
-        V, r = cfg.step_nm, cfg.exit_radius_nm
-        rel = (self.exit - self.pos).reshape(-1, 2)
-        along = _mm(rel, self._mask_u.T)  # [E*N, K] NM along each heading
-        perp2 = (rel * rel).sum(-1)[:, None] - along * along
-        inside = (along > 0) & (perp2 < (0.8 * r) ** 2)
-        t_in = (along - np.sqrt(np.maximum(r * r - perp2, 0.0))) / V
-        hz = np.where(inside, np.clip(np.ceil(t_in), 1.0, T), T)
-        return hz.astype(np.float32)
-
-    def _mark_boundary(self, alive: np.ndarray, unsafe: np.ndarray, look: float) -> None:
-        """Mark bins whose straight look-ahead leaves the airspace far from the exit.
-
-        Leaving the box ends an aircraft as surely as a loss of separation, and without this
-        the nearest safe heading can slide along a storm's unsafe cone out of the box. A
-        sample heading is bad when its ray leaves the box within ``probe_range_nm`` at a
-        point more than ``probe_range_nm / 2`` from the aircraft's exit (so the approach to
-        an exit on the boundary stays open).
-        """
-        cfg = self.cfg
-        w, h = cfg.size_nm
-        pr = cfg.probe_range_nm
-        x, y = self.pos[..., 0], self.pos[..., 1]
-        edge = np.minimum(np.minimum(x, w - x), np.minimum(y, h - y))
-        rows = np.flatnonzero((alive & (edge < look)).reshape(-1))
-        if rows.size == 0:
-            return
-        p = self.pos.reshape(-1, 2)[rows]
-        ex = self.exit.reshape(-1, 2)[rows]
-        u = self._mask_u  # [K, 2]
-        d = ray_box(p[:, None, :], u[None], w, h)  # [P, K]
-        hit = p[:, None, :] + d[..., None] * u[None]
-        far = ((hit - ex[:, None, :]) ** 2).sum(-1) > (0.5 * pr) ** 2
-        bad = ((d < look) & far).reshape(rows.size, self.B, -1).any(-1)
-        unsafe[rows] |= bad
+    def _mask_kernel(self, centre: np.ndarray) -> np.ndarray:
+        """:meth:`action_mask` by the compiled kernel, with the storm centres ``centre``."""
+        args = (
+            self.pos, self.hdg, self.exit, self.active, self.outcome, centre, self.s_v,
+            self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin, self._mask_poly,
+            self._probe_deg, self._nb_mask_f, self._nb_mask_i,
+        )  # fmt: skip
+        return run_chunked(_nb.action_mask, args, range(10), self.E, self.threads, stack=True)
 
     # ------------------------------------------------------------------ probes
     def probes(self, _geo: tuple | None = None) -> np.ndarray:
@@ -875,92 +473,9 @@ class AirspaceSim:
                 cfg.separation_nm, cfg.storm_buffer_nm, w, h,
             )  # fmt: skip
             return run_chunked(_nb.probes, args, range(6), self.E, self.threads, stack=True)
-        E, N, B = self.E, self.N, self.B
-        rng_ = cfg.probe_range_nm
-        (dx, dy, d2), sframe = _geo if _geo is not None else (self._pair_offsets(), None)
-        out = self._box_probe()
-        out = np.minimum(out, rng_).reshape(E * N, B)
-
-        def lower(rows, dist):
-            st = self._row_starts(rows)
-            r = rows[st]
-            out[r] = np.minimum(out[r], np.minimum.reduceat(dist, st, axis=0))
-
-        r2 = cfg.separation_nm**2
-        cand = self.active[:, None, :] & ~self._eye
-        cand &= d2 < (rng_ + cfg.separation_nm) ** 2
-        e_, i_, j_ = np.nonzero(cand)
-        for lo in range(0, e_.size, _PAIR_BLOCK):
-            e, i, j = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, j_))
-            # ray from the origin along u against the disc of radius r at D (ray_disc)
-            dd = d2[e, i, j][:, None]
-            proj = _mm(np.stack([dx[e, i, j], dy[e, i, j]], -1), self._probe_u.T)
-            half = proj * proj
-            np.subtract(dd, half, out=half)  # squared miss distance
-            hit = half <= r2
-            np.subtract(r2, half, out=half)
-            np.maximum(half, 0.0, out=half)
-            np.sqrt(half, out=half)
-            hit &= (proj + half) >= 0.0
-            dist = np.subtract(proj, half, out=half)
-            np.maximum(dist, 0.0, out=dist)
-            dist[~hit] = np.inf
-            lower(e * N + i, dist)
-        if self.S:
-            g = cfg.storm_buffer_nm
-            q, rs2, sn, cs = sframe if sframe is not None else self._storm_frame()
-            reach = rng_ + self.s_a + g
-            cand = rs2 < (reach * reach)[:, None, :]
-            e_, i_, s_ = np.nonzero(cand)
-            for lo in range(0, e_.size, _PAIR_BLOCK):
-                e, i, s = (v[lo : lo + _PAIR_BLOCK] for v in (e_, i_, s_))
-                Q, L, G = self._storm_pair_terms(
-                    np.stack([q[0][e, i, s], q[1][e, i, s]], -1),
-                    self.s_a[e, s] + g,
-                    self.s_b[e, s] + g,
-                    sn[e, s],
-                    cs[e, s],
-                )
-                # first s >= 0 with |Q + s W(u)| = 1 (ray_ellipse)
-                aa = np.maximum(_mm(G, self._probe_quad), 1e-12)
-                bb = _mm(L, self._probe_u.T)
-                c = (Q * Q).sum(-1) - 1.0
-                disc = bb * bb
-                disc -= aa * c[:, None]
-                ok = disc >= 0.0
-                np.maximum(disc, 0.0, out=disc)
-                np.sqrt(disc, out=disc)
-                disc += bb
-                np.negative(disc, out=disc)
-                disc /= aa
-                ok &= disc >= 0.0
-                disc[~ok] = np.inf
-                disc[c <= 0.0] = 0.0
-                lower(e * N + i, disc)
-        return np.minimum(out, rng_).reshape(E, N, B)
+        return self._probes_numpy(_geo)
 
     # ------------------------------------------------------------------ observation
-    @staticmethod
-    def _nearest(d: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """Indices and values of the ``k`` smallest entries of ``d`` [..., n] along the last
-        axis, in increasing order (first index among ties)."""
-        n = d.shape[-1]
-        flat = d.reshape(-1, n)
-        rows = np.arange(flat.shape[0])
-        if n <= 16 or k > 4:  # sorting tiny rows is cheap; repeated argmin wins for few of many
-            idx = np.argsort(flat, axis=-1)[:, :k]  # insertion sort at these sizes: stable
-            val = flat[rows[:, None], idx]
-        else:
-            flat = flat.copy()
-            idx = np.empty((flat.shape[0], k), np.int64)
-            val = np.empty((flat.shape[0], k))
-            for r in range(k):
-                j = flat.argmin(-1)
-                idx[:, r] = j
-                val[:, r] = flat[rows, j]
-                flat[rows, j] = np.inf  # an exhausted row keeps returning inf: absent
-        return idx.reshape(d.shape[:-1] + (k,)), val.reshape(d.shape[:-1] + (k,))
-
     def observe(self, envs: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Local observations [E, N, obs_dim], the action mask [E, N, B], the global state
         [E, state_dim] and the per-aircraft active flag [E, N] (all float32 but ``active``).
@@ -975,122 +490,7 @@ class AirspaceSim:
             return self._subset(idx).observe()
         if self._fast:
             return self._observe_kernel()
-        cfg = self.cfg
-        E, N, S = self.E, self.N, self.S
-        w, h = cfg.size_nm
-        L = max(w, h)
-        pr = cfg.probe_range_nm
-        sc = 100.0  # NM scale of relative positions
-        # pair offsets and storm frames are shared by the mask, the probes and the features
-        pairs = self._pair_offsets()
-        sframe = self._storm_frame() if S else None
-        geo = (pairs, sframe)
-        obs = np.zeros((E, N, self.obs_dim), np.float32)
-        ly = self.layout
-        pos_n = np.stack([self.pos[..., 0] / w, self.pos[..., 1] / h], -1) * 2 - 1
-        obs[..., ly["position"]] = pos_n
-        hv = heading_vec(self.hdg)
-        obs[..., ly["heading"]] = hv
-        obs[..., ly["speed"]] = 1.0
-        to_exit = self.exit - self.pos
-        d_exit = _norm2(to_exit)
-        obs[..., ly["exit_vector"]] = to_exit / L
-        obs[..., ly["exit_distance"]] = (d_exit / L)[..., None]
-        rel_b = np.arctan2(to_exit[..., 0], to_exit[..., 1]) - self.hdg
-        obs[..., ly["exit_bearing_rel"]] = np.stack([np.sin(rel_b), np.cos(rel_b)], -1)
-        obs[..., ly["probes"]] = self.probes(geo) / pr
-        # nearest storms: one gather of a per-storm feature table. Gathers use flat indices
-        # (ndarray.take): np.take_along_axis costs ten times more at these sizes
-        ks = min(cfg.n_obs_storms, S)
-        if ks:
-            c = self.storm_center
-            table = np.concatenate(
-                [
-                    c,
-                    self.s_v / cfg.step_nm * 4.0,
-                    (self.s_a / pr)[..., None],
-                    (self.s_b / pr)[..., None],
-                    np.sin(2 * self.s_ang)[..., None],
-                    np.cos(2 * self.s_ang)[..., None],
-                ],
-                -1,
-            ).reshape(E * S, 8)
-            order = np.argsort(self.storm_dist, axis=-1)[..., :ks]  # [E, N, ks]
-            g = table[order + (np.arange(E) * S)[:, None, None]]  # [E, N, ks, 8]
-            feat = np.zeros((E, N, cfg.n_obs_storms, 10), np.float32)
-            feat[:, :, :ks, 0:2] = np.clip((g[..., 0:2] - self.pos[:, :, None, :]) / sc, -3, 3)
-            feat[:, :, :ks, 2:8] = g[..., 2:8]
-            sd = self.storm_dist.take(order + (np.arange(E * N) * S).reshape(E, N, 1))
-            feat[:, :, :ks, 8] = np.clip((sd - cfg.storm_buffer_nm) / pr, -1, 3)
-            feat[:, :, :ks, 9] = 1.0
-            obs[..., ly["storms"]] = feat.reshape(E, N, -1)
-        # nearest other active aircraft
-        ka = min(cfg.n_obs_aircraft, N - 1)
-        if ka:
-            dx, dy, d2 = pairs
-            d2m = np.where(self.active[:, None, :] & ~self._eye, d2, np.inf)
-            order, dsel = self._nearest(d2m, ka)  # [E, N, ka] indices j, squared distances
-            flat = order + (np.arange(E * N) * N).reshape(E, N, 1)
-            dsel = np.sqrt(dsel)
-            present = np.isfinite(dsel)
-            jflat = order + (np.arange(E) * N)[:, None, None]
-            # built feature-major (contiguous writes), transposed once into obs
-            pm = present.astype(np.float64)
-            feat = np.zeros((6, E, N, cfg.n_obs_aircraft), np.float32)
-            hx, hy = hv[..., 0], hv[..., 1]
-            feat[0, ..., :ka] = np.clip(dx.take(flat) / sc, -3, 3) * pm
-            feat[1, ..., :ka] = np.clip(dy.take(flat) / sc, -3, 3) * pm
-            feat[2, ..., :ka] = (hx.take(jflat) - hx[..., None]) * pm
-            feat[3, ..., :ka] = (hy.take(jflat) - hy[..., None]) * pm
-            feat[4, ..., :ka] = np.clip(dsel / pr, 0, 3)  # absent: inf -> 3
-            feat[5, ..., :ka] = present
-            obs[..., ly["aircraft"]] = feat.transpose(1, 2, 3, 0).reshape(E, N, -1)
-        mask = self.action_mask(geo)
-        obs[..., ly["time"]] = (self.t / cfg.episode_steps)[:, None, None]
-        obs[..., ly["active"]] = self.active[..., None]
-        # global state: every aircraft and storm, for centralised critics
-        state = np.zeros((E, self.state_dim), np.float32)
-        ac = np.concatenate(
-            [
-                pos_n,
-                hv,
-                to_exit / L,
-                self.active[..., None],
-                ((self.outcome == Outcome.FLYING) & ~self.active)[..., None],
-            ],
-            -1,
-        )  # [E, N, 8]
-        state[:, : 8 * N] = ac.reshape(E, -1)
-        if S:
-            c = self.storm_center
-            st = np.concatenate(
-                [
-                    np.stack([c[..., 0] / w, c[..., 1] / h], -1) * 2 - 1,
-                    self.s_v / cfg.step_nm * 4.0,
-                    (self.s_a / pr)[..., None],
-                    (self.s_b / pr)[..., None],
-                    np.sin(2 * self.s_ang)[..., None],
-                    np.cos(2 * self.s_ang)[..., None],
-                ],
-                -1,
-            )
-            state[:, 8 * N : 8 * N + 8 * S] = st.reshape(E, -1)
-        state[:, -1] = self.t / cfg.episode_steps
-        return {
-            "observation": obs,
-            "action_mask": mask,
-            "state": state,
-            "active": self.active.copy(),
-        }
-
-    def _mask_kernel(self, centre: np.ndarray) -> np.ndarray:
-        """:meth:`action_mask` by the compiled kernel, with the storm centres ``centre``."""
-        args = (
-            self.pos, self.hdg, self.exit, self.active, self.outcome, centre, self.s_v,
-            self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin, self._mask_poly,
-            self._probe_deg, self._nb_mask_f, self._nb_mask_i,
-        )  # fmt: skip
-        return run_chunked(_nb.action_mask, args, range(10), self.E, self.threads, stack=True)
+        return self._observe_numpy()
 
     def _observe_kernel(self) -> dict[str, np.ndarray]:
         """:meth:`observe` by the compiled kernels."""
