@@ -14,9 +14,16 @@ import numpy as np
 import pytest
 import torch
 from storm_airspace import AirspaceConfig, AirspaceSim
-from storm_airspace._threads import THREADS_ENV, resolve_threads
+from storm_airspace import _threads as threads_module
+from storm_airspace._threads import THREADS_ENV, chunks_for, resolve_threads
 
 pytest.importorskip("numba")
+
+
+@pytest.fixture(autouse=True)
+def _chunk_every_size(monkeypatch):
+    # small simulators chunk too here (by default only those with enough pairs per thread)
+    monkeypatch.setattr(threads_module, "MIN_PAIRS_PER_THREAD", 1)
 
 
 def _rollout(threads: int, cfg: AirspaceConfig, num_envs: int, steps: int) -> list[bytes]:
@@ -92,3 +99,48 @@ def test_a_threaded_simulator_pickles_and_copies():
         assert other.threads == 2
         a, b = sim.observe(), other.observe()
         assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs fork")
+def test_a_forked_child_runs_the_kernels_on_threads_of_its_own():
+    # the parent's pool exists before the fork; the child's copy has no threads
+    import multiprocessing as mp
+
+    cfg = AirspaceConfig(n_aircraft=10)
+    sim = AirspaceSim(cfg, num_envs=4, seed=2, threads=2)
+    sim.reset()
+    sim.step(np.zeros((4, 10)))
+    want = sim.action_mask()
+    with mp.get_context("fork").Pool(1) as pool:
+        got = pool.apply_async(_mask_of, (sim,)).get(timeout=120)
+    assert np.array_equal(got, want)
+
+
+def _mask_of(sim):
+    return sim.action_mask()
+
+
+def test_the_chunks_really_run_on_threads(monkeypatch):
+    seen = set()
+    real = threads_module.run_chunked
+
+    def spy(kernel, args, per_env, num_envs, threads, **kw):
+        seen.add(threads)
+        return real(kernel, args, per_env, num_envs, threads, **kw)
+
+    import storm_airspace.sim as sim_module
+
+    monkeypatch.setattr(sim_module, "run_chunked", spy)
+    sim = AirspaceSim(AirspaceConfig(n_aircraft=5), num_envs=3, seed=0, threads=2)
+    sim.reset()
+    sim.step(np.zeros((3, 5)))
+    sim.observe()
+    assert seen == {2}
+
+
+def test_small_calls_stay_on_one_thread_by_default(monkeypatch):
+    monkeypatch.setattr(threads_module, "MIN_PAIRS_PER_THREAD", 50_000)
+    assert chunks_for(2, 64, 8) == 1  # 4,096 pairs: the hand-over would cost more
+    assert chunks_for(2, 64, 200) == 2
+    assert chunks_for(16, 64, 200) == 16
+    assert chunks_for(4, 2, 300) == 2  # never more chunks than scenarios

@@ -20,13 +20,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["THREADS_ENV", "resolve_threads", "run_chunked"]
+__all__ = ["THREADS_ENV", "MIN_PAIRS_PER_THREAD", "chunks_for", "resolve_threads", "run_chunked"]
 
 #: environment variable read when a simulator is built without ``threads``
 THREADS_ENV = "STORM_AIRSPACE_THREADS"
 #: the longest a chunk may take (seconds): a kernel call is pure computation, milliseconds
 #: at the sizes a machine holds, so waiting longer means something is wrong
 CHUNK_TIMEOUT_S = 600.0
+
+#: aircraft pairs (E * N * N) a chunk must hold to be worth a thread of its own: handing a
+#: chunk to a thread and waiting for it costs about 0.1 ms a kernel call on a 2-core machine,
+#: more than it saves below this (measured: 64 x 16 and 256 x 8 aircraft were slower on two
+#: threads, 64 x 45 and up faster; docs/benchmarks.md)
+MIN_PAIRS_PER_THREAD = 50_000
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _LOCK = threading.Lock()
@@ -57,6 +63,19 @@ def resolve_threads(threads: int | None = None) -> int:
     return int(value)
 
 
+def chunks_for(threads: int, num_envs: int, n_aircraft: int) -> int:
+    """How many chunks a kernel call of ``num_envs`` scenarios of ``n_aircraft`` runs in:
+    at most ``threads``, at most one per scenario, and each with at least
+    :data:`MIN_PAIRS_PER_THREAD` aircraft pairs.
+
+    Example:
+        >>> chunks_for(2, 64, 200), chunks_for(2, 64, 8), chunks_for(8, 3, 300)
+        (2, 1, 3)
+    """
+    pairs = num_envs * n_aircraft * n_aircraft
+    return max(1, min(threads, num_envs, pairs // MIN_PAIRS_PER_THREAD))
+
+
 def _pool(n: int) -> ThreadPoolExecutor:
     with _LOCK:
         pool = _POOLS.get(n)
@@ -69,6 +88,18 @@ def _pool(n: int) -> ThreadPoolExecutor:
 def _shutdown() -> None:  # idle workers only: nothing is running at exit
     for pool in _POOLS.values():
         pool.shutdown(wait=False)
+
+
+def _forget_pools() -> None:
+    # a forked child (collector or evaluation workers) inherits the pools without their
+    # threads: a task put in one would never run, so the child starts its own
+    global _LOCK
+    _POOLS.clear()
+    _LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pools)
 
 
 def run_chunked(

@@ -29,7 +29,7 @@ from ._sim_geometry import _PAIR_BLOCK, _GeometryMixin, _mm, _norm2, heading_tab
 from ._sim_mask import _MaskMixin
 from ._sim_observe import _ObserveMixin, obs_layout
 from ._sim_step import _StepMixin
-from ._threads import resolve_threads, run_chunked
+from ._threads import chunks_for, resolve_threads, run_chunked
 from .config import AirspaceConfig
 from .geometry import (  # heading_vec, ray_box: kept importable from here
     ellipse_distance,
@@ -185,6 +185,10 @@ class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
         self.__dict__.setdefault("threads", 1)  # pickled before the option existed
         if self.__dict__.get("_fast"):
             resolve_kernels("numba")  # unpickled in a fresh process: import the kernels there
+
+    def _chunks(self) -> int:
+        """The chunks of scenarios a kernel call runs in (``threads``, where it pays)."""
+        return chunks_for(self.threads, self.E, self.N)
 
     def _init_kernels(self) -> None:
         """The compiled kernels and their constant arguments."""
@@ -375,7 +379,7 @@ class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
             self.first_violation, first, ended, self.exit, self.s_c0, self.s_v, self.s_a,
             self.s_b, self.s_ang, storm_dist, reward, cost,
         )  # fmt: skip
-        run_chunked(_nb.step, args, _STEP_PER_ENV, E, self.threads)
+        run_chunked(_nb.step, args, _STEP_PER_ENV, E, self._chunks())
         self.hdg, self.outcome, self.first_violation = hdg, outcome, first
         self.ended_now = ended
         if self.S:
@@ -457,7 +461,7 @@ class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
             self.s_a, self.s_b, self.s_ang, self._mask_u, self._mask_lin, self._mask_poly,
             self._probe_deg, self._nb_mask_f, self._nb_mask_i,
         )  # fmt: skip
-        return run_chunked(_nb.action_mask, args, range(10), self.E, self.threads, stack=True)
+        return run_chunked(_nb.action_mask, args, range(10), self.E, self._chunks(), stack=True)
 
     # ------------------------------------------------------------------ probes
     def probes(self, _geo: tuple | None = None) -> np.ndarray:
@@ -472,7 +476,7 @@ class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
                 self._probe_u, self._probe_quad, self._nb_box, cfg.probe_range_nm,
                 cfg.separation_nm, cfg.storm_buffer_nm, w, h,
             )  # fmt: skip
-            return run_chunked(_nb.probes, args, range(6), self.E, self.threads, stack=True)
+            return run_chunked(_nb.probes, args, range(6), self.E, self._chunks(), stack=True)
         return self._probes_numpy(_geo)
 
     # ------------------------------------------------------------------ observation
@@ -502,7 +506,7 @@ class AirspaceSim(_StepMixin, _ObserveMixin, _MaskMixin, _GeometryMixin):
             self.s_v, self.s_a, self.s_b, self.s_ang, self.storm_dist, self._probe_u,
             self._probe_quad, self._nb_box, self._nb_obs_f, self._nb_obs_i, obs, state,
         )  # fmt: skip
-        run_chunked(_nb.observe, args, _OBSERVE_PER_ENV, self.E, self.threads)
+        run_chunked(_nb.observe, args, _OBSERVE_PER_ENV, self.E, self._chunks())
         return {
             "observation": obs,
             "action_mask": self._mask_kernel(centre),

@@ -22,6 +22,9 @@ microseconds per aircraft-step its inverse. N = 8 uses the ``paper-n8`` preset, 
     torchrl-maf bench env --kernels numba,numpy             # both implementations
     torchrl-maf bench env --num-envs 256 --n-aircraft 8     # the target point only
     torchrl-maf bench env --profile                         # cProfile of one step, E=256 N=8
+
+The kernels run on ``STORM_AIRSPACE_THREADS`` threads (unset: 1); the kernels column then
+reads e.g. ``numba x2``. The floor is TorchRL's own code, one thread either way.
 """
 
 from __future__ import annotations
@@ -171,7 +174,8 @@ def bench_point(
     state = _warm_up(env, floor, actions, warmup)
     sim = env.sim
     times = _time_loops(_loops(env, floor, sim, actions, state), sim, steps, repeats)
-    return _point_result(num_envs, n_aircraft, sim.kernels, times, steps, repeats)
+    kernels_used = sim.kernels if sim.threads == 1 else f"{sim.kernels} x{sim.threads}"
+    return _point_result(num_envs, n_aircraft, kernels_used, times, steps, repeats)
 
 
 class _ActionBank:
