@@ -585,23 +585,9 @@ def action_mask(
     w, h, boundary, boundary_nm = fp[4], fp[5], fp[6] != 0.0, fp[7]
     T0, exit_r, desired = fp[8], fp[9], fp[10]
     M = K // B
-    # the heading loops run over Kp >= K lanes, a multiple of the float32 vector width (8
-    # with AVX2), so that none ends in a scalar remainder loop; lanes K.. repeat the first
-    # headings and are never read
-    Kp = (K + 7) // 8 * 8
-    linp = np.empty((6, Kp), np.float32)
-    polyp = np.empty((6, Kp), np.float32)
-    for r_ in range(6):
-        for k in range(Kp):
-            linp[r_, k] = lin[r_, k % K]
-            polyp[r_, k] = poly[r_, k % K]
-    horizon = np.empty((E, N, Kp), np.float32)
+    horizon = np.empty((E, N, K), np.float32)
     if stop_at_exit:
         top = _exit_horizon(pos, exit_, mask_u, V, exit_r, T0, outcome, horizon)
-        for e in range(E):
-            for i in range(N):
-                for k in range(K, Kp):
-                    horizon[e, i, k] = horizon[e, i, k - K]
     else:
         top = F32(T0)
         horizon[:] = top
@@ -612,9 +598,9 @@ def action_mask(
     d2s = np.empty(N)
     near = np.empty(N, np.int64)
     cand = np.empty(N, np.int64)
-    bad = np.empty(Kp, np.bool_)
+    bad = np.empty(K, np.bool_)
     bd, bfar = np.empty(K), np.empty(K, np.bool_)
-    vr2s = np.empty((N, Kp), np.float32)
+    vr2s = np.empty((N, K), np.float32)
     unsafe = np.empty(B, np.bool_)
     thr2 = F32(R * R)
     one = F32(1.0)
@@ -631,8 +617,8 @@ def action_mask(
             vys[m] = V * math.cos(hdg[e, j])
             # |v_j - V u_k|^2 of every heading, a term of j alone
             P0, P1, P2 = F32(vxs[m] * vxs[m] + vys[m] * vys[m] + VV), F32(vxs[m]), F32(vys[m])
-            for k in range(Kp):
-                vr2s[m, k] = fma(P2, linp[5, k], fma(P1, linp[4, k], P0 * linp[3, k]))
+            for k in range(K):
+                vr2s[m, k] = fma(P2, lin[5, k], fma(P1, lin[4, k], P0 * lin[3, k]))
         for i in range(N):
             for b in range(B):
                 unsafe[b] = False
@@ -655,7 +641,7 @@ def action_mask(
                     bd[k] = d
                     bfar[k] = fx * fx + fy * fy > far2
             while outcome[e, i] == 0:  # alive: flying or waiting for its entry step
-                for k in range(Kp):
+                for k in range(K):
                     bad[k] = False
                 # aircraft-aircraft: closest approach of straight lines in [1, hz] steps
                 lim = (pr + R + V * T) ** 2
@@ -698,8 +684,8 @@ def action_mask(
                     F0, F1, F2 = F32(Dx * vx + Dy * vy), F32(Dx), F32(Dy)
                     dd = F32(d2)
                     # branch-free over the headings, so that LLVM vectorises the loop
-                    for k in range(Kp):
-                        dv = fma(F2, linp[2, k], fma(F1, linp[1, k], F0 * linp[0, k]))
+                    for k in range(K):
+                        dv = fma(F2, lin[2, k], fma(F1, lin[1, k], F0 * lin[0, k]))
                         bad[k] |= _closest_below(
                             dd, dv, vr2s[m, k], thr2, min(horizon[e, i, k], cap)
                         )
@@ -732,10 +718,10 @@ def action_mask(
                     W1, W2 = F32((-2 * V) * Lv0), F32((-2 * V) * Lv1)
                     W3, W4, W5 = F32(VV * G0), F32(VV * G1), F32(VV * G2)
                     dd = F32(Q0 * Q0 + Q1 * Q1)
-                    for k in range(Kp):
-                        qw = fma(A2, polyp[2, k], fma(A1, polyp[1, k], A0 * polyp[0, k]))
-                        ww = fma(W2, polyp[2, k], fma(W1, polyp[1, k], W0 * polyp[0, k]))
-                        ww = fma(W5, polyp[5, k], fma(W4, polyp[4, k], fma(W3, polyp[3, k], ww)))
+                    for k in range(K):
+                        qw = fma(A2, poly[2, k], fma(A1, poly[1, k], A0 * poly[0, k]))
+                        ww = fma(W2, poly[2, k], fma(W1, poly[1, k], W0 * poly[0, k]))
+                        ww = fma(W5, poly[5, k], fma(W4, poly[4, k], fma(W3, poly[3, k], ww)))
                         bad[k] |= _closest_below(dd, qw, ww, one, min(horizon[e, i, k], cap))
                 if boundary:
                     look = scale * boundary_nm
