@@ -64,7 +64,9 @@ def run_hydra(
 
 
 #: config-group options that are typed schemas for other configs' defaults lists
-#: (``algorithm/ddpg_schema``), not choices: hidden from ``--help`` and from error messages
+#: (``algorithm/ddpg_schema``, ``schedule/schedule_schema``), not choices: hidden from
+#: ``--help`` and from error messages (the root-level ``train_schema`` and
+#: ``lagrange_schema`` of torchrl_maf.training.config are no group options at all)
 SCHEMA_SUFFIX = "_schema"
 
 

@@ -50,6 +50,7 @@ from torchrl_maf.training import (
     rollout_rates,
     sample_batches,
     stopping,
+    store_schemas,
     sync_policy,
     write_text_atomic,
 )  # fmt: skip
@@ -60,6 +61,7 @@ from torchrl_maf.training.ttq import first_hit, hit_line, resolve_target
 
 CONF = str(Path(__file__).resolve().parent / "conf")
 store_configs()  # the registered algorithms and filters, as hydra config groups
+store_schemas()  # the typed groups' schemas (schedule/schedule_schema, train_schema)
 
 
 def env_overrides(cfg: DictConfig) -> dict:

@@ -12,7 +12,12 @@ from torchrl_maf.algorithms import make_lagrange
 from torchrl_maf.objectives import LagrangeMultiplier, PIDLagrangeMultiplier
 from torchrl_maf.training import check_train_config
 
-CONF = OmegaConf.load(f"{train.CONF}/algorithm/iddpg_maf.yaml")
+
+def _composed(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=train.CONF, version_base=None):
+        return compose("train", overrides=list(overrides))
 
 
 def _fails_fast(main, argv, capsys, *words, tmp_path=None):
@@ -41,6 +46,10 @@ def _fails_fast(main, argv, capsys, *words, tmp_path=None):
         (["eval.final_runs=-3"], ["eval.final_runs=-3", "integer >= 1"]),
         (["eval.runs=0"], ["eval.runs=0"]),
         (["eval.every=1.5"], ["eval.every=1.5"]),
+        (["eval.runs=abc"], ["eval.runs='abc'", "integer >= 1"]),  # typed: a wrong type
+        (["collector.timeout=soon"], ["collector.timeout='soon'", "seconds > 0"]),
+        (["eval=often"], ["eval='often'", "mapping"]),
+        (["schedule=schedule_schema"], ["schema", "'paper'"]),
         (["checkpoint.save_buffer=maybe"], ["checkpoint.save_buffer"]),
         (["schedule.batch_size=100000"], ["schedule.batch_size", "buffer_size"]),
         (["env.preset=paper-n9"], ["paper-n9"]),
@@ -84,7 +93,8 @@ def test_check_train_config_accepts_every_shipped_combination():
 
 
 def test_lagrange_block_builds_either_kind():
-    block = OmegaConf.to_container(CONF.lagrange)
+    # the algorithm yamls leave the block to LagrangeConfig's defaults: the composed one
+    block = OmegaConf.to_container(_composed("algorithm=iddpg_maf").algorithm.lagrange)
     dual = make_lagrange(block, cost_limit=0.01)
     assert type(dual) is LagrangeMultiplier and dual.lr == block["lr"]
     pid = make_lagrange({**block, "type": "pid", "kp": 0.2}, cost_limit=0.01)

@@ -8,6 +8,7 @@
 defaults:
   - filter: identity      # any registered filter (train's group): identity | projection |
                           # maf | maf_h1 | ...; its options as filter.* (filter.path=FILE)
+  - lagrange_schema@lagrange  # the typed lagrange block (see below)
   - _self_
 
 variant: mappo            # mappo: centralised critic on the global state; ippo: local critic
@@ -18,16 +19,9 @@ leave_penalty: 10.0       # subtracted from the learning reward when an aircraft
 cost_critic: false        # true: Lagrangian PPO (OmniSafe's PPOLag): a cost value head, a cost
                           # GAE advantage A_c, the surrogate on (A_r - lambda A_c) / (1 + lambda)
 cost_limit: 0.01          # with cost_critic: the limit on the batch's per-aircraft LOS rate
-lagrange:                 # with cost_critic: the multiplier, train's algorithm.lagrange block
-  type: dual              # dual (projected dual ascent) | pid (Stooke et al. 2020)
-  lr: 0.5                 # dual: step per collected batch, on the LOS-rate error
-  init: 0.0               # dual: starting lambda
-  kp: 0.05                # pid: proportional gain (on the EMA of the error)
-  ki: 0.01                # pid: integral gain
-  kd: 0.05                # pid: derivative gain (rising cost only)
-  ema_alpha: 0.1          # pid: smoothing of the error and of the cost
-  delay: 10               # pid: updates back for the derivative
-  max_value: 20.0         # both: upper bound of lambda
+# lagrange: with cost_critic, the multiplier: train's algorithm.lagrange block, the defaults of
+# torchrl_maf.algorithms.LagrangeConfig (dual ascent or PID, each key explained there), e.g.
+# lagrange.type=pid lagrange.kp=0.1
 
 env:
   preset: paper-n8

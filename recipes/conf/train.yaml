@@ -4,6 +4,7 @@
 defaults:
   - algorithm: iddpg_maf
   - schedule: cpu
+  - train_schema          # the typed groups collector, eval, checkpoint, logger (see below)
   - _self_
 
 env:
@@ -29,40 +30,27 @@ device: cpu               # cpu | cuda | cuda:N | auto: where the networks, the 
                           # its outputs move to the device once per step). Not with
                           # collector.workers > 1 (the workers fly on the CPU)
 
-collector:
-  workers: 1              # collecting processes (TorchRL's MultiSyncCollector when > 1; each
-                          # flies schedule.n_envs / workers scenarios with its own seed)
-  backend: local          # local (this machine) | ray (TorchRL's RayCollector: the workers are
-                          # Ray actors, on a local Ray instance or a cluster; the ray extra)
-  ray_init: {}            # ray.init keyword arguments, e.g. +collector.ray_init.address=auto
-  sync: true              # false: TorchRL's MultiAsyncCollector, workers in the background each
-                          # flying whole batches while the trainer updates (local only; the
-                          # batches fly one round of updates older weights; not bit-reproducible)
-  timeout: 300            # seconds any wait on a worker may last (start-up, a batch, a weight
-                          # sync); past it, or at once if a worker dies, the run saves its last
-                          # whole iteration and ends with one line (docs/training.md, "Failures")
-
-eval:
-  every: 20               # iterations between deterministic evaluations (0: only at the end)
-  runs: 20                # scenarios per periodic evaluation
-  final_runs: 100         # scenarios of the final evaluation (the paper's 100 runs)
-  seed: 1000              # evaluation scenarios are fixed by this seed
-  target_reach: null      # time to quality: a goal-reach rate in [0, 1], or a method (e.g.
-                          # straight+maf: its goal reach on these eval.runs scenarios of
-                          # eval.seed, flown once at the start); the first periodic evaluation
-                          # at or above it is logged (ttq_* columns) and kept in policy.pt
-
-checkpoint:
-  every: 20               # iterations between periodic checkpoints (0: only the final one);
-                          # a killed run loses at most this many iterations
-  save_buffer: false      # include the replay buffer (large): needed for a bit-exact resume
-  keep_best: false        # also keep policy_best.pt: the policy of the best periodic
-                          # evaluation (goal reach minus LOS rate, on eval.runs of eval.seed)
-
-logger:
-  backend: csv            # csv | wandb | none (progress.csv is always written)
-  project: torchrl-maf
-  wandb_mode: offline
+# collector, eval, checkpoint, logger: typed groups, their keys, defaults and ranges in
+# torchrl_maf/training/config.py (CollectorConfig, EvalConfig, CheckpointConfig, LoggerConfig,
+# whose docstrings explain each key); this file states only what differs from those defaults
+# (nothing). `torchrl-maf train --cfg job` prints every value. In short:
+#   collector.workers      collecting processes (each flies schedule.n_envs / workers scenarios)
+#   collector.backend      local | ray (Ray actors, on a local Ray instance or a cluster)
+#   collector.sync         false: workers collect in the background while the trainer updates
+#   collector.timeout      seconds any wait on a worker may last (docs/training.md, "Failures")
+#   collector.ray_init     ray.init keyword arguments, e.g. +collector.ray_init.address=auto
+#   eval.every             iterations between deterministic evaluations (0: only at the end)
+#   eval.runs              scenarios per periodic evaluation
+#   eval.final_runs        scenarios of the final evaluation (the paper's 100 runs)
+#   eval.seed              evaluation scenarios are fixed by this seed
+#   eval.target_reach      time to quality: null, a goal-reach rate in [0, 1] or a method
+#                          (e.g. straight+maf); the first periodic evaluation at or above it
+#   checkpoint.every       iterations between periodic checkpoints (0: only the final one)
+#   checkpoint.save_buffer include the replay buffer (large): needed for a bit-exact resume
+#   checkpoint.keep_best   also keep policy_best.pt, the best periodic evaluation's policy
+#   logger.backend         csv | wandb | none (progress.csv is always written)
+#   logger.project         the wandb project
+#   logger.wandb_mode      offline | online | disabled
 
 stop_after: null          # run at most this many iterations now (the schedule stays the same)
 resume: null              # a run folder (or its checkpoint.pt): continue it there, with its

@@ -9,6 +9,14 @@ from .collectors import (
     sync_policy,
     worker_seed,
 )
+from .config import (
+    CheckpointConfig,
+    CollectorConfig,
+    EvalConfig,
+    LoggerConfig,
+    TrainSchedule,
+    store_schemas,
+)
 from .logging import RunLogger, quiet_storage_init, read_progress
 from .metrics import (
     EpisodeTracker,
@@ -23,6 +31,12 @@ from .state import TrainingState, resume_run
 from .stopping import RunStopped, StopSignals, one_line_errors, stopping
 
 __all__ = [
+    "CheckpointConfig",
+    "CollectorConfig",
+    "EvalConfig",
+    "LoggerConfig",
+    "TrainSchedule",
+    "store_schemas",
     "CollectorError",
     "RunStopped",
     "StopSignals",

@@ -2,12 +2,14 @@
 
 Every value ``torchrl-maf train`` reads is checked here, evaluation and checkpoint settings
 included, so a typo costs one line on stderr instead of a run: ``eval.final_runs=-3`` used to
-be rejected only after eleven minutes of training.
+be rejected only after eleven minutes of training. The ranges are stated once, as data, by the
+typed config groups of :mod:`torchrl_maf.training.config`, which check themselves when built;
+what is left here is what spans groups or needs the machine (the device, the filters, the
+simulator's own validation of the env block).
 """
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,13 +21,20 @@ from torchrl_maf.filters import filter_options
 from torchrl_maf.policies import resolve_device
 
 from .collectors import check_collector
-from .logging import check_logger_backend
-from .ttq import check_target_reach
+from .config import (
+    COST_MEASURES,
+    NETWORK_KEYS,
+    RUN_KEYS,
+    CheckpointConfig,
+    CollectorConfig,
+    EvalConfig,
+    LoggerConfig,
+    TrainSchedule,
+    check_values,
+    integer,
+)
 
 __all__ = ["COST_MEASURES", "check_train_config", "default_filter", "env_config", "run_name"]
-
-#: where the multiplier's cost J_c is measured (the recipe's ``cost_measure``)
-COST_MEASURES = ("batch", "deterministic")
 
 
 def check_train_config(cfg: Mapping[str, Any]) -> None:
@@ -45,50 +54,31 @@ def check_train_config(cfg: Mapping[str, Any]) -> None:
         ValueError: schedule.n_envs=0 is invalid: expected an integer >= 1
     """
     cfg = _plain(cfg)
-    s = cfg.get("schedule", {})
-    _check_schedule(s)
-    _check_algorithm(cfg)
-    _check_filter_and_network(cfg)
-    for key in ("train_escape", "progress_bar", "figures"):
-        _bool(cfg, "", key)
-    _num(cfg, "", "leave_penalty", lo=0, what="a number >= 0")
-    _int(cfg, "", "seed", lo=0)
-    _int(cfg, "", "torch_threads", lo=1)
+    schedule = TrainSchedule.from_mapping(cfg.get("schedule"))
+    algorithm_config(cfg["algorithm"])  # the algorithm family's own checks
+    check_values(cfg, RUN_KEYS, names=("cost_limit", "cost_measure"))
+    _check_filter(cfg)
+    check_values(cfg.get("network", {}), NETWORK_KEYS, "network")
+    own = ("train_escape", "progress_bar", "figures", "leave_penalty", "seed", "torch_threads")
+    check_values(cfg, RUN_KEYS, names=own)
     device = resolve_device(cfg.get("device", "cpu"))
-    _check_collector(cfg, n_envs=s["n_envs"], device=device)
-    _check_eval(cfg["eval"])
-    _check_checkpoint_and_run(cfg)
-    _check_logger(cfg["logger"])
+    col = CollectorConfig.from_mapping(cfg.get("collector"))
+    check_collector(workers=col.workers, backend=col.backend, n_envs=schedule.n_envs,
+                    sync=col.sync, timeout=col.timeout)  # fmt: skip
+    if device.type != "cpu" and (col.workers > 1 or col.backend != "local"):
+        raise ValueError(
+            f"device={cfg.get('device')!r} with collector.workers={col.workers} "
+            f"(backend {col.backend!r}) is not supported: collecting workers fly on the "
+            "CPU; use collector.workers=1 or device=cpu"
+        )
+    EvalConfig.from_mapping(cfg.get("eval"))
+    CheckpointConfig.from_mapping(cfg.get("checkpoint"))
+    check_values(cfg, RUN_KEYS, names=("stop_after", "resume", "run_dir"))
+    LoggerConfig.from_mapping(cfg.get("logger"))
     _check_env(cfg)
 
 
-def _check_schedule(s: Mapping[str, Any]) -> None:
-    for key in ("n_envs", "iterations", "updates_per_batch", "batch_size", "buffer_size"):
-        _int(s, "schedule", key, lo=1)
-    for key in ("lr_actor", "lr_critic", "tau"):
-        _num(s, "schedule", key, lo=0, hi=1, lo_open=True, what="0 < value <= 1")
-    _num(s, "schedule", "gamma", lo=0, hi=1, what="0 <= gamma <= 1")
-    _num(s, "schedule", "sigma_init", lo=0, what="a number >= 0")
-    _num(s, "schedule", "sigma_end", lo=0, hi=s["sigma_init"], what="0 <= sigma_end <= sigma_init")
-    _num(s, "schedule", "anneal_frac", lo=0, hi=1, lo_open=True, what="0 < value <= 1")
-    _num(s, "schedule", "grad_clip", lo=0, lo_open=True, what="a number > 0")
-    if s["batch_size"] > s["buffer_size"]:
-        raise ValueError(
-            f"schedule.batch_size={s['batch_size']!r} is invalid: expected at most "
-            f"schedule.buffer_size={s['buffer_size']!r}"
-        )
-
-
-def _check_algorithm(cfg: Mapping[str, Any]) -> None:
-    algorithm_config(cfg["algorithm"])  # the algorithm family's own checks
-    _num(cfg, "", "cost_limit", lo=0, hi=1, hi_open=True, what="0 <= value < 1 (a LOS rate)")
-    if cfg.get("cost_measure", "batch") not in COST_MEASURES:
-        raise ValueError(
-            f"cost_measure={cfg.get('cost_measure')!r} is invalid; allowed: {list(COST_MEASURES)}"
-        )
-
-
-def _check_filter_and_network(cfg: Mapping[str, Any]) -> None:
+def _check_filter(cfg: Mapping[str, Any]) -> None:
     filt = dict(cfg.get("filter") or {})
     known = filter_options(filt.get("name"))  # a ValueError names the registered filters
     unknown = sorted(set(filt) - {"name"} - set(known))
@@ -96,75 +86,11 @@ def _check_filter_and_network(cfg: Mapping[str, Any]) -> None:
         raise ValueError(
             f"filter {filt['name']!r} has no option(s) {unknown}; its options: {sorted(known)}"
         )
-    net = cfg.get("network", {})
-    _int(net, "network", "num_cells", lo=1)
-    _int(net, "network", "depth", lo=0)
-    if not isinstance(net.get("exit_prior", False), bool):
-        raise ValueError(
-            f"network.exit_prior={net.get('exit_prior')!r} is invalid: expected true or false"
-        )
-
-
-def _check_collector(cfg: Mapping[str, Any], *, n_envs: int, device) -> None:
-    col = {"workers": 1, "backend": "local", "ray_init": {}, "sync": True, "timeout": 300.0}
-    col |= dict(cfg.get("collector") or {})
-    check_collector(
-        workers=col["workers"], backend=col["backend"], n_envs=n_envs, sync=col["sync"],
-        timeout=col["timeout"],
-    )  # fmt: skip
-    if device.type != "cpu" and (col["workers"] > 1 or col["backend"] != "local"):
-        raise ValueError(
-            f"device={cfg.get('device')!r} with collector.workers={col['workers']} "
-            f"(backend {col['backend']!r}) is not supported: collecting workers fly on the "
-            "CPU; use collector.workers=1 or device=cpu"
-        )
-    if not isinstance(col["ray_init"], Mapping):
-        raise ValueError(
-            f"collector.ray_init={col['ray_init']!r} is invalid: expected a mapping of "
-            "ray.init keyword arguments"
-        )
-
-
-def _check_eval(ev: Mapping[str, Any]) -> None:
-    _int(ev, "eval", "every", lo=0)
-    _int(ev, "eval", "runs", lo=1)
-    _int(ev, "eval", "final_runs", lo=1)
-    _int(ev, "eval", "seed", lo=0)
-    check_target_reach(ev.get("target_reach"))  # null, a rate in [0, 1] or a method name
-    if ev.get("target_reach") is not None and ev["every"] == 0:
-        raise ValueError(
-            f"eval.target_reach={ev['target_reach']!r} needs periodic evaluations: "
-            "eval.every=0 has none (set eval.every >= 1)"
-        )
-
-
-def _check_checkpoint_and_run(cfg: Mapping[str, Any]) -> None:
-    ck = cfg["checkpoint"]
-    _int(ck, "checkpoint", "every", lo=0)
-    _bool(ck, "checkpoint", "save_buffer")
-    if "keep_best" in ck:
-        _bool(ck, "checkpoint", "keep_best")
-    if cfg.get("stop_after") is not None:
-        _int(cfg, "", "stop_after", lo=1)
-    for key in ("resume", "run_dir"):
-        v = cfg.get(key)
-        if v is not None and not (isinstance(v, str) and v):
-            raise ValueError(f"{key}={v!r} is invalid: expected a path or null")
-
-
-def _check_logger(lg: Mapping[str, Any]) -> None:
-    check_logger_backend(lg["backend"])  # unknown, or its module not installed
-    if lg.get("wandb_mode") not in ("offline", "online", "disabled"):
-        raise ValueError(
-            f"logger.wandb_mode={lg.get('wandb_mode')!r} is invalid; allowed: "
-            "['offline', 'online', 'disabled']"
-        )
 
 
 def _check_env(cfg: Mapping[str, Any]) -> None:
     env = cfg["env"]
-    if env.get("n_aircraft") is not None:
-        _int(env, "env", "n_aircraft", lo=1)
+    integer(1, nullable=True).validate("env.n_aircraft", env.get("n_aircraft"))
     overrides = env.get("overrides") or {}
     if not isinstance(overrides, Mapping):
         raise ValueError(
@@ -252,40 +178,3 @@ def _plain(cfg) -> dict:
     except ImportError:  # pragma: no cover - omegaconf is a dependency
         pass
     return dict(cfg)
-
-
-def _name(section: str, key: str) -> str:
-    return f"{section}.{key}" if section else key
-
-
-def _int(d: Mapping, section: str, key: str, *, lo: int) -> None:
-    v = d.get(key)
-    if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected an integer >= {lo}")
-
-
-def _bool(d: Mapping, section: str, key: str) -> None:
-    v = d.get(key)
-    if not isinstance(v, bool):
-        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected true or false")
-
-
-def _num(
-    d: Mapping,
-    section: str,
-    key: str,
-    *,
-    lo: float | None = None,
-    hi: float | None = None,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    what: str,
-) -> None:
-    v = d.get(key)
-    ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and v == v  # not NaN
-    if ok and lo is not None:
-        ok = v > lo if lo_open else v >= lo
-    if ok and hi is not None:
-        ok = v < hi if hi_open else v <= hi
-    if not ok or abs(v) == float("inf"):
-        raise ValueError(f"{_name(section, key)}={v!r} is invalid: expected {what}")
