@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
-from torchrl_maf.algorithms import LagrangeConfig
+from torchrl_maf.algorithms import LagrangeConfig, ScheduleConfig
 
 from .collectors import COLLECTOR_BACKENDS
 from .logging import check_logger_backend
@@ -52,6 +52,8 @@ __all__ = [
     "store_schemas",
 ]
 
+#: the algorithms' optimisation defaults (lr, tau, gamma, noise, clip), read by TrainSchedule
+_OPT = ScheduleConfig()
 #: where the multiplier's cost J_c is measured (the recipe's ``cost_measure``)
 COST_MEASURES = ("batch", "deterministic")
 #: ``logger.wandb_mode`` choices
@@ -284,14 +286,17 @@ class TrainSchedule(ConfigGroup):
     updates_per_batch: int = setting(64, integer(1))
     batch_size: int = setting(128, integer(1))
     buffer_size: int = setting(40000, integer(1))
-    lr_actor: float = setting(5.0e-4, UNIT)
-    lr_critic: float = setting(1.0e-3, UNIT)
-    tau: float = setting(0.01, UNIT)
-    gamma: float = setting(0.99, number("0 <= gamma <= 1", lo=0, hi=1))
-    sigma_init: float = setting(1.0, number("a number >= 0", lo=0))
-    sigma_end: float = setting(0.03, number("0 <= sigma_end <= sigma_init", lo=0, hi="sigma_init"))
+    # the optimisation settings' defaults are the algorithms' own (one definition)
+    lr_actor: float = setting(_OPT.lr_actor, UNIT)
+    lr_critic: float = setting(_OPT.lr_critic, UNIT)
+    tau: float = setting(_OPT.tau, UNIT)
+    gamma: float = setting(_OPT.gamma, number("0 <= gamma <= 1", lo=0, hi=1))
+    sigma_init: float = setting(_OPT.sigma_init, number("a number >= 0", lo=0))
+    sigma_end: float = setting(
+        _OPT.sigma_end, number("0 <= sigma_end <= sigma_init", lo=0, hi="sigma_init")
+    )
     anneal_frac: float = setting(0.3, UNIT)
-    grad_clip: float = setting(10.0, number("a number > 0", lo=0, lo_open=True))
+    grad_clip: float = setting(_OPT.grad_clip, number("a number > 0", lo=0, lo_open=True))
 
     def check(self) -> None:
         if self.batch_size > self.buffer_size:
