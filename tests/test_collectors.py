@@ -104,6 +104,28 @@ def test_ray_backend_gives_the_same_batch_and_follows_weight_updates():
         ray.shutdown()
 
 
+def test_ray_actors_the_cluster_cannot_place_are_one_line_not_a_hang():
+    """Two actors of one CPU each on a Ray instance of one CPU: TorchRL's RayCollector would
+    wait for the second forever (collector.timeout cannot reach that wait); the check before
+    it ends the start-up at once, and the Ray instance it started is shut down again."""
+    import time
+
+    from torchrl_maf.training.collectors import CollectorError
+
+    ray = pytest.importorskip("ray", reason="collector.backend=ray needs Ray (the ray extra)")
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
+    policy = TensorDictSequential(make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8))
+    T = env.config.episode_steps
+    tic = time.monotonic()
+    with pytest.raises(CollectorError, match=r"has 1 CPU.*collector.workers=2 needs 2 CPU"):
+        make_collector(
+            env=env, policy=policy, frames_per_batch=4 * T, total_frames=4 * T, workers=2,
+            backend="ray", ray_init={"num_cpus": 1, "include_dashboard": False}, timeout=600,
+        )  # fmt: skip
+    assert time.monotonic() - tic < 120  # not the 600 s deadline, which cannot fire there
+    assert not ray.is_initialized()
+
+
 def test_async_worker_flies_whole_batches_and_follows_weight_updates():
     """collector.sync=false: one background worker, batches of all n_envs scenarios; the
     batch in flight when the weights change may fly the old ones, the one after does not."""
