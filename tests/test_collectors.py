@@ -126,6 +126,32 @@ def test_ray_actors_the_cluster_cannot_place_are_one_line_not_a_hang():
     assert not ray.is_initialized()
 
 
+def test_the_start_up_deadline_reaches_ray_actors_that_never_start(monkeypatch):
+    """Should the cluster's resources go between the check and the actors' creation (here: no
+    check), TorchRL's RayCollector waits on an actor Ray never schedules; the start-up
+    deadline ray.kill()s the actors it has made, so the start-up ends in one line."""
+    import time
+
+    from torchrl_maf.training import collectors
+    from torchrl_maf.training.collectors import CollectorError
+
+    ray = pytest.importorskip("ray", reason="collector.backend=ray needs Ray (the ray extra)")
+    monkeypatch.setattr(collectors, "_check_ray_resources", lambda workers: None)
+    env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
+    policy = TensorDictSequential(make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8))
+    T = env.config.episode_steps
+    tic = time.monotonic()
+    try:
+        with pytest.raises(CollectorError, match=r"did not start within collector.timeout=20 s"):
+            make_collector(
+                env=env, policy=policy, frames_per_batch=4 * T, total_frames=4 * T, workers=2,
+                backend="ray", ray_init={"num_cpus": 1, "include_dashboard": False}, timeout=20,
+            )  # fmt: skip
+        assert time.monotonic() - tic < 120
+    finally:
+        ray.shutdown()
+
+
 def test_async_worker_flies_whole_batches_and_follows_weight_updates():
     """collector.sync=false: one background worker, batches of all n_envs scenarios; the
     batch in flight when the weights change may fly the old ones, the one after does not."""

@@ -198,17 +198,19 @@ def make_collector(
     """
     n_envs = int(env.num_envs)
     check_collector(workers=workers, backend=backend, n_envs=n_envs, sync=sync, timeout=timeout)
+    started: list = []  # a RayCollector being built: the start-up deadline reaches its actors
     build = functools.partial(
         _build_collector, env=env, policy=policy, frames_per_batch=frames_per_batch,
         total_frames=total_frames, postproc=postproc, workers=workers, backend=backend,
         ray_init=ray_init, seed=seed, start_iteration=start_iteration, sync=sync,
+        started=started,
     )  # fmt: skip
-    return SupervisedCollector.start(build, timeout=timeout)
+    return SupervisedCollector.start(build, timeout=timeout, started=started)
 
 
 def _build_collector(
     *, env, policy, frames_per_batch, total_frames, postproc, workers, backend, ray_init, seed,
-    start_iteration, sync,
+    start_iteration, sync, started=None,
 ):  # fmt: skip
     """TorchRL's collector for :func:`make_collector`'s arguments (checked there)."""
     n_envs = int(env.num_envs)
@@ -245,9 +247,16 @@ def _build_collector(
     # sync: every batch holds one [n_envs / W, T] rollout per Ray actor, stacked; the
     # postproc flattens them to the recipe's [n_envs, T] before the user's postproc
     user_postproc = common.pop("postproc")
+
+    class _Started(RayCollector):  # known to the start-up deadline before __init__ returns
+        def __init__(self, *args, **kwargs):
+            if started is not None:
+                started.append(self)
+            super().__init__(*args, **kwargs)
+
     with _ray_runtime(dict(ray_init or {})):
         _check_ray_resources(workers)
-        return RayCollector(
+        return _Started(
             fns,
             policy,
             sync=True,
@@ -384,9 +393,13 @@ class SupervisedCollector:
         self._bound_weight_acks()
 
     @classmethod
-    def start(cls, build: Callable[[], object], *, timeout: float) -> SupervisedCollector:
+    def start(
+        cls, build: Callable[[], object], *, timeout: float, started: list | None = None
+    ) -> SupervisedCollector:
         """Build a collector (``build()``) within ``timeout`` seconds; on any failure the worker
-        processes it started are killed and a one-line :class:`CollectorError` raised."""
+        processes it started are killed and a one-line :class:`CollectorError` raised.
+        ``started``: where ``build`` puts a RayCollector as soon as it exists, so that the
+        deadline can ``ray.kill`` the actors it waits on."""
         before = set(multiprocessing.active_children())
         seen: list = []  # the workers started so far (a dead one leaves active_children())
         done = threading.Event()
@@ -400,6 +413,7 @@ class SupervisedCollector:
         watcher.start()
         probe = cls.__new__(cls)  # a deadline before the object exists
         probe._expired, probe.timeout = None, float(timeout)
+        probe._starting = started if started is not None else []
         try:
             with probe._deadline("start-up", lambda: seen):
                 collector = build()
@@ -546,7 +560,10 @@ class SupervisedCollector:
     def _kill_ray_actors(self) -> None:
         """Ray actors are not processes of ours: ``ray.kill`` them, so the ``ray.wait`` of
         TorchRL's RayCollector (which has no timeout) returns with their error."""
-        actors = getattr(getattr(self, "collector", None), "remote_collectors", None) or []
+        collectors = [getattr(self, "collector", None), *getattr(self, "_starting", [])]
+        actors = [
+            a for c in collectors for a in (getattr(c, "_remote_collectors", None) or [])
+        ]  # (the attribute, not the property: it may not exist yet during start-up)
         if not actors:
             return
         import ray
