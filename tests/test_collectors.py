@@ -136,7 +136,7 @@ def test_the_start_up_deadline_reaches_ray_actors_that_never_start(monkeypatch):
     from torchrl_maf.training.collectors import CollectorError
 
     ray = pytest.importorskip("ray", reason="collector.backend=ray needs Ray (the ray extra)")
-    monkeypatch.setattr(collectors, "_check_ray_resources", lambda workers: None)
+    monkeypatch.setattr(collectors._ray, "check_resources", lambda workers: None)
     env = StormAirspaceEnv(preset="paper-n4", num_envs=4, seed=0)
     policy = TensorDictSequential(make_actor(obs_dim=env.obs_dim, n_agents=4, num_cells=8))
     T = env.config.episode_steps

@@ -56,6 +56,8 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 
 from torchrl_maf.envs import StormAirspaceEnv
 
+from . import _ray
+
 __all__ = [
     "COLLECTOR_BACKENDS",
     "ITERATION_SEED_STRIDE",
@@ -254,71 +256,21 @@ def _build_collector(
                 started.append(self)
             super().__init__(*args, **kwargs)
 
-    with _ray_runtime(dict(ray_init or {})):
-        _check_ray_resources(workers)
+    with _ray.ray_runtime(dict(ray_init or {})):
+        _ray.check_resources(workers)
         return _Started(
             fns,
             policy,
             sync=True,
             num_collectors=workers,
             ray_init_config=dict(ray_init or {}),
-            remote_configs=RAY_ACTOR_RESOURCES,
+            remote_configs=_ray.ACTOR_RESOURCES,
             postproc=_FlattenWorkers(user_postproc),
             collector_kwargs={"auto_register_policy_transforms": False},
             frames_per_batch=common["frames_per_batch"],
             total_frames=common["total_frames"],
             reset_at_each_iter=True,
         )
-
-
-#: what each Ray collection actor asks the cluster for
-RAY_ACTOR_RESOURCES = {"num_cpus": 1, "num_gpus": 0, "memory": 2 * 1024**3}
-
-
-@contextlib.contextmanager
-def _ray_runtime(ray_init: dict):
-    """Ray initialised with ``ray_init`` while inside, through TorchRL's own runtime lease
-    where this TorchRL has it, so that the RayCollector built inside still owns (and shuts
-    down) the runtime it would have started itself."""
-    try:
-        from torchrl._comm.ray_runtime import _RayRuntimeLease
-    except ImportError:  # another TorchRL: initialise Ray directly
-        import ray
-
-        if not ray.is_initialized():
-            ray.init(**ray_init)
-        yield
-        return
-    lease = _RayRuntimeLease.acquire(ray_init)
-    try:
-        yield
-    finally:
-        lease.release()
-
-
-def _check_ray_resources(workers: int) -> None:
-    """A one-line error when the Ray cluster cannot place ``workers`` actors now: TorchRL's
-    RayCollector would wait without a bound for an actor that is never scheduled."""
-    import ray
-
-    free = ray.available_resources()
-    need = {
-        "CPU": workers * RAY_ACTOR_RESOURCES["num_cpus"],
-        "memory": workers * RAY_ACTOR_RESOURCES["memory"],
-    }
-    short = {k: v for k, v in need.items() if free.get(k, 0.0) < v}
-    if short:
-        have = ", ".join(_ray_amount(k, free.get(k, 0.0)) for k in need)
-        want = ", ".join(_ray_amount(k, v) for k, v in need.items())
-        raise ValueError(
-            f"the Ray cluster has {have} free; collector.workers={workers} needs {want} "
-            "(one actor each): start Ray with more (ray_init num_cpus / memory) or use fewer "
-            "workers"
-        )
-
-
-def _ray_amount(key: str, value: float) -> str:
-    return f"{value / 1024**3:.1f} GiB memory" if key == "memory" else f"{value:g} {key}"
 
 
 class _FlattenWorkers:
