@@ -72,26 +72,17 @@ def _draw_routes(ax, rec: Recording, colors, *, alpha: float = 1.0, labels: bool
     for i in range(rec.n_aircraft):
         (x0, y0), (x1, y1) = rec.entry[i], rec.exit[i]
         ax.plot([x0, x1], [y0, y1], alpha=alpha, **_ROUTE)
-    ax.scatter(
-        *rec.entry.T,
-        marker="^",
-        s=70 * _marker_scale(rec),
-        c=colors,
-        edgecolors="k",
-        linewidths=0.6,
-        zorder=4,
-        alpha=alpha,
-    )
-    ax.scatter(
-        *rec.exit.T,
-        marker="*",
-        s=150 * _marker_scale(rec),
-        c=colors,
-        edgecolors="k",
-        linewidths=0.6,
-        zorder=4,
-        alpha=alpha,
-    )
+    for points, marker, size in ((rec.entry, "^", 70), (rec.exit, "*", 150)):
+        ax.scatter(
+            *points.T,
+            marker=marker,
+            s=size * _marker_scale(rec),
+            c=colors,
+            edgecolors="k",
+            linewidths=0.6,
+            zorder=4,
+            alpha=alpha,
+        )
     if labels and rec.n_aircraft <= 20:
         w, h = rec.size_nm
         off = 0.028 * max(w, h)

@@ -101,6 +101,19 @@ class _ObserveMixin:
             "active": self.active.copy(),
         }
 
+    def _storm_shape(self) -> list[np.ndarray]:
+        """The per-storm features the observation and the state share, each [E, S, k]: the
+        velocity (4 x steps), the semi-axes over the probe range, sin and cos of twice the
+        major-axis bearing."""
+        cfg, pr = self.cfg, self.cfg.probe_range_nm
+        return [
+            self.s_v / cfg.step_nm * 4.0,
+            (self.s_a / pr)[..., None],
+            (self.s_b / pr)[..., None],
+            np.sin(2 * self.s_ang)[..., None],
+            np.cos(2 * self.s_ang)[..., None],
+        ]
+
     def _storm_features(self) -> np.ndarray:
         """[E, N, 10 n_obs_storms] float32: the nearest storms of each aircraft (at least
         one storm observed). One gather of a per-storm feature table; gathers use flat
@@ -110,17 +123,7 @@ class _ObserveMixin:
         pr, sc = cfg.probe_range_nm, _REL_SCALE
         ks = min(cfg.n_obs_storms, S)
         c = self.storm_center
-        table = np.concatenate(
-            [
-                c,
-                self.s_v / cfg.step_nm * 4.0,
-                (self.s_a / pr)[..., None],
-                (self.s_b / pr)[..., None],
-                np.sin(2 * self.s_ang)[..., None],
-                np.cos(2 * self.s_ang)[..., None],
-            ],
-            -1,
-        ).reshape(E * S, 8)
+        table = np.concatenate([c, *self._storm_shape()], -1).reshape(E * S, 8)
         order = np.argsort(self.storm_dist, axis=-1)[..., :ks]  # [E, N, ks]
         g = table[order + (np.arange(E) * S)[:, None, None]]  # [E, N, ks, 8]
         feat = np.zeros((E, N, cfg.n_obs_storms, 10), np.float32)
@@ -165,7 +168,6 @@ class _ObserveMixin:
         cfg = self.cfg
         E, N, S = self.E, self.N, self.S
         w, h = cfg.size_nm
-        pr = cfg.probe_range_nm
         state = np.zeros((E, self.state_dim), np.float32)
         ac = np.concatenate(
             [
@@ -180,17 +182,8 @@ class _ObserveMixin:
         state[:, : 8 * N] = ac.reshape(E, -1)
         if S:
             c = self.storm_center
-            st = np.concatenate(
-                [
-                    np.stack([c[..., 0] / w, c[..., 1] / h], -1) * 2 - 1,
-                    self.s_v / cfg.step_nm * 4.0,
-                    (self.s_a / pr)[..., None],
-                    (self.s_b / pr)[..., None],
-                    np.sin(2 * self.s_ang)[..., None],
-                    np.cos(2 * self.s_ang)[..., None],
-                ],
-                -1,
-            )
+            centre_n = np.stack([c[..., 0] / w, c[..., 1] / h], -1) * 2 - 1
+            st = np.concatenate([centre_n, *self._storm_shape()], -1)
             state[:, 8 * N : 8 * N + 8 * S] = st.reshape(E, -1)
         state[:, -1] = self.t / cfg.episode_steps
         return state
